@@ -1,0 +1,235 @@
+"""Element formulas of a fluid lump (Nasser 2000, chapter 3).
+
+Each function is one formula, with the thesis's equation number. They take plain floats or
+CasADi symbols alike (only arithmetic and ``**`` are used), so the same formula serves the
+`pzh rig show` table and the symbolic DAE in :mod:`pzh.model`.
+
+Conventions: SI units throughout; pressures absolute; a lump of length ``l`` is a branch
+(resistance ``R``, inertance ``I``) followed by a node (capacitance ``C``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+Num = Any  # float or casadi.SX/MX: the formulas only use arithmetic
+
+RE_REF_THESIS = 1800.0
+"""Reynolds number the thesis uses to turn loss factors into equivalent lengths (app. D)."""
+
+
+def circle_area(D: float) -> float:
+    r"""Flow area of a round bore, :math:`A = \pi D^2/4` [m^2].
+
+    >>> round(circle_area(1.7526e-3) * 1e6, 4)
+    2.4124
+    """
+    return math.pi * D**2 / 4.0
+
+
+def annulus_area(D: float, D_inner: float) -> float:
+    r"""Flow area of an annulus (cylinder side with a rod), :math:`A = \pi (D^2-d^2)/4` [m^2].
+
+    >>> round(annulus_area(19.05e-3, 6.35e-3) * 1e6, 2)
+    253.35
+    """
+    return math.pi * (D**2 - D_inner**2) / 4.0
+
+
+def laminar_friction_factor(re: float) -> float:
+    r"""Darcy friction factor of laminar pipe flow, :math:`f = 64/Re` (app. D, ``f=64/reb``).
+
+    >>> laminar_friction_factor(1800.0)
+    0.035555555555555556
+    """
+    return 64.0 / re
+
+
+def ld_from_K(K: float, re_ref: float = RE_REF_THESIS) -> float:
+    r"""Equivalent length ratio of a minor loss, :math:`(l/d)_{eq} = K/f`, :math:`f=64/Re_{ref}`.
+
+    The thesis (app. D) converts every loss factor ``K`` this way with ``Re_ref = 1800``.
+
+    >>> round(ld_from_K(0.325), 4)
+    9.1406
+    """
+    return K / laminar_friction_factor(re_ref)
+
+
+def resistance(mu: Num, length: float, D: float, A: float, ld: Num = 0.0) -> Num:
+    r"""Laminar resistance of a lump, :math:`R = 8\pi\mu (l + D\,(l/d)_{eq}) / A^2` [Pa s/m^3].
+
+    Eq. 3.74 with :math:`R = b/A^2` and the minor losses added as an equivalent length
+    (``bpa = 8*pi*viscosity*(Lpa + Dpa*ld_eq)`` in app. D). For a round pipe without
+    losses it is Hagen-Poiseuille, :math:`128\mu l/(\pi D^4)`.
+
+    Parameters: ``mu`` dynamic viscosity [Pa s]; ``length`` of the lump [m]; ``D`` internal
+    diameter [m]; ``A`` flow area [m^2]; ``ld`` equivalent length ratio of the lump's minor
+    losses [-].
+
+    >>> D = 1e-3; A = circle_area(D)
+    >>> round(resistance(0.1, 0.2, D, A) / (128 * 0.1 * 0.2 / (math.pi * D**4)), 12)
+    1.0
+    """
+    return 8.0 * math.pi * mu * (length + D * ld) / A**2
+
+
+def inertance(rho: Num, length: float, A: float, kappa: Num = 1.0) -> Num:
+    r"""Fluid inertance of a lump, :math:`I = \kappa \rho l / A` [kg/m^4] (eq. 3.30, 3.76).
+
+    ``kappa = 1`` as in the thesis code; ``kappa = 4/3`` is the steady-laminar correction of
+    eq. 3.53 (see :func:`inertance_factor`).
+
+    >>> round(inertance(860.1, 0.15, circle_area(1.7526e-3)) / 1e6, 3)
+    53.479
+    """
+    return kappa * rho * length / A
+
+
+def critical_frequency(mu: float, rho: float, radius: float) -> float:
+    r"""Frequency below which the 4/3 inertance correction applies, :math:`f_c=25\mu/(\pi\rho R^2)`.
+
+    Eq. 3.54 (after Doebelin 1972) [Hz].
+
+    >>> round(critical_frequency(0.38, 860.1, 0.87630e-3))
+    4578
+    """
+    return 25.0 * mu / (math.pi * rho * radius**2)
+
+
+def inertance_factor(frequency: float, mu: float, rho: float, D: float) -> float:
+    """Inertance multiplier: 4/3 below the critical frequency of eq. 3.54, else 1 (eq. 3.53).
+
+    >>> inertance_factor(50.0, 0.38, 860.1, 1.7526e-3)
+    1.3333333333333333
+    """
+    return 4.0 / 3.0 if frequency < critical_frequency(mu, rho, D / 2.0) else 1.0
+
+
+def thin_wall_compliance(D: float, t: float, E: float) -> float:
+    r"""Volumetric compliance of a thin-walled pipe, :math:`C_{pv} = D/(t E)` [1/Pa].
+
+    As the thesis code uses it (``Dpa/(tpa*Epa)`` in app. D) and as it follows from the hoop
+    stress of eq. 3.38: :math:`\Delta V/V = 2\,\varepsilon_t = P D/(t E)`. Eq. 3.39 as printed
+    has :math:`D/(2tE)`, which is the hoop strain alone (the area grows with twice the radial
+    strain); pzh follows the code and the mechanics. Valid for ``t <= 0.05 D``; the thesis
+    applies it to its steel pipes (``t = 0.41 D``) anyway.
+
+    >>> round(thin_wall_compliance(1.7526e-3, 0.7112e-3, 190e9) * 1e12, 3)
+    12.97
+    """
+    return D / (t * E)
+
+
+def thick_wall_compliance(D: float, t: float, E: float, nu: float = 0.3) -> float:
+    r"""Volumetric compliance of a thick-walled open-ended pipe (Lame), [1/Pa].
+
+    :math:`C_{pv} = \frac{2}{E}\left(\frac{b^2+a^2}{b^2-a^2} + \nu\right)`, ``a = D/2``,
+    ``b = D/2 + t``. Eq. 3.37 starts from the same Lame stress (eq. 3.36) but keeps only the
+    hoop strain; this form counts both radii of the area and Poisson's ratio, and tends to
+    :func:`thin_wall_compliance` as ``t/D -> 0``.
+
+    >>> thin = thin_wall_compliance(1e-3, 1e-6, 200e9)
+    >>> round(thick_wall_compliance(1e-3, 1e-6, 200e9) / thin, 3)
+    1.002
+    """
+    a2 = (D / 2.0) ** 2
+    b2 = (D / 2.0 + t) ** 2
+    return 2.0 / E * ((b2 + a2) / (b2 - a2) + nu)
+
+
+def air_bulk_modulus(p: Num, gamma: float = 1.4) -> Num:
+    r"""Bulk modulus of entrained air under polytropic compression, :math:`B_g = \gamma p`.
+
+    The thesis evaluates it once at the fill pressure (app. D: ``Bg = 6895*1.4*Pi``).
+
+    >>> round(air_bulk_modulus(689475.7) / 1e6, 4)
+    0.9653
+    """
+    return gamma * p
+
+
+def effective_bulk_modulus(x: Num, B_f: Num, B_g: Num, C_pv: Num = 0.0) -> Num:
+    r"""Effective bulk modulus of oil, air and wall, eq. 3.42 [Pa].
+
+    :math:`B_e = \left[(1-x)/B_f + x/B_g + C_{pv}\right]^{-1}`, ``x`` the volume fraction of
+    entrained air at the fill pressure (the thesis's ``pair/100``).
+
+    >>> Bf = 220000 * 6895.0; Bg = 1.4 * 100 * 6895.0
+    >>> round(effective_bulk_modulus(1e-5, Bf, Bg) / 6895.0)
+    216598
+    """
+    return 1.0 / ((1.0 - x) / B_f + x / B_g + C_pv)
+
+
+def polytropic_air_compliance(x: Num, p: Num, p_i: float, gamma: float = 1.4) -> Num:
+    r"""Compliance per unit mixture volume of air that follows :math:`p V^\gamma = const`, [1/Pa].
+
+    :math:`x\,(p_i/p)^{1/\gamma} / (\gamma p)`: the air's volume at ``p`` is
+    :math:`x (p_i/p)^{1/\gamma}` of the lump's volume, and its compliance is that over
+    :math:`\gamma p`. At ``p = p_i`` it equals ``x/B_g`` of eq. 3.42. Use a positive ``p``
+    (see :func:`positive_pressure`).
+
+    >>> p_i = 689475.7
+    >>> round(polytropic_air_compliance(0.01, p_i, p_i) * air_bulk_modulus(p_i), 12)
+    0.01
+    """
+    return x * (p_i / p) ** (1.0 / gamma) / (gamma * p)
+
+
+def effective_bulk_modulus_polytropic(
+    x: Num, p: Num, p_i: float, B_f: Num, C_pv: Num = 0.0, gamma: float = 1.4
+) -> Num:
+    """Eq. 3.42 with the air term replaced by :func:`polytropic_air_compliance` [Pa]."""
+    return 1.0 / ((1.0 - x) / B_f + polytropic_air_compliance(x, p, p_i, gamma) + C_pv)
+
+
+def positive_pressure(p: Num, p_floor: float) -> Num:
+    r"""Smooth floor on absolute pressure, :math:`\tfrac12(p + \sqrt{p^2 + p_f^2})` [Pa].
+
+    Equal to ``p`` well above ``p_floor`` and positive everywhere, so the polytropic air law
+    stays finite when a chamber is pulled towards (or, in a lumped model, below) zero
+    absolute pressure.
+
+    >>> positive_pressure(1e6, 1e3) > 0.999999e6
+    True
+    """
+    return 0.5 * (p + (p**2 + p_floor**2) ** 0.5)
+
+
+def capacitance(A: float, length: Num, B_e: Num) -> Num:
+    r"""Hydraulic capacitance of a lump, :math:`C = A l / B_e = V/B_e` [m^3/Pa] (eq. 3.75).
+
+    The thesis writes its mechanical analogue, the stiffness :math:`k = A B_e / l = A^2/C`.
+
+    >>> round(capacitance(circle_area(1.7526e-3), 0.15, 1.5e9) * 1e18, 2)
+    241.24
+    """
+    return A * length / B_e
+
+
+def mechanical_analogue(R: float, I: float, C: float, A: float) -> dict[str, float]:
+    """Stiffness, damping and mass of a lump in the thesis's mechanical analogue (eq. 3.74-3.76).
+
+    ``k = A^2/C`` [N/m], ``b = R A^2`` [kg/s], ``m = I A^2`` [kg], natural frequency
+    ``f_n = sqrt(k/m)/(2 pi)`` [Hz] and damping ratio ``zeta = b w_n / (2 k)``, as printed by
+    ``thesis_fluidparam02.m``.
+
+    >>> out = mechanical_analogue(R=1.0, I=1.0, C=1.0, A=1.0)
+    >>> round(out["f_n"] * 2 * math.pi, 12), out["zeta"]
+    (1.0, 0.5)
+    """
+    k = A**2 / C
+    b = R * A**2
+    m = I * A**2
+    w_n = math.sqrt(k / m)
+    return {"k": k, "b": b, "m": m, "f_n": w_n / (2.0 * math.pi), "zeta": b * w_n / (2.0 * k)}
+
+
+def laminar_conductance(mu: Num, length: float, D: float, A: float, ld: Num = 0.0) -> Num:
+    r"""Conductance of an open valve orifice, :math:`G = A^2 / (8\pi\mu(L + D\,(l/d)_{eq}))`.
+
+    MODEL.md sec. 4: the reciprocal of :func:`resistance` [m^3/(s Pa)].
+    """
+    return 1.0 / resistance(mu, length, D, A, ld)

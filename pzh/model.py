@@ -1,0 +1,368 @@
+"""The one place where a rig becomes a DAE: the whole piezohydraulic unit in CasADi SX.
+
+States (scaled, see :data:`SCALES`), in this order:
+
+- ``q[b]``   flow of every ordinary branch (inertance), upstream to downstream [m^3/s]
+- ``p[n]``   pressure of every node, relative to the fill pressure ``p_i`` [Pa]
+- ``w``      the drive's integrated state: stack charge ``Q`` [C] (charge or current control)
+             or stack voltage ``V`` [V] (voltage control)
+- ``x_r, v_r`` input rod, ``x_p, v_p`` pump piston, ``x_c, v_c`` output piston [m, m/s];
+  ``x_c > 0`` towards side A (chamber B grows)
+
+Algebraic states: the flows through the two valve orifices [m^3/s].
+Inputs ``u``: ``rate`` (dw/dt: current [A] or dV/dt [V/s]), ``s_A``, ``s_B`` (valve openings).
+Parameters: a named vector (:attr:`UnitModel.p_names`), defaults from the rig.
+
+Equations (MODEL.md sec. 2-4; thesis eq. 2.35, 4.1-4.17, 3.74-3.76, 3.42):
+
+- branch:  ``I dq/dt = p_up - p_down - R q``
+- valve:   ``0 = q - (s G_open + G_leak)(p_up - p_down)``
+- node:    ``C(p, V) dp/dt = sum q_in - sum q_out - dV/dt``
+- rod:     ``m_r x_r'' = F_pzt - k_r (x_r - x_p)``
+- pump:    ``m_p x_p'' = k_r (x_r - x_p) - A_p (p_pump - p_i)``
+- output:  ``m_c x_c'' = A_B (p_B - p_i) - A_A (p_A - p_i) - b_L x_c' - (k_L + k_il) x_c
+  - F_L - F_friction``
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from pzh import fluid as fl
+from pzh import stack as st
+from pzh.network import Network, build_network
+from pzh.rig import Rig
+
+# Scale of each kind of state: physical = scale * scaled (pressures also offset by p_i).
+SCALES: dict[str, float] = {
+    "q": 1e-6,  # m^3/s -> cm^3/s
+    "p": 1e6,  # Pa -> MPa
+    "charge": 1e-3,  # C -> mC
+    "voltage": 1.0,  # V
+    "x": 1e-6,  # m -> um
+    "v": 1e-3,  # m/s -> mm/s
+}
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """Choices made when the DAE is built (they change its structure, not just numbers)."""
+
+    air_law: Literal["linear", "polytropic"] | None = None  # None: the rig's fluid.air_law
+    volumes: Literal["variable", "fixed"] | None = None  # None: the rig's cylinder.volumes
+    control: Literal["charge", "current", "voltage"] | None = None  # None: the rig's stack
+    lump_factor: int = 1
+
+
+@dataclass
+class UnitModel:
+    """The symbolic DAE of one rig and everything needed to simulate or linearise it."""
+
+    rig: Rig
+    network: Network
+    options: ModelOptions
+    air_law: str
+    volumes: str
+    control: str
+    x: ca.SX
+    z: ca.SX
+    u: ca.SX
+    p: ca.SX
+    ode: ca.SX
+    alg: ca.SX  # z - z_explicit
+    z_explicit: ca.SX  # the valve flows as functions of (x, u, p), scaled
+    x_names: list[str]
+    z_names: list[str]
+    u_names: list[str]
+    p_names: list[str]
+    p_default: np.ndarray
+    x_scale: np.ndarray
+    z_scale: np.ndarray
+    output_names: list[str]
+    output_units: list[str]
+    outputs: ca.Function  # (x, z, u, p) -> vector of outputs, physical units
+    index: dict[str, int] = field(default_factory=dict)
+
+    # ---------------------------------------------------------------- parameters
+    def params(self, values: dict[str, float] | None = None) -> np.ndarray:
+        """Parameter vector: the rig's defaults with ``values`` (by name) replaced."""
+        out = self.p_default.copy()
+        for k, v in (values or {}).items():
+            if k not in self.p_names:
+                raise KeyError(f"unknown model parameter {k!r}; parameters are: "
+                               f"{', '.join(self.p_names)}")
+            out[self.p_names.index(k)] = float(v)
+        return out
+
+    def dae(self) -> dict[str, ca.SX]:
+        """The DAE as the dict CasADi's ``integrator`` takes."""
+        return {"x": self.x, "z": self.z, "u": self.u, "p": self.p,
+                "ode": self.ode, "alg": self.alg}
+
+    def rest_state(self, w0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled (x0, z0) of the unit at rest at the fill pressure, drive state ``w0``.
+
+        At rest all pressures are ``p_i``, flows and velocities zero, and the static forces
+        ``p_i A`` on the pistons balanced (positions are measured from that equilibrium).
+        With ``w0 != 0`` the stack starts charged but the rest of the unit still at rest.
+        """
+        x0 = np.zeros(self.x.numel())
+        x0[self.index["w"]] = w0 / self.x_scale[self.index["w"]]
+        return x0, np.zeros(self.z.numel())
+
+    def output(self, name: str) -> int:
+        try:
+            return self.output_names.index(name)
+        except ValueError:
+            raise KeyError(f"no output {name!r}; outputs are {self.output_names}") from None
+
+    @property
+    def nx(self) -> int:
+        return int(self.x.numel())
+
+    def ode_function(self) -> ca.Function:
+        """``f(x, u, p) -> dx/dt`` with the valve flows eliminated (an ODE, for scipy baselines).
+
+        The algebraic equations are ``z = g(x, u, p)``, explicit in ``z``.
+        """
+        ode = ca.substitute(self.ode, self.z, self.z_explicit)
+        return ca.Function("ode", [self.x, self.u, self.p], [ode], ["x", "u", "p"], ["xdot"])
+
+    def algebraic_function(self) -> ca.Function:
+        """``g(x, u, p) -> z``, the consistent valve flows (scaled)."""
+        return ca.Function("zc", [self.x, self.u, self.p], [self.z_explicit])
+
+
+def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
+    """Build the DAE of ``rig``. This is the only function that turns a rig into equations."""
+    opts = options or ModelOptions()
+    air_law = opts.air_law or rig.fluid.air_law
+    volumes = opts.volumes or rig.cylinder.volumes
+    control = opts.control or rig.stack.control
+    net = build_network(rig, lump_factor=opts.lump_factor)
+    groups = rig.groups()
+
+    # ------------------------------------------------------------ parameters
+    pdef: list[tuple[str, float]] = [
+        ("fluid.viscosity", rig.fluid.viscosity),
+        ("fluid.density", rig.fluid.density),
+        ("fluid.bulk_modulus", rig.fluid.bulk_modulus),
+    ]
+    pdef += [(f"air.{g}", rig.group_air_fraction(g)) for g in groups]
+    pdef += [(f"loss.{g}", 1.0) for g in groups]
+    pdef += [
+        ("stack.stiffness", rig.stack.stiffness),
+        ("stack.x_o", rig.stack.x_o),
+        ("stack.capacitance", rig.stack.capacitance),
+        ("mechanics.rod_mass", rig.mechanics.rod_mass),
+        ("mechanics.rod_stiffness", rig.mechanics.rod_stiffness),
+        ("mechanics.pump_piston_mass", rig.mechanics.pump_piston_mass),
+        ("mechanics.output_piston_mass", rig.mechanics.output_piston_mass),
+        ("load.stiffness", rig.load.stiffness),
+        ("load.damping", rig.load.damping),
+        ("load.force", rig.load.force),
+        ("friction.coulomb", rig.friction.coulomb),
+        ("friction.viscous", rig.friction.viscous),
+        ("valves.leakage", rig.valves.leakage),
+    ]
+    p_names = [n for n, _ in pdef]
+    p_default = np.array([v for _, v in pdef], dtype=float)
+    P = ca.SX.sym("p", len(pdef))
+    par = {n: P[i] for i, n in enumerate(p_names)}
+
+    mu = par["fluid.viscosity"]
+    rho = par["fluid.density"]
+    B_f = par["fluid.bulk_modulus"]
+    p_i = rig.fluid.fill_pressure
+    gamma = rig.fluid.gamma
+
+    # ------------------------------------------------------------ states
+    branches = [b for b in net.branches if b.valve is None]
+    valves = [b for b in net.branches if b.valve is not None]
+    state_nodes = [i for i, n in enumerate(net.nodes) if n.is_state]
+    nq, nn = len(branches), len(state_nodes)
+    x_names = [f"q:{b.name}" for b in branches] + [f"p:{net.nodes[i].name}" for i in state_nodes]
+    w_kind = "voltage" if control == "voltage" else "charge"
+    x_names += ["w", "x_r", "v_r", "x_p", "v_p", "x_c", "v_c"]
+    x_scale = np.array(
+        [SCALES["q"]] * nq + [SCALES["p"]] * nn + [SCALES[w_kind]]
+        + [SCALES["x"], SCALES["v"]] * 3
+    )
+    X = ca.SX.sym("x", len(x_names))
+    Xp = X * x_scale  # physical (pressures relative to p_i)
+    index = {n: i for i, n in enumerate(x_names)}
+    z_names = [f"q:{b.name}" for b in valves]
+    z_scale = np.full(len(valves), SCALES["q"])
+    Z = ca.SX.sym("z", len(valves))
+    Zp = Z * z_scale
+    u_names = ["rate", "s_A", "s_B"]
+    U = ca.SX.sym("u", 3)
+    opening = {"A": U[1], "B": U[2]}
+
+    q = {id(b): Xp[k] for k, b in enumerate(branches)}
+    q.update({id(b): Zp[k] for k, b in enumerate(valves)})
+    dp_rel = {i: Xp[nq + k] for k, i in enumerate(state_nodes)}
+
+    def p_rel(node: int):
+        n = net.nodes[node]
+        return dp_rel[node] if n.is_state else n.reservoir_pressure - p_i
+
+    w = Xp[index["w"]]
+    x_r, v_r = Xp[index["x_r"]], Xp[index["v_r"]]
+    x_p, v_p = Xp[index["x_p"]], Xp[index["v_p"]]
+    x_c, v_c = Xp[index["x_c"]], Xp[index["v_c"]]
+
+    # ------------------------------------------------------------ lump elements
+    def lump_R(li: int):
+        lp = net.lumps[li]
+        return fl.resistance(mu, lp.length, lp.D, lp.A, lp.ld * par[f"loss.{lp.group}"])
+
+    f_corr = rig.fluid.inertance_correction_frequency
+
+    def lump_I(li: int):
+        lp = net.lumps[li]
+        kappa = 1.0
+        if f_corr is not None:
+            kappa = fl.inertance_factor(f_corr, rig.fluid.viscosity, rig.fluid.density, lp.D)
+        return fl.inertance(rho, lp.length, lp.A, kappa)
+
+    def lump_compliance(li: int, p_abs):
+        """1/B_e of a lump at absolute pressure p_abs (eq. 3.42, linear or polytropic air)."""
+        lp = net.lumps[li]
+        x_air = par[f"air.{lp.group}"]
+        if air_law == "linear":
+            B_e = fl.effective_bulk_modulus(x_air, B_f, fl.air_bulk_modulus(p_i, gamma), lp.C_pv)
+        else:
+            p_pos = fl.positive_pressure(p_abs, rig.fluid.pressure_floor)
+            B_e = fl.effective_bulk_modulus_polytropic(x_air, p_pos, p_i, B_f, lp.C_pv, gamma)
+        return 1.0 / B_e
+
+    A_p = net.piston_area("pump")
+    A_A = net.piston_area("cylinder.A") if "cylinder.A" in net.pistons else 0.0
+    A_B = net.piston_area("cylinder.B") if "cylinder.B" in net.pistons else 0.0
+    has_pump = "pump" in net.pistons
+    piston_rate = {  # dV/dt of the node a piston face bounds
+        "pump": -A_p * v_p if has_pump else 0.0,
+        "cylinder.A": -A_A * v_c,
+        "cylinder.B": +A_B * v_c,
+    }
+    piston_disp = {"pump": -x_p, "cylinder.A": -x_c, "cylinder.B": +x_c}
+
+    # ------------------------------------------------------------ fluid equations
+    ode_q = []
+    for b in branches:
+        ode_q.append((p_rel(b.up) - p_rel(b.down) - lump_R(b.lump) * q[id(b)]) / lump_I(b.lump))
+    z_expl = []  # valve flows as explicit functions of x, u, p (scaled)
+    for k, b in enumerate(valves):
+        G_open = 1.0 / lump_R(b.lump)
+        G = opening[b.valve] * G_open + par["valves.leakage"] * G_open
+        z_expl.append(G * (p_rel(b.up) - p_rel(b.down)) / z_scale[k])
+
+    net_flow = {i: 0 for i in state_nodes}
+    for b in net.branches:
+        if b.down in net_flow:
+            net_flow[b.down] = net_flow[b.down] + q[id(b)]
+        if b.up in net_flow:
+            net_flow[b.up] = net_flow[b.up] - q[id(b)]
+    ode_p = []
+    compress = []  # C dp/dt of every node, for the volume balance
+    for i in state_nodes:
+        node = net.nodes[i]
+        p_abs = p_i + dp_rel[i]
+        C = 0
+        for li in node.lumps:
+            lp = net.lumps[li]
+            V = lp.volume
+            if node.piston and volumes == "variable":
+                V = V + net.lumps[li].A * piston_disp[node.piston]
+            C = C + V * lump_compliance(li, p_abs)
+        dVdt = piston_rate[node.piston] if node.piston else 0.0
+        dpdt = (net_flow[i] - dVdt) / C
+        ode_p.append(dpdt)
+        compress.append(C * dpdt)
+
+    # ------------------------------------------------------------ stack and mechanics
+    k_a = par["stack.stiffness"]
+    x_o = par["stack.x_o"]
+    C_pzt = par["stack.capacitance"]
+    if control == "voltage":
+        F_pzt = st.force_from_voltage(w, x_r, k_a, x_o)
+        V_stack = w
+        Q_stack = st.charge(w, F_pzt, x_o, C_pzt)
+        dF = k_a * (x_o * U[0] - v_r)
+        I_stack = C_pzt * U[0] - x_o * dF
+    else:
+        F_pzt = st.force_from_charge(w, x_r, k_a, x_o, C_pzt)
+        V_stack = st.voltage(w, F_pzt, x_o, C_pzt)
+        Q_stack = w
+        I_stack = U[0]
+    m_r = par["mechanics.rod_mass"]
+    k_r = par["mechanics.rod_stiffness"]
+    m_p = par["mechanics.pump_piston_mass"]
+    m_c = par["mechanics.output_piston_mass"]
+    p_pump = p_rel(net.pistons["pump"]) if has_pump else 0.0
+    p_A = p_rel(net.pistons["cylinder.A"]) if "cylinder.A" in net.pistons else 0.0
+    p_B = p_rel(net.pistons["cylinder.B"]) if "cylinder.B" in net.pistons else 0.0
+    k_il = 0.0
+    if rig.cylinder.kind == "single-ended":
+        if rig.cylinder.initial_offset is None:
+            raise ValueError("cylinder.initial_offset (x_il of eq. 2.41) is needed for a "
+                             "single-ended cylinder, e.g. initial_offset = \"2500 um\"")
+        k_il = abs(p_i * (A_B - A_A)) / rig.cylinder.initial_offset  # eq. 2.41
+    F_rod = k_r * (x_r - x_p)
+    F_fric = (par["friction.coulomb"] * ca.tanh(v_c / rig.friction.smoothing_velocity)
+              + par["friction.viscous"] * v_c)
+    F_out = (A_B * p_B - A_A * p_A - par["load.damping"] * v_c
+             - (par["load.stiffness"] + k_il) * x_c - par["load.force"] - F_fric)
+    ode_mech = [
+        U[0],
+        v_r,
+        (F_pzt - F_rod) / m_r,
+        v_p,
+        (F_rod - A_p * p_pump) / m_p,
+        v_c,
+        F_out / m_c,
+    ]
+
+    ode_phys = ca.vertcat(*ode_q, *ode_p, *ode_mech)
+    ode = ode_phys / x_scale
+    z_expl_v = ca.vertcat(*z_expl) if z_expl else ca.SX(0, 1)
+    alg_s = Z - z_expl_v
+
+    # ------------------------------------------------------------ outputs
+    out: list[tuple[str, str, ca.SX]] = [
+        ("xc_um", "um", x_c * 1e6),
+        ("vc_mm_s", "mm/s", v_c * 1e3),
+        ("xp_um", "um", x_p * 1e6),
+        ("xr_um", "um", x_r * 1e6),
+        ("charge_mC", "mC", Q_stack * 1e3),
+        ("voltage_V", "V", V_stack),
+        ("current_A", "A", I_stack),
+        ("force_N", "N", F_pzt),
+        ("s_A", "-", U[1]),
+        ("s_B", "-", U[2]),
+    ]
+    for b in valves:
+        out.append((f"q_valve_{b.valve}_cm3_s", "cm^3/s", q[id(b)] * 1e6))
+    for i in state_nodes:
+        out.append((f"p:{net.nodes[i].name}", "Pa", p_i + dp_rel[i]))
+    # total of C dp/dt over all nodes, and the volume swept by the pistons
+    out.append(("compression_rate_m3_s", "m^3/s", ca.sum1(ca.vertcat(*compress))))
+    out.append(("swept_rate_m3_s", "m^3/s",
+                A_p * v_p * has_pump + (A_A - A_B) * v_c))
+    names = [o[0] for o in out]
+    units = [o[1] for o in out]
+    outputs = ca.Function("outputs", [X, Z, U, P], [ca.vertcat(*[o[2] for o in out])],
+                          ["x", "z", "u", "p"], ["y"])
+
+    return UnitModel(
+        rig=rig, network=net, options=opts, air_law=air_law, volumes=volumes, control=control,
+        x=X, z=Z, u=U, p=P, ode=ode, alg=alg_s, z_explicit=z_expl_v,
+        x_names=x_names, z_names=z_names, u_names=u_names, p_names=p_names,
+        p_default=p_default, x_scale=x_scale, z_scale=z_scale,
+        output_names=names, output_units=units, outputs=outputs, index=index,
+    )

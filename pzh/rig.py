@@ -1,0 +1,466 @@
+"""Rig description: a TOML file with units on every dimensional value, validated into typed models.
+
+A rig reads like the test bench: the fluid, the stack, the masses, the output cylinder, the
+valves, and the fluid *paths* in order, each a list of *components* made of geometric
+*segments*. Built-in rigs live in ``pzh/rigs/`` (``nasser2000-double-ended`` is the default);
+any TOML file in the same schema is a user rig. See ``docs/rig-format.md``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+
+from pzh import fluid as fl
+from pzh.units import UnitError, parse_quantity
+
+DEFAULT_RIG = "nasser2000-double-ended"
+
+
+class RigError(ValueError):
+    """A rig file or an override is invalid; the message names the file, the key and the fix."""
+
+
+def _quantity(dimension: str, positive: bool = False, nonnegative: bool = False):
+    def parse(value: Any) -> float:
+        if isinstance(value, float) and not isinstance(value, bool) and value != value:
+            raise ValueError("is NaN")
+        try:
+            out = parse_quantity(value, dimension, key="value")
+        except UnitError as exc:
+            raise ValueError(str(exc).removeprefix("value: ")) from None
+        if positive and not out > 0:
+            raise ValueError(f"must be > 0 (got {value!r})")
+        if nonnegative and out < 0:
+            raise ValueError(f"must be >= 0 (got {value!r})")
+        return out
+
+    return Annotated[float, BeforeValidator(parse)]
+
+
+Length = _quantity("length", positive=True)
+Area = _quantity("area", positive=True)
+Pressure = _quantity("pressure", positive=True)
+PressureNN = _quantity("pressure", nonnegative=True)
+Viscosity = _quantity("viscosity", positive=True)
+Density = _quantity("density", positive=True)
+Stiffness = _quantity("stiffness", positive=True)
+StiffnessNN = _quantity("stiffness", nonnegative=True)
+DampingNN = _quantity("damping", nonnegative=True)
+Mass = _quantity("mass", positive=True)
+ForceNN = _quantity("force", nonnegative=True)
+Force = _quantity("force")
+TimeNN = _quantity("time", nonnegative=True)
+Voltage = _quantity("voltage", positive=True)
+Current = _quantity("current", positive=True)
+Capacitance = _quantity("capacitance", positive=True)
+Velocity = _quantity("velocity", positive=True)
+Fraction = Annotated[float, Field(ge=0.0, lt=1.0)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+
+class Fluid(_Model):
+    """Hydraulic oil and entrained air (thesis sec. 3.4, app. D)."""
+
+    density: Density
+    viscosity: Viscosity
+    bulk_modulus: Pressure
+    fill_pressure: Pressure
+    air_fraction: Fraction = 1e-5
+    gamma: Annotated[float, Field(ge=1.0, le=2.0)] = 1.4
+    re_ref: Annotated[float, Field(gt=0.0)] = fl.RE_REF_THESIS
+    vapour_pressure: PressureNN = 0.0
+    air_law: Literal["linear", "polytropic"] = "linear"
+    pressure_floor: Pressure = 1000.0
+    inertance_correction_frequency: _quantity("frequency", positive=True) | None = None
+
+
+class Stack(_Model):
+    """Piezoelectric stack (sec. 2.3) and its amplifier's limits."""
+
+    stiffness: Stiffness
+    free_stroke: Length
+    rated_voltage: Voltage
+    capacitance: Capacitance
+    control: Literal["charge", "current", "voltage"] = "charge"
+    max_voltage: Voltage = 150.0
+    max_current: Current = 1.55
+
+    @property
+    def x_o(self) -> float:
+        """Free displacement per volt [m/V]."""
+        return self.free_stroke / self.rated_voltage
+
+    @model_validator(mode="after")
+    def _blocked_capacitance_positive(self) -> Stack:
+        if self.capacitance - self.stiffness * self.x_o**2 <= 0:
+            raise ValueError(
+                "stack: capacitance - stiffness * (free_stroke/rated_voltage)^2 must be > 0 "
+                "(the blocked capacitance of eq. 2.36); check the three values"
+            )
+        return self
+
+
+class Mechanics(_Model):
+    """Lumped masses and the input rod stiffness (sec. 2.4, fig. 2.17-2.18)."""
+
+    rod_mass: Mass
+    rod_stiffness: Stiffness
+    pump_piston_mass: Mass
+    output_piston_mass: Mass
+
+
+class Cylinder(_Model):
+    """Output cylinder. Piston areas are those of the chamber segments at its two faces."""
+
+    kind: Literal["double-ended", "single-ended"] = "double-ended"
+    initial_offset: Annotated[float | None, BeforeValidator(
+        lambda v: None if v is None else parse_quantity(v, "length", "cylinder.initial_offset")
+    )] = None
+    volumes: Literal["variable", "fixed"] = "variable"
+
+
+class Load(_Model):
+    """External load on the output piston (spring, damper, constant force)."""
+
+    stiffness: StiffnessNN = 0.0
+    damping: DampingNN = 0.0
+    force: Force = 0.0
+
+
+class Friction(_Model):
+    """Seal friction on the output piston: Coulomb (smoothed with tanh) plus viscous."""
+
+    coulomb: ForceNN = 0.0
+    viscous: DampingNN = 0.0
+    smoothing_velocity: Velocity = 1e-4
+
+
+class Valves(_Model):
+    """Active valves (sec. 2.7): transition time of the opening ramp, leakage when closed."""
+
+    transition_time: TimeNN = 0.05
+    leakage: Annotated[float, Field(ge=0.0, lt=1.0)] = 1e-6
+    law: Literal["laminar", "orifice"] = "laminar"
+    discharge_coefficient: Annotated[float, Field(gt=0.0, le=1.0)] = 0.61
+
+
+class Wall(_Model):
+    """Elastic wall of a segment, for the compliance term of eq. 3.42."""
+
+    thickness: Length
+    modulus: Pressure
+    model: Literal["thin", "thick"] = "thin"
+    poisson: Annotated[float, Field(ge=0.0, lt=0.5)] = 0.3
+
+
+class Fitting(_Model):
+    """A fitting given by geometry; its loss factor comes from the ``fluids`` library."""
+
+    kind: Literal["bend", "contraction", "expansion"]
+    angle: Annotated[float | None, Field(gt=0.0, le=180.0)] = None
+    radius: Length | None = None
+    D2: Length | None = None
+
+    def loss_factor(self, D: float, re: float) -> float:
+        """Loss factor K referred to the velocity in the segment of diameter ``D``."""
+        from fluids import fittings
+
+        if self.kind == "bend":
+            if self.angle is None or self.radius is None:
+                raise ValueError("a bend needs 'angle' (degrees) and 'radius'")
+            return float(fittings.bend_rounded(Di=D, angle=self.angle, rc=self.radius, Re=re))
+        if self.D2 is None:
+            raise ValueError(f"a {self.kind} needs 'D2', the diameter on its other side")
+        if self.kind == "contraction":
+            return float(fittings.contraction_sharp(Di1=max(D, self.D2), Di2=min(D, self.D2)))
+        return float(fittings.diffuser_sharp(Di1=min(D, self.D2), Di2=max(D, self.D2)))
+
+
+class Segment(_Model):
+    """A piece of constant section: ``D x L``, minor losses, wall, air, lump count."""
+
+    name: str | None = None
+    D: Length
+    L: Length
+    D_inner: Length | None = None
+    A: Area | None = None
+    ld: Annotated[float, Field(ge=0.0)] = 0.0
+    K: Annotated[float, Field(ge=0.0)] = 0.0
+    fittings: list[Fitting] = []
+    wall: Wall | None = None
+    air_fraction: Fraction | None = None
+    lumps: Annotated[int, Field(ge=1, le=1000)] = 1
+    group: str | None = None
+    valve: Literal["A", "B"] | None = None
+
+    @model_validator(mode="after")
+    def _area(self) -> Segment:
+        if self.D_inner is not None and self.D_inner >= self.D:
+            raise ValueError("D_inner must be smaller than D (an annulus)")
+        if self.D_inner is not None and self.A is not None:
+            raise ValueError("give either D_inner (annulus) or A, not both")
+        return self
+
+    @property
+    def area(self) -> float:
+        if self.A is not None:
+            return self.A
+        if self.D_inner is not None:
+            return fl.annulus_area(self.D, self.D_inner)
+        return fl.circle_area(self.D)
+
+    def total_ld(self, re_ref: float) -> float:
+        """Equivalent length ratio of all minor losses: ``ld + K/f + sum(fittings K)/f``."""
+        K = self.K + sum(f.loss_factor(self.D, re_ref) for f in self.fittings)
+        return self.ld + fl.ld_from_K(K, re_ref)
+
+
+class Component(_Model):
+    """A named part of a path (a pipe, a connector, a valve body) made of segments."""
+
+    name: str
+    group: str | None = None
+    segments: Annotated[list[Segment], Field(min_length=1)]
+
+
+Terminal = str  # "pump", "cylinder.A", "cylinder.B", "reservoir.NAME" or a junction name
+
+
+class FluidPath(_Model):
+    """Components in flow order from ``from`` to ``to``."""
+
+    name: str
+    from_: Terminal = Field(alias="from")
+    to: Terminal
+    components: Annotated[list[Component], Field(min_length=1)]
+
+
+class Reservoir(_Model):
+    pressure: Pressure
+
+
+class Rig(_Model):
+    """A whole piezohydraulic unit."""
+
+    name: str
+    description: str = ""
+    reference: str = ""
+    fluid: Fluid
+    stack: Stack
+    mechanics: Mechanics
+    cylinder: Cylinder = Cylinder()
+    load: Load = Load()
+    friction: Friction = Friction()
+    valves: Valves = Valves()
+    reservoirs: dict[str, Reservoir] = {}
+    paths: Annotated[list[FluidPath], Field(min_length=1)]
+
+    @model_validator(mode="after")
+    def _topology(self) -> Rig:
+        ends = [p.from_ for p in self.paths] + [p.to for p in self.paths]
+        for t in ("pump", "cylinder.A", "cylinder.B"):
+            if ends.count(t) > 1:
+                raise ValueError(f"paths: terminal {t!r} is used by more than one path end")
+        junction_ends = [p.to for p in self.paths]
+        for p in self.paths:
+            for end in (p.from_, p.to):
+                if end.startswith("reservoir.") and end.split(".", 1)[1] not in self.reservoirs:
+                    raise ValueError(f"paths.{p.name}: {end!r} is not defined in [reservoirs]")
+                if end.startswith("cylinder.") and end not in ("cylinder.A", "cylinder.B"):
+                    raise ValueError(f"paths.{p.name}: unknown cylinder face {end!r}; "
+                                     "use cylinder.A or cylinder.B")
+            if _is_junction(p.from_) and p.from_ not in junction_ends:
+                raise ValueError(
+                    f"paths.{p.name}: starts at junction {p.from_!r}, which no path ends at; "
+                    "a junction is the last node of the path whose 'to' names it"
+                )
+        valves = [s.valve for _, _, s in self.segments() if s.valve]
+        for v in set(valves):
+            if valves.count(v) > 1:
+                raise ValueError(f"valve {v!r} is marked on more than one segment")
+        air: dict[str, float] = {}
+        for _, comp, seg in self.segments():
+            g = group_of(comp, seg)
+            a = seg.air_fraction if seg.air_fraction is not None else self.fluid.air_fraction
+            if g in air and not math.isclose(air[g], a, rel_tol=1e-12, abs_tol=0.0):
+                raise ValueError(
+                    f"group {g!r}: its segments have different air fractions ({air[g]} and {a}); "
+                    "an identification group shares one air fraction: split the group"
+                )
+            air[g] = a
+        return self
+
+    def segments(self) -> Iterable[tuple[FluidPath, Component, Segment]]:
+        for p in self.paths:
+            for c in p.components:
+                for s in c.segments:
+                    yield p, c, s
+
+    def groups(self) -> list[str]:
+        out: list[str] = []
+        for _, c, s in self.segments():
+            g = group_of(c, s)
+            if g not in out:
+                out.append(g)
+        return out
+
+    def group_air_fraction(self, group: str) -> float:
+        for _, c, s in self.segments():
+            if group_of(c, s) == group:
+                return s.air_fraction if s.air_fraction is not None else self.fluid.air_fraction
+        raise KeyError(group)
+
+
+def group_of(component: Component, segment: Segment) -> str:
+    """Identification group of a segment: its own, else its component's, else the component name."""
+    return segment.group or component.group or component.name
+
+
+def _is_junction(terminal: str) -> bool:
+    return not (terminal == "pump" or terminal.startswith(("cylinder.", "reservoir.")))
+
+
+# --------------------------------------------------------------------------------------
+# loading and overrides
+
+
+def builtin_rigs() -> list[str]:
+    """Names of the rigs shipped with pzh."""
+    return sorted(
+        p.name.removesuffix(".toml")
+        for p in resources.files("pzh.rigs").iterdir()
+        if p.name.endswith(".toml")
+    )
+
+
+def _read_toml(rig: str | Path) -> tuple[dict[str, Any], str]:
+    text_source: str
+    path = Path(rig)
+    if path.suffix == ".toml" or path.exists():
+        if not path.exists():
+            raise RigError(f"{path}: no such rig file; built-in rigs are "
+                           f"{', '.join(builtin_rigs())}")
+        text_source = str(path)
+        raw = path.read_bytes()
+    else:
+        name = str(rig)
+        if name not in builtin_rigs():
+            raise RigError(
+                f"unknown rig {name!r}: give a TOML file or one of {', '.join(builtin_rigs())}"
+            )
+        text_source = f"built-in rig {name}"
+        raw = resources.files("pzh.rigs").joinpath(f"{name}.toml").read_bytes()
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise RigError(f"{text_source}: not valid TOML ({exc})") from None
+    return data, text_source
+
+
+def _format_errors(source: str, exc: ValidationError, data: Mapping[str, Any]) -> str:
+    lines = [f"{source}: invalid rig ({exc.error_count()} problem(s))"]
+    for err in exc.errors():
+        key = _dotted(err["loc"], data)
+        msg = err["msg"].removeprefix("Value error, ")
+        lines.append(f"  {key}: {msg}")
+    return "\n".join(lines)
+
+
+def _dotted(loc: tuple[Any, ...], data: Any) -> str:
+    """Turn pydantic's location into a dotted key, naming list items by their 'name'."""
+    parts: list[str] = []
+    node = data
+    for item in loc:
+        if isinstance(item, int) and isinstance(node, list) and item < len(node):
+            node = node[item]
+            label = node.get("name") if isinstance(node, dict) else None
+            parts.append(f"[{item}]" if label is None else f"[{label!r}]")
+            continue
+        if isinstance(item, str) and item.startswith("function-"):
+            continue
+        parts.append(("." if parts else "") + str(item))
+        node = node.get(item) if isinstance(node, dict) else None
+    return "".join(parts) or "(top level)"
+
+
+def _coerce(value: str | float | int | bool) -> Any:
+    if not isinstance(value, str):
+        return value
+    v = value.strip()
+    if v.lower() in ("true", "false"):
+        return v.lower() == "true"
+    try:
+        return int(v)
+    except ValueError:
+        pass
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
+def settable_keys() -> list[str]:
+    """Dotted keys that ``--set`` accepts (scalar fields of the top-level tables)."""
+    keys = []
+    for section, field in Rig.model_fields.items():
+        ann = field.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            for name in ann.model_fields:
+                keys.append(f"{section}.{name}")
+    return keys
+
+
+def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Apply ``--set KEY=VALUE`` overrides to raw rig data (before validation).
+
+    ``fluid.air_fraction`` sets a uniform air fraction: it also clears every segment's own.
+    """
+    out = copy.deepcopy(data)
+    allowed = settable_keys()
+    for key, value in overrides.items():
+        if key not in allowed:
+            raise RigError(
+                f"--set {key}: unknown key; settable keys are: {', '.join(allowed)}"
+            )
+        section, name = key.split(".", 1)
+        out.setdefault(section, {})[name] = _coerce(value)
+        if key == "fluid.air_fraction":
+            for p in out.get("paths", []):
+                for c in p.get("components", []):
+                    for s in c.get("segments", []):
+                        s.pop("air_fraction", None)
+    return out
+
+
+def load_rig(rig: str | Path = DEFAULT_RIG, overrides: Mapping[str, Any] | None = None) -> Rig:
+    """Load a built-in rig by name or a TOML rig file, apply overrides and validate it."""
+    data, source = _read_toml(rig)
+    if overrides:
+        data = apply_overrides(data, overrides)
+    try:
+        return Rig.model_validate(data)
+    except ValidationError as exc:
+        raise RigError(_format_errors(source, exc, data)) from None
+
+
+def parse_set(items: Iterable[str]) -> dict[str, str]:
+    """Parse CLI ``KEY=VALUE`` strings."""
+    out: dict[str, str] = {}
+    for item in items:
+        if "=" not in item:
+            raise RigError(f"--set {item!r}: write KEY=VALUE, "
+                           "e.g. --set fluid.viscosity='0.03 Pa*s'")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out

@@ -1,0 +1,119 @@
+"""Quantities with units, as written in rig files ("1.7526 mm", "100 psi", "37 N/um").
+
+Every dimensional value in a rig file is a string with a unit; it is parsed here with pint
+and returned as a float in SI units. Errors name the key and say what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import pint
+
+# Dimensions we accept, by name, as pint dimensionality strings.
+DIMENSIONS: dict[str, str] = {
+    "length": "[length]",
+    "area": "[length] ** 2",
+    "volume": "[volume]",
+    "pressure": "[pressure]",
+    "viscosity": "[pressure] * [time]",
+    "density": "[mass] / [volume]",
+    "stiffness": "[force] / [length]",
+    "damping": "[force] * [time] / [length]",
+    "mass": "[mass]",
+    "force": "[force]",
+    "time": "[time]",
+    "frequency": "1 / [time]",
+    "voltage": "[electric_potential]",
+    "current": "[current]",
+    "charge": "[charge]",
+    "capacitance": "[capacitance]",
+    "velocity": "[length] / [time]",
+    "length_per_voltage": "[length] / [electric_potential]",
+}
+
+SI_UNIT: dict[str, str] = {
+    "length": "m",
+    "area": "m^2",
+    "volume": "m^3",
+    "pressure": "Pa",
+    "viscosity": "Pa*s",
+    "density": "kg/m^3",
+    "stiffness": "N/m",
+    "damping": "N*s/m",
+    "mass": "kg",
+    "force": "N",
+    "time": "s",
+    "frequency": "Hz",
+    "voltage": "V",
+    "current": "A",
+    "charge": "C",
+    "capacitance": "F",
+    "velocity": "m/s",
+    "length_per_voltage": "m/V",
+}
+
+
+class UnitError(ValueError):
+    """A value in a rig or experiment file has no unit, a wrong unit or cannot be parsed."""
+
+
+@lru_cache(maxsize=1)
+def registry() -> pint.UnitRegistry:
+    """The one pint registry pzh uses (created lazily; pint registries are expensive)."""
+    return pint.UnitRegistry()
+
+
+def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
+    """Parse ``value`` (a string such as ``"100 psi"``) into a float in SI units.
+
+    Parameters
+    ----------
+    value : str
+        Number and unit, e.g. ``"1.7526 mm"``.
+    dimension : str
+        One of :data:`DIMENSIONS` (``"length"``, ``"pressure"``, ...).
+    key : str
+        Where the value came from, for the error message (``"stack.stiffness"``).
+
+    >>> parse_quantity("100 psi", "pressure")
+    689475.7293168363
+    >>> parse_quantity("37 N/um", "stiffness")
+    37000000.0
+    """
+    if dimension not in DIMENSIONS:
+        raise KeyError(f"unknown dimension {dimension!r}")
+    example = f'"1 {SI_UNIT[dimension]}"'
+    if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+        raise UnitError(f"{key}: expected a quantity with a unit such as {example}, got {value!r}")
+    if isinstance(value, (int, float)):
+        if value == 0:
+            return 0.0
+        raise UnitError(
+            f"{key}: {value!r} has no unit; write it with one, e.g. {example}"
+        )
+    ureg = registry()
+    try:
+        q = ureg.Quantity(value.strip())
+    except Exception as exc:  # pint raises several kinds of errors
+        raise UnitError(f"{key}: cannot parse {value!r} as a quantity ({exc}); "
+                        f"write e.g. {example}") from None
+    if not isinstance(q, pint.Quantity) or q.dimensionless:
+        if float(getattr(q, "magnitude", q)) == 0.0:
+            return 0.0
+        raise UnitError(f"{key}: {value!r} has no unit; write it with one, e.g. {example}")
+    if not q.check(DIMENSIONS[dimension]):
+        raise UnitError(
+            f"{key}: {value!r} is not a {dimension} (it has dimension {q.dimensionality}); "
+            f"write e.g. {example}"
+        )
+    out = float(q.to(SI_UNIT[dimension]).magnitude)
+    if not math.isfinite(out):
+        raise UnitError(f"{key}: {value!r} is not finite")
+    return out
+
+
+def format_si(value: float, dimension: str) -> str:
+    """Write an SI float back as a string with its SI unit (for `pzh rig show` and dumps)."""
+    return f"{value:.6g} {SI_UNIT[dimension]}"
