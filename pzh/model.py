@@ -241,7 +241,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
             B_e = fl.effective_bulk_modulus_polytropic(x_air, p_pos, p_i, B_f, lp.C_pv, gamma)
         return 1.0 / B_e
 
-    A_p = net.piston_area("pump")
+    A_p = net.piston_area("pump") if "pump" in net.pistons else 0.0
     A_A = net.piston_area("cylinder.A") if "cylinder.A" in net.pistons else 0.0
     A_B = net.piston_area("cylinder.B") if "cylinder.B" in net.pistons else 0.0
     has_pump = "pump" in net.pistons

@@ -62,7 +62,15 @@ Voltage = _quantity("voltage", positive=True)
 Current = _quantity("current", positive=True)
 Capacitance = _quantity("capacitance", positive=True)
 Velocity = _quantity("velocity", positive=True)
-Fraction = Annotated[float, Field(ge=0.0, lt=1.0)]
+def _fraction(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"must be a number in [0, 1) (a volume fraction), got {value!r}")
+    if not 0.0 <= value < 1.0:
+        raise ValueError(f"must be in [0, 1) (a volume fraction: 0.001 % is 1e-5), got {value!r}")
+    return float(value)
+
+
+Fraction = Annotated[float, BeforeValidator(_fraction)]
 
 
 class _Model(BaseModel):

@@ -60,7 +60,7 @@ class SolverOptions:
         }
 
 
-TIGHT = SolverOptions(rtol=1e-8, atol=1e-8)
+TIGHT = SolverOptions(rtol=1e-8, atol=1e-8, max_order=5)
 """Tolerances for references and conservation checks."""
 
 
@@ -75,6 +75,8 @@ class SimResult:
     output_names: list[str]
     output_units: list[str]
     params: dict[str, float]
+    x_names: list[str] = field(default_factory=list)
+    x_scale: np.ndarray | None = None
     label: str = ""
     warnings: list[str] = field(default_factory=list)
 
@@ -83,6 +85,14 @@ class SimResult:
             return self.y[self.output_names.index(name)]
         except ValueError:
             raise KeyError(f"no output {name!r}; outputs are {self.output_names}") from None
+
+    def state(self, name: str) -> np.ndarray:
+        """A differential state in SI units (pressures relative to the fill pressure)."""
+        try:
+            i = self.x_names.index(name)
+        except ValueError:
+            raise KeyError(f"no state {name!r}; states are {self.x_names}") from None
+        return self.x[i] * self.x_scale[i]
 
     @property
     def xc_um(self) -> np.ndarray:
@@ -217,6 +227,7 @@ def simulate(
         t=t.copy(), y=Y, x=X, z=Zs,
         output_names=model.output_names, output_units=model.output_units,
         params=dict(zip(model.p_names, map(float, p), strict=True)),
+        x_names=model.x_names, x_scale=model.x_scale,
         label=f"{model.rig.name}: {drive.label}, valves {valves}",
     )
     _pressure_warnings(model, result)

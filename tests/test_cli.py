@@ -1,0 +1,57 @@
+"""The pzh command as a user runs it."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+
+from pzh.cli import main
+
+
+def test_simulate_writes_csv_and_plot(tmp_path, capsys):
+    out, png = tmp_path / "sim.csv", tmp_path / "sim.png"
+    rc = main(["simulate", "--freq", "30", "--cycles", "2", "--out", str(out),
+               "--plot", str(png), "--set", "fluid.viscosity=0.1 Pa*s"])
+    assert rc == 0
+    df = pd.read_csv(out)
+    assert {"time_s", "xc_um", "charge_mC", "voltage_V"} <= set(df.columns)
+    assert abs(df.time_s.iloc[-1] - 2 / 30) < 1e-9
+    assert abs(df.charge_mC.max() - 6.5) < 1e-9
+    assert np.ptp(df.xc_um) > 10
+    assert png.stat().st_size > 10_000
+    assert "peak-to-peak" in capsys.readouterr().out
+
+
+def test_simulate_amplitude_and_duration(tmp_path):
+    out = tmp_path / "a.csv"
+    assert main(["simulate", "--freq", "10", "--duration", "0.15", "--amplitude", "2 mC",
+                 "--pattern", "one-sided-A", "--out", str(out)]) == 0
+    df = pd.read_csv(out)
+    assert abs(df.time_s.iloc[-1] - 0.15) < 1e-9
+    assert abs(df.charge_mC.max() - 2.0) < 1e-9
+    # valve A open: the piston moves towards side B (negative x_c) while the stack pushes
+    assert df.xc_um.min() < -5 and df.xc_um.max() < 1
+
+
+def test_bad_set_key_exits_2_with_message(capsys):
+    assert main(["simulate", "--set", "fluid.viscocity=1 Pa*s"]) == 2
+    err = capsys.readouterr().err
+    assert "fluid.viscocity" in err and "fluid.viscosity" in err
+
+
+def test_bad_amplitude_unit(capsys):
+    assert main(["simulate", "--amplitude", "6.5 V"]) == 2
+    assert "--amplitude" in capsys.readouterr().err
+
+
+def test_rig_show_prints_lumps_and_volumes(capsys):
+    assert main(["rig", "show"]) == 0
+    out = capsys.readouterr().out
+    assert "B/SPB[4/4]" in out and "total volume per path" in out and "fn_Hz" in out
+
+
+def test_console_script_runs():
+    r = subprocess.run([sys.executable, "-m", "pzh.cli", "rig", "list"], capture_output=True,
+                       text=True, check=True)
+    assert "nasser2000-single-ended" in r.stdout

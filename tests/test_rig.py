@@ -1,0 +1,135 @@
+"""Rig files: both built-in rigs load; bad input fails before any simulation, naming the key."""
+
+import tomllib
+from importlib import resources
+
+import pytest
+
+from pzh.network import build_network
+from pzh.rig import RigError, builtin_rigs, load_rig
+
+
+def _raw(name="nasser2000-double-ended"):
+    return tomllib.loads(resources.files("pzh.rigs").joinpath(f"{name}.toml").read_text())
+
+
+def _write(tmp_path, data):
+    import json
+
+    def dump(d, prefix=""):
+        # small TOML writer sufficient for the rig schema (tables, arrays of tables, inline)
+        lines = []
+        scalars = {k: v for k, v in d.items() if not isinstance(v, (dict, list))
+                   or (isinstance(v, list) and v and not isinstance(v[0], dict))}
+        for k, v in scalars.items():
+            lines.append(f"{k} = {json.dumps(v)}")
+        for k, v in d.items():
+            if isinstance(v, dict):
+                lines.append(f"\n[{prefix}{k}]")
+                lines.extend(dump(v, f"{prefix}{k}."))
+            elif isinstance(v, list) and v and isinstance(v[0], dict):
+                for item in v:
+                    lines.append(f"\n[[{prefix}{k}]]")
+                    lines.extend(dump(item, f"{prefix}{k}."))
+        return lines
+
+    f = tmp_path / "rig.toml"
+    f.write_text("\n".join(dump(data)) + "\n")
+    return f
+
+
+def test_builtin_rigs_load_and_build():
+    assert {"nasser2000-double-ended", "nasser2000-single-ended"} <= set(builtin_rigs())
+    for name in builtin_rigs():
+        rig = load_rig(name)
+        net = build_network(rig)
+        assert set(net.pistons) == {"pump", "cylinder.A", "cylinder.B"}
+        assert set(net.valve_branches) == {"A", "B"}
+
+
+def test_default_rig_matches_model_md(rig):
+    net = build_network(rig)
+    # SPB 4 lumps + SPA 4 lumps + CC3 2 lumps, the rest one lump per segment
+    assert len([lp for lp in net.lumps if lp.component == "SPB"]) == 4
+    assert net.path_volume("A") > 0 and net.path_volume("B") > 0
+    assert rig.group_air_fraction("pipe_A") == pytest.approx(2 * rig.fluid.air_fraction)
+    assert rig.stack.x_o == pytest.approx(110e-6 / 150)
+
+
+def test_roundtrip_writer_reproduces_the_default(tmp_path, rig):
+    assert load_rig(_write(tmp_path, _raw())) == rig
+
+
+@pytest.mark.parametrize(
+    "edit, key, hint",
+    [
+        (lambda d: d["fluid"].__setitem__("viscosity", "-1 Pa*s"), "fluid.viscosity", "> 0"),
+        (lambda d: d["fluid"].__setitem__("air_fraction", 1.2), "fluid.air_fraction", "[0, 1)"),
+        (lambda d: d["fluid"].__setitem__("air_fraction", -0.1), "fluid.air_fraction", "[0, 1)"),
+        (lambda d: d["paths"][1]["components"][3]["segments"][0].__setitem__("air_fraction", 2),
+         "paths['B'].components['SPB'].segments[0].air_fraction", "[0, 1)"),
+        (lambda d: d["stack"].__setitem__("stiffness", "37 kg"), "stack.stiffness", "N/m"),
+        (lambda d: d["stack"].__setitem__("stiffness", 37), "stack.stiffness", "no unit"),
+        (lambda d: d["paths"][1]["components"][3]["segments"][0].__setitem__("D", "0 mm"),
+         "paths['B'].components['SPB'].segments[0].D", "> 0"),
+        (lambda d: d["paths"][1]["components"][3]["segments"][0].__setitem__("lumps", 0),
+         "lumps", "greater than or equal to 1"),
+        (lambda d: d["mechanics"].pop("rod_mass"), "mechanics.rod_mass", "Field required"),
+        (lambda d: d["fluid"].__setitem__("viscosty", "1 Pa*s"), "fluid.viscosty",
+         "Extra inputs"),
+    ],
+)
+def test_invalid_rig_names_key_and_allowed_range(tmp_path, edit, key, hint):
+    data = _raw()
+    edit(data)
+    with pytest.raises(RigError) as exc:
+        load_rig(_write(tmp_path, data))
+    msg = str(exc.value)
+    assert "rig.toml" in msg and key in msg and hint in msg, msg
+
+
+def test_unknown_set_key_lists_the_settable_keys():
+    with pytest.raises(RigError, match=r"--set fluid\.viscocity: unknown key.*fluid\.viscosity"):
+        load_rig(overrides={"fluid.viscocity": "0.03 Pa*s"})
+
+
+def test_set_overrides_apply_with_units():
+    rig = load_rig(overrides={"fluid.viscosity": "30 mPa*s", "fluid.air_fraction": "0.01",
+                              "valves.transition_time": "20 ms"})
+    assert rig.fluid.viscosity == pytest.approx(0.03)
+    assert rig.valves.transition_time == pytest.approx(0.02)
+    # uniform air: pipe A's own value is cleared too
+    assert all(rig.group_air_fraction(g) == 0.01 for g in rig.groups())
+
+
+def test_set_rejects_out_of_range_air():
+    with pytest.raises(RigError, match=r"fluid\.air_fraction: must be in \[0, 1\)"):
+        load_rig(overrides={"fluid.air_fraction": "1.5"})
+
+
+def test_group_with_two_air_fractions_is_refused(tmp_path):
+    data = _raw()
+    data["paths"][1]["components"][3]["group"] = "connectors"  # SPB into connectors
+    data["paths"][1]["components"][3]["segments"][0]["air_fraction"] = 0.05
+    with pytest.raises(RigError, match="group 'connectors'.*different air fractions"):
+        load_rig(_write(tmp_path, data))
+
+
+def test_missing_file_and_unknown_builtin():
+    with pytest.raises(RigError, match="no such rig file"):
+        load_rig("does-not-exist.toml")
+    with pytest.raises(RigError, match="unknown rig 'nope'"):
+        load_rig("nope")
+
+
+def test_fitting_geometry_takes_loss_factor_from_fluids(tmp_path):
+    from fluids.fittings import bend_rounded
+
+    data = _raw()
+    seg = data["paths"][1]["components"][3]["segments"][0]
+    seg["ld"] = 0.0
+    seg["fittings"] = [{"kind": "bend", "angle": 90.0, "radius": "10 mm"}]
+    rig = load_rig(_write(tmp_path, data))
+    s = rig.paths[1].components[3].segments[0]
+    K = bend_rounded(Di=1.7526e-3, angle=90.0, rc=10e-3, Re=1800)
+    assert s.total_ld(1800) == pytest.approx(K / (64 / 1800))
