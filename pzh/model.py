@@ -56,6 +56,11 @@ class ModelOptions:
     volumes: Literal["variable", "fixed"] | None = None  # None: the rig's cylinder.volumes
     control: Literal["charge", "current", "voltage"] | None = None  # None: the rig's stack
     lump_factor: int = 1
+    inertia_cutoff: float | None = None
+    """Hz. Branches whose lump alone resonates above this (``1/(2 pi sqrt(I C))``) lose their
+    inertance and become algebraic (``q = dp/R``), as a short pipe with fluid inertia off in
+    Simscape. Removes the lightly damped 10-250 kHz modes of short wide lumps that dominate
+    the integrator's cost; None keeps every inertance (the thesis's model)."""
 
 
 @dataclass
@@ -137,6 +142,17 @@ class UnitModel:
         return ca.Function("zc", [self.x, self.u, self.p], [self.z_explicit])
 
 
+def _lump_frequency(rig: Rig, net: Network, li: int) -> float:
+    """Natural frequency of one lump alone, ``1/(2 pi sqrt(I C))``, at nominal values [Hz]."""
+    lp = net.lumps[li]
+    f = rig.fluid
+    I = fl.inertance(f.density, lp.length, lp.A)
+    B_e = fl.effective_bulk_modulus(lp.air_fraction, f.bulk_modulus,
+                                    fl.air_bulk_modulus(f.fill_pressure, f.gamma), lp.C_pv)
+    C = fl.capacitance(lp.A, lp.length, B_e)
+    return 1.0 / (2.0 * np.pi * np.sqrt(I * C))
+
+
 def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     """Build the DAE of ``rig``. This is the only function that turns a rig into equations."""
     opts = options or ModelOptions()
@@ -181,8 +197,12 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     gamma = rig.fluid.gamma
 
     # ------------------------------------------------------------ states
-    branches = [b for b in net.branches if b.valve is None]
     valves = [b for b in net.branches if b.valve is not None]
+    resistive = [b for b in net.branches
+                 if b.valve is None and opts.inertia_cutoff is not None
+                 and _lump_frequency(rig, net, b.lump) > opts.inertia_cutoff]
+    branches = [b for b in net.branches if b.valve is None and b not in resistive]
+    algebraic = valves + resistive
     state_nodes = [i for i, n in enumerate(net.nodes) if n.is_state]
     nq, nn = len(branches), len(state_nodes)
     x_names = [f"q:{b.name}" for b in branches] + [f"p:{net.nodes[i].name}" for i in state_nodes]
@@ -195,16 +215,16 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     X = ca.SX.sym("x", len(x_names))
     Xp = X * x_scale  # physical (pressures relative to p_i)
     index = {n: i for i, n in enumerate(x_names)}
-    z_names = [f"q:{b.name}" for b in valves]
-    z_scale = np.full(len(valves), SCALES["q"])
-    Z = ca.SX.sym("z", len(valves))
+    z_names = [f"q:{b.name}" for b in algebraic]
+    z_scale = np.full(len(algebraic), SCALES["q"])
+    Z = ca.SX.sym("z", len(algebraic))
     Zp = Z * z_scale
     u_names = ["rate", "s_A", "s_B"]
     U = ca.SX.sym("u", 3)
     opening = {"A": U[1], "B": U[2]}
 
     q = {id(b): Xp[k] for k, b in enumerate(branches)}
-    q.update({id(b): Zp[k] for k, b in enumerate(valves)})
+    q.update({id(b): Zp[k] for k, b in enumerate(algebraic)})
     dp_rel = {i: Xp[nq + k] for k, i in enumerate(state_nodes)}
 
     def p_rel(node: int):
@@ -261,6 +281,8 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
         G_open = 1.0 / lump_R(b.lump)
         G = opening[b.valve] * G_open + par["valves.leakage"] * G_open
         z_expl.append(G * (p_rel(b.up) - p_rel(b.down)) / z_scale[k])
+    for k, b in enumerate(resistive, start=len(valves)):
+        z_expl.append((p_rel(b.up) - p_rel(b.down)) / lump_R(b.lump) / z_scale[k])
 
     net_flow = {i: 0 for i in state_nodes}
     for b in net.branches:

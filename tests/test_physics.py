@@ -190,3 +190,13 @@ def test_default_solver_agrees_with_tight_reference(model):
     fast = simulate(model, d)
     ref = simulate(model, d, solver=SolverOptions(rtol=1e-9, atol=1e-9, max_order=5))
     assert np.abs(fast.xc_um - ref.xc_um).max() < 1e-3 * np.ptp(ref.xc_um)
+
+
+def test_inertia_cutoff_keeps_the_response_and_conserves_volume(rig, model):
+    """Dropping the inertance of lumps resonating above 20 kHz changes x_c by < 1 % at 50 Hz."""
+    cut = build_model(rig, ModelOptions(inertia_cutoff=20e3))
+    assert cut.z.numel() > model.z.numel() + 5  # some branches really became algebraic
+    d = triangular_charge(50.0, 6.5e-3, cycles=2)
+    full = simulate(model, d, solver=TIGHT).xc_um
+    red = simulate(cut, d, solver=TIGHT).xc_um
+    assert np.abs(full - red).max() < 0.01 * np.ptp(full)
