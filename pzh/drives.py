@@ -29,6 +29,7 @@ class Drive:
     w: np.ndarray
     kind: Literal["charge", "voltage"]
     label: str = ""
+    freq: float | None = None  # the fundamental of a periodic drive [Hz]
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)
@@ -86,7 +87,8 @@ def triangular_charge(
     t = _grid(freq, cycles, duration, points_per_cycle)
     phase = (np.arange(t.size) % points_per_cycle) / points_per_cycle  # exact at the corners
     w = amplitude * np.where(phase <= 0.5, 2.0 * phase, 2.0 * (1.0 - phase))
-    return Drive(t=t, w=w, kind="charge", label=f"triangular charge {amplitude*1e3:.3g} mC p-p")
+    return Drive(t=t, w=w, kind="charge", freq=freq,
+                 label=f"triangular charge {amplitude*1e3:.3g} mC p-p at {freq:g} Hz")
 
 
 def square_current(
@@ -99,7 +101,8 @@ def square_current(
     """Square-wave current of ``+-amplitude`` [A], positive during the first half period."""
     pp = amplitude / (2.0 * freq) * 1.0  # charge gained in a half period
     d = triangular_charge(freq, pp, cycles, duration, points_per_cycle)
-    return Drive(t=d.t, w=d.w, kind="charge", label=f"square current +-{amplitude:.3g} A")
+    return Drive(t=d.t, w=d.w, kind="charge", freq=freq,
+                 label=f"square current +-{amplitude:.3g} A at {freq:g} Hz")
 
 
 def sampled(t: np.ndarray, values: np.ndarray, kind: DriveKind) -> Drive:

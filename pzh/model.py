@@ -9,8 +9,11 @@ States (scaled, see :data:`SCALES`), in this order:
 - ``x_r, v_r`` input rod, ``x_p, v_p`` pump piston, ``x_c, v_c`` output piston [m, m/s];
   ``x_c > 0`` towards side A (chamber B grows)
 
-Algebraic states: the flows through the two valve orifices [m^3/s].
-Inputs ``u``: ``rate`` (dw/dt: current [A] or dV/dt [V/s]), ``s_A``, ``s_B`` (valve openings).
+Algebraic states: the flows through the two valve orifices [m^3/s] (and through lumps made
+quasi-static by ``ModelOptions.inertia_cutoff``).
+Inputs ``u`` (constant on each interval of the time grid): ``rate`` (dw/dt: current [A] or
+dV/dt [V/s]) and the valve openings as ``s_A = a_A + b_A t``, ``s_B = a_B + b_B t`` (a ramp is
+linear in time, so a piecewise-constant input carries it exactly; see :mod:`pzh.valves`).
 Parameters: a named vector (:attr:`UnitModel.p_names`), defaults from the rig.
 
 Equations (MODEL.md sec. 2-4; thesis eq. 2.35, 4.1-4.17, 3.74-3.76, 3.42):
@@ -53,6 +56,7 @@ class ModelOptions:
     """Choices made when the DAE is built (they change its structure, not just numbers)."""
 
     air_law: Literal["linear", "polytropic"] | None = None  # None: the rig's fluid.air_law
+    pumping: bool = False  # with fluid.air_law = "auto": polytropic for pumping, else linear
     volumes: Literal["variable", "fixed"] | None = None  # None: the rig's cylinder.volumes
     control: Literal["charge", "current", "voltage"] | None = None  # None: the rig's stack
     lump_factor: int = 1
@@ -73,6 +77,7 @@ class UnitModel:
     air_law: str
     volumes: str
     control: str
+    t: ca.SX
     x: ca.SX
     z: ca.SX
     u: ca.SX
@@ -89,7 +94,7 @@ class UnitModel:
     z_scale: np.ndarray
     output_names: list[str]
     output_units: list[str]
-    outputs: ca.Function  # (x, z, u, p) -> vector of outputs, physical units
+    outputs: ca.Function  # (t, x, z, u, p) -> vector of outputs, physical units
     index: dict[str, int] = field(default_factory=dict)
 
     # ---------------------------------------------------------------- parameters
@@ -105,7 +110,7 @@ class UnitModel:
 
     def dae(self) -> dict[str, ca.SX]:
         """The DAE as the dict CasADi's ``integrator`` takes."""
-        return {"x": self.x, "z": self.z, "u": self.u, "p": self.p,
+        return {"t": self.t, "x": self.x, "z": self.z, "u": self.u, "p": self.p,
                 "ode": self.ode, "alg": self.alg}
 
     def rest_state(self, w0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -135,11 +140,12 @@ class UnitModel:
         The algebraic equations are ``z = g(x, u, p)``, explicit in ``z``.
         """
         ode = ca.substitute(self.ode, self.z, self.z_explicit)
-        return ca.Function("ode", [self.x, self.u, self.p], [ode], ["x", "u", "p"], ["xdot"])
+        return ca.Function("ode", [self.t, self.x, self.u, self.p], [ode],
+                           ["t", "x", "u", "p"], ["xdot"])
 
     def algebraic_function(self) -> ca.Function:
         """``g(x, u, p) -> z``, the consistent valve flows (scaled)."""
-        return ca.Function("zc", [self.x, self.u, self.p], [self.z_explicit])
+        return ca.Function("zc", [self.t, self.x, self.u, self.p], [self.z_explicit])
 
 
 def _lump_frequency(rig: Rig, net: Network, li: int) -> float:
@@ -157,6 +163,8 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     """Build the DAE of ``rig``. This is the only function that turns a rig into equations."""
     opts = options or ModelOptions()
     air_law = opts.air_law or rig.fluid.air_law
+    if air_law == "auto":
+        air_law = "polytropic" if opts.pumping else "linear"
     volumes = opts.volumes or rig.cylinder.volumes
     control = opts.control or rig.stack.control
     net = build_network(rig, lump_factor=opts.lump_factor)
@@ -219,9 +227,10 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     z_scale = np.full(len(algebraic), SCALES["q"])
     Z = ca.SX.sym("z", len(algebraic))
     Zp = Z * z_scale
-    u_names = ["rate", "s_A", "s_B"]
-    U = ca.SX.sym("u", 3)
-    opening = {"A": U[1], "B": U[2]}
+    u_names = ["rate", "a_A", "b_A", "a_B", "b_B"]
+    U = ca.SX.sym("u", 5)
+    tt = ca.SX.sym("t")
+    opening = {"A": U[1] + U[2] * tt, "B": U[3] + U[4] * tt}
 
     q = {id(b): Xp[k] for k, b in enumerate(branches)}
     q.update({id(b): Zp[k] for k, b in enumerate(algebraic)})
@@ -365,8 +374,8 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
         ("voltage_V", "V", V_stack),
         ("current_A", "A", I_stack),
         ("force_N", "N", F_pzt),
-        ("s_A", "-", U[1]),
-        ("s_B", "-", U[2]),
+        ("s_A", "-", opening["A"]),
+        ("s_B", "-", opening["B"]),
     ]
     for b in valves:
         out.append((f"q_valve_{b.valve}_cm3_s", "cm^3/s", q[id(b)] * 1e6))
@@ -378,12 +387,12 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
                 A_p * v_p * has_pump + (A_A - A_B) * v_c))
     names = [o[0] for o in out]
     units = [o[1] for o in out]
-    outputs = ca.Function("outputs", [X, Z, U, P], [ca.vertcat(*[o[2] for o in out])],
-                          ["x", "z", "u", "p"], ["y"])
+    outputs = ca.Function("outputs", [tt, X, Z, U, P], [ca.vertcat(*[o[2] for o in out])],
+                          ["t", "x", "z", "u", "p"], ["y"])
 
     return UnitModel(
         rig=rig, network=net, options=opts, air_law=air_law, volumes=volumes, control=control,
-        x=X, z=Z, u=U, p=P, ode=ode, alg=alg_s, z_explicit=z_expl_v,
+        t=tt, x=X, z=Z, u=U, p=P, ode=ode, alg=alg_s, z_explicit=z_expl_v,
         x_names=x_names, z_names=z_names, u_names=u_names, p_names=p_names,
         p_default=p_default, x_scale=x_scale, z_scale=z_scale,
         output_names=names, output_units=units, outputs=outputs, index=index,

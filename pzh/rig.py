@@ -88,7 +88,7 @@ class Fluid(_Model):
     gamma: Annotated[float, Field(ge=1.0, le=2.0)] = 1.4
     re_ref: Annotated[float, Field(gt=0.0)] = fl.RE_REF_THESIS
     vapour_pressure: PressureNN = 0.0
-    air_law: Literal["linear", "polytropic"] = "linear"
+    air_law: Literal["linear", "polytropic", "auto"] = "auto"
     pressure_floor: Pressure = 1000.0
     inertance_correction_frequency: _quantity("frequency", positive=True) | None = None
 

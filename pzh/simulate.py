@@ -19,6 +19,15 @@ import pandas as pd
 
 from pzh.drives import Drive
 from pzh.model import UnitModel
+from pzh.valves import (
+    Pattern,
+    Piece,
+    ValveTimes,
+    check_timing,
+    opening_pieces,
+    parse_pattern,
+    piece_at,
+)
 
 VALVE_STATES: dict[str, tuple[float, float]] = {
     # name: (s_A, s_B)
@@ -79,6 +88,7 @@ class SimResult:
     x_scale: np.ndarray | None = None
     label: str = ""
     warnings: list[str] = field(default_factory=list)
+    modes: list[tuple[float, float, str]] = field(default_factory=list)
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
@@ -165,17 +175,140 @@ def write_atomic_csv(df: pd.DataFrame, path: str | os.PathLike) -> Path:
     return path
 
 
-def valve_openings(valves: str | tuple[float, float]) -> tuple[float, float]:
-    """(s_A, s_B) for a named fixed valve state or a pair of openings in [0, 1]."""
-    if isinstance(valves, str):
-        if valves not in VALVE_STATES:
-            raise ValueError(f"unknown valve state {valves!r}; use one of "
-                             f"{', '.join(VALVE_STATES)} or a pair (s_A, s_B)")
-        return VALVE_STATES[valves]
-    s_A, s_B = (float(v) for v in valves)
-    if not (0.0 <= s_A <= 1.0 and 0.0 <= s_B <= 1.0):
-        raise ValueError(f"valve openings must be in [0, 1] (got {valves})")
-    return s_A, s_B
+@dataclass(frozen=True)
+class ValveSchedule:
+    """Command windows of both valves with their transition times: what the valves do.
+
+    ``fixed`` holds constant openings for valves held in one state (one-sided operation, or a
+    partial opening); the other valves follow their ``windows``.
+    """
+
+    windows: dict[str, list[tuple[float, float]]]
+    times: dict[str, ValveTimes]
+    label: str = ""
+    fixed: dict[str, float] = field(default_factory=dict)
+    pattern: Pattern | None = None
+    freq: float | None = None
+
+    @property
+    def is_pumping(self) -> bool:
+        return self.pattern is not None and self.pattern.is_pumping
+
+
+def valve_times(rig, transition_time: float | None = None) -> dict[str, ValveTimes]:
+    """Opening and closing times of both valves from the rig (or one value for all)."""
+    t = rig.valves.transition_time if transition_time is None else transition_time
+    return {v: ValveTimes(opening=t, closing=t) for v in ("A", "B")}
+
+
+def make_schedule(
+    valves: str | tuple[float, float] | Pattern | ValveSchedule,
+    rig,
+    freq: float | None = None,
+    t_end: float = 0.0,
+    transition_time: float | None = None,
+) -> ValveSchedule:
+    """A :class:`ValveSchedule` from a fixed state name, a pair ``(s_A, s_B)``, a pattern
+    (name or :class:`Pattern`, needing the drive frequency) or a schedule (returned as is)."""
+    if isinstance(valves, ValveSchedule):
+        return valves
+    times = valve_times(rig, transition_time)
+    if isinstance(valves, tuple):
+        s_A, s_B = (float(v) for v in valves)
+        if not (0.0 <= s_A <= 1.0 and 0.0 <= s_B <= 1.0):
+            raise ValueError(f"valve openings must be in [0, 1] (got {valves})")
+        return ValveSchedule({}, times, f"s_A={s_A:g}, s_B={s_B:g}", fixed={"A": s_A, "B": s_B})
+    if isinstance(valves, str) and valves in VALVE_STATES:
+        s_A, s_B = VALVE_STATES[valves]
+        return ValveSchedule({}, times, valves, fixed={"A": s_A, "B": s_B})
+    pattern = valves if isinstance(valves, Pattern) else parse_pattern(valves)
+    if pattern.always_open:
+        fixed = {v: (1.0 if v in pattern.always_open else 0.0) for v in ("A", "B")}
+        return ValveSchedule({}, times, pattern.name, fixed=fixed, pattern=pattern)
+    if freq is None:
+        raise ValueError(f"pattern {pattern.name} needs the drive frequency")
+    check_timing(pattern, freq, times)
+    return ValveSchedule(pattern.command_windows(freq, t_end), times,
+                         f"{pattern.name} at {freq:g} Hz", pattern=pattern, freq=freq)
+
+
+def valve_pieces(schedule: ValveSchedule, t_end: float, timing: dict | None = None):
+    """Opening pieces of both valves; ``timing`` may replace the transition times by symbols:
+    ``{"A": (t_open, t_close), "B": (...)}``."""
+    out = {}
+    for v in ("A", "B"):
+        if v in schedule.fixed:
+            out[v] = [Piece(0.0, t_end, schedule.fixed[v], 0.0,
+                            "open" if schedule.fixed[v] > 0 else "closed")]
+            continue
+        tv = schedule.times[v]
+        to, tc = timing[v] if timing and v in timing else (tv.opening, tv.closing)
+        out[v] = opening_pieces(schedule.windows.get(v, []), t_end, to, tc,
+                                tv.opening, tv.closing)
+    return out
+
+
+def input_grid(drive: Drive, schedule: ValveSchedule, timing: dict | None = None):
+    """The time grid (drive grid plus every command edge and ramp end) and the inputs on it.
+
+    Returns ``(t, U, pieces)``: ``U`` has one column per interval ``(t_k, t_k+1]`` with rows
+    ``rate, a_A, b_A, a_B, b_B``; numeric, or a CasADi MX matrix when ``timing`` is symbolic.
+    """
+    t0, t_end = float(drive.t[0]), float(drive.t[-1])
+    pieces = valve_pieces(schedule, t_end, timing)
+    cuts = [p.t0 for ps in pieces.values() for p in ps] + [p.t1 for ps in pieces.values()
+                                                           for p in ps]
+    t = np.union1d(drive.t, [c for c in cuts if t0 < c < t_end])
+    tol = 1e-9 * max(t_end - t0, 1.0)
+    keep = np.concatenate([[True], np.diff(t) > tol])
+    t = t[keep]
+    t[-1] = t_end
+    mids = 0.5 * (t[1:] + t[:-1])
+    k = np.clip(np.searchsorted(drive.t, mids) - 1, 0, drive.rate.size - 1)
+    rate = drive.rate[k]
+    rows = {"A": [], "B": []}
+    for v in ("A", "B"):
+        ps = pieces[v]
+        j = 0
+        for m in mids:
+            while j < len(ps) - 1 and m > ps[j].t1:
+                j += 1
+            rows[v].append((ps[j].a, ps[j].b))
+    symbolic = any(isinstance(x, (ca.MX, ca.SX)) for v in rows for ab in rows[v] for x in ab)
+    if not symbolic:
+        U = np.vstack([rate, [a for a, _ in rows["A"]], [b for _, b in rows["A"]],
+                       [a for a, _ in rows["B"]], [b for _, b in rows["B"]]]).astype(float)
+        return t, U, pieces
+    cols = [ca.vertcat(float(rate[i]), rows["A"][i][0], rows["A"][i][1], rows["B"][i][0],
+                       rows["B"][i][1]) for i in range(mids.size)]
+    return t, ca.horzcat(*cols), pieces
+
+
+def valve_modes(pieces: dict, t_end: float) -> list[tuple[float, float, str]]:
+    """Mode segments: both closed, A open, B open, opening/closing, both open (overlap)."""
+    cuts = sorted({0.0, t_end, *(p.t0 for ps in pieces.values() for p in ps),
+                   *(p.t1 for ps in pieces.values() for p in ps)})
+    out: list[tuple[float, float, str]] = []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        if b - a <= 1e-12:
+            continue
+        m = 0.5 * (a + b)
+        kind = {v: piece_at(pieces[v], m).kind for v in ("A", "B")}
+        moving = [v for v in kind if kind[v] in ("opening", "closing")]
+        not_closed = [v for v in kind if kind[v] != "closed"]
+        if len(not_closed) == 2:
+            mode = "overlap"
+        elif moving:
+            mode = f"{moving[0]} {kind[moving[0]]}"
+        elif not_closed:
+            mode = f"{not_closed[0]} open"
+        else:
+            mode = "both closed"
+        if out and out[-1][2] == mode:
+            out[-1] = (out[-1][0], b, mode)
+        else:
+            out.append((a, b, mode))
+    return out
 
 
 def _check_drive(model: UnitModel, drive: Drive) -> None:
@@ -187,48 +320,60 @@ def _check_drive(model: UnitModel, drive: Drive) -> None:
         )
 
 
+def integrator(model: UnitModel, t: np.ndarray, solver: SolverOptions) -> ca.Function:
+    """The IDAS integrator of ``model`` with outputs at ``t[1:]``."""
+    return ca.integrator("sim", "idas", model.dae(), float(t[0]), t[1:], solver.casadi())
+
+
 def simulate(
     model: UnitModel,
     drive: Drive,
-    valves: str | tuple[float, float] = "one-sided-B",
+    valves: str | tuple[float, float] | Pattern | ValveSchedule = "one-sided-B",
     params: dict[str, float] | np.ndarray | None = None,
     solver: SolverOptions | None = None,
     x0: np.ndarray | None = None,
+    freq: float | None = None,
+    transition_time: float | None = None,
 ) -> SimResult:
-    """Simulate the unit with the valves held in one state, from rest (or ``x0``, scaled).
+    """Simulate the unit through every valve mode, from rest (or ``x0``, scaled).
 
-    Returns a :class:`SimResult` on the drive's time grid. Pressures below the fluid's vapour
-    pressure are reported in ``result.warnings`` (and as a Python warning).
+    ``valves`` is a fixed state (``"one-sided-B"``, ``"none"``, ...), a pair of openings, a
+    timing pattern (``"offset25"``, ``"onset50-AB"``, ``"duty:B=0.2-0.45,A=0.7-0.95"``; the
+    period is ``1/freq``, by default the drive's) or a :class:`ValveSchedule`. Time is split at
+    every drive corner, command edge and ramp end; one IDAS run carries the state through all
+    of them (the inputs are constant between splits). Pressures below the vapour pressure are
+    reported in ``result.warnings``.
     """
     _check_drive(model, drive)
-    s_A, s_B = valve_openings(valves)
+    freq = freq if freq is not None else drive.freq
+    schedule = make_schedule(valves, model.rig, freq, float(drive.t[-1]), transition_time)
     p = params if isinstance(params, np.ndarray) else model.params(params)
     solver = solver or SolverOptions()
-    t = drive.t
-    rate = drive.rate
-    U = np.vstack([rate, np.full_like(rate, s_A), np.full_like(rate, s_B)])
+    t, U, pieces = input_grid(drive, schedule)
     if x0 is None:
         x0, _ = model.rest_state(w0=float(drive.w[0]))
-    z0 = np.asarray(model.algebraic_function()(x0, U[:, 0], p)).ravel()
-    F = ca.integrator("sim", "idas", model.dae(), float(t[0]), t[1:], solver.casadi())
+    z0 = np.asarray(model.algebraic_function()(t[0], x0, U[:, 0], p)).ravel()
+    F = integrator(model, t, solver)
     try:
         res = F(x0=x0, z0=z0, p=p, u=U)
     except RuntimeError as exc:
         raise SimulationError(
-            f"IDAS failed on {drive.label or 'the drive'} with valves {valves}: {exc}. "
+            f"IDAS failed on {drive.label or 'the drive'} with valves {schedule.label}: {exc}. "
             "Try a tighter tolerance, fewer points per cycle, or check the parameters."
         ) from None
     X = np.hstack([np.asarray(x0).reshape(-1, 1), np.asarray(res["xf"])])
     Zs = np.hstack([z0.reshape(-1, 1), np.asarray(res["zf"])])
     Uo = np.hstack([U[:, :1], U])
-    Y = np.asarray(model.outputs.map(X.shape[1])(X, Zs, Uo, np.tile(p.reshape(-1, 1),
-                                                                     (1, X.shape[1]))))
+    n = X.shape[1]
+    Y = np.asarray(model.outputs.map(n)(t.reshape(1, -1), X, Zs, Uo,
+                                        np.tile(p.reshape(-1, 1), (1, n))))
     result = SimResult(
         t=t.copy(), y=Y, x=X, z=Zs,
         output_names=model.output_names, output_units=model.output_units,
         params=dict(zip(model.p_names, map(float, p), strict=True)),
         x_names=model.x_names, x_scale=model.x_scale,
-        label=f"{model.rig.name}: {drive.label}, valves {valves}",
+        label=f"{model.rig.name}: {drive.label}, valves {schedule.label}",
+        modes=valve_modes(pieces, float(t[-1])),
     )
     _pressure_warnings(model, result)
     return result

@@ -1,0 +1,68 @@
+"""Metrics of a displacement trace, measured or simulated (thesis tables 5.1, 5.2; fig. 5.38-5.39).
+
+All take plain arrays, so the same functions score a simulation and a lab file.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _cycles(t: np.ndarray, freq: float) -> np.ndarray:
+    """Index of the sample that starts each whole cycle (t measured from t[0])."""
+    T = 1.0 / freq
+    n = int(np.floor((t[-1] - t[0]) / T + 1e-9))
+    return np.searchsorted(t, t[0] + T * np.arange(n + 1) - 1e-12 * T)
+
+
+def displacement_per_cycle(t: np.ndarray, x: np.ndarray, freq: float) -> np.ndarray:
+    """Net displacement of every whole cycle (units of ``x``).
+
+    >>> t = np.linspace(0, 2, 201); displacement_per_cycle(t, 3 * t, 1.0)
+    array([3., 3.])
+    """
+    idx = _cycles(t, freq)
+    return np.diff(x[idx])
+
+
+def return_per_cycle(t: np.ndarray, x: np.ndarray, freq: float, direction: float) -> np.ndarray:
+    """Backward travel within each cycle: the 'spring effect' of sec. 5.5.3.
+
+    The sum of every movement against ``direction`` (+1: towards side A, x increasing; -1:
+    towards side B) over the cycle. Zero for a piston that only ever moves forward.
+
+    >>> t = np.linspace(0, 1, 5); x = np.array([0, 10, 7, 12, 12.0])
+    >>> return_per_cycle(t, x, 1.0, +1)
+    array([3.])
+    """
+    idx = _cycles(t, freq)
+    dx = np.diff(x) * np.sign(direction)
+    back = np.maximum(-dx, 0.0)
+    return np.array([back[a:b].sum() for a, b in zip(idx[:-1], idx[1:], strict=True)])
+
+
+def speed(t: np.ndarray, x: np.ndarray, freq: float, skip: int = 1) -> float:
+    """Mean pumping speed over the whole cycles after the first ``skip`` (units of x per s)."""
+    d = displacement_per_cycle(t, x, freq)
+    d = d[skip:] if d.size > skip else d
+    return float(np.mean(d) * freq)
+
+
+def harmonics(t: np.ndarray, x: np.ndarray, freq: float, orders=(1, 2, 3, 5)) -> dict[int, float]:
+    """Amplitudes of the harmonics ``k f`` of a periodic trace, from an FFT over whole cycles.
+
+    The trace is cut to an integer number of periods (uniform sampling assumed), so a pure
+    tone of amplitude ``a`` gives ``a`` exactly. Table 5.1 compares f, 3f, 5f and 2f.
+
+    >>> t = np.arange(1000) / 1000; x = 2 * np.sin(2 * np.pi * 10 * t)
+    >>> round(harmonics(t, x, 10.0)[1], 12)
+    2.0
+    """
+    dt = t[1] - t[0]
+    n_per = 1.0 / (freq * dt)
+    n_cyc = int(np.floor(len(t) / n_per + 1e-9))
+    n = int(round(n_cyc * n_per))
+    if n_cyc < 1:
+        raise ValueError("the trace is shorter than one period")
+    X = np.fft.rfft(x[:n] - np.mean(x[:n]))
+    return {k: float(2.0 * abs(X[k * n_cyc]) / n) for k in orders if k * n_cyc < X.size}

@@ -1,0 +1,313 @@
+"""Active valves: command windows, timing patterns and the opening ``s(t)`` (thesis sec. 2.7, 4.3).
+
+A valve has a *command* (open or closed) and an *opening* ``s in [0, 1]`` that ramps linearly
+after each command edge: up at ``1/t_open`` after an open command, down at ``1/t_close`` after
+a close command (MODEL.md sec. 4). A window shorter than the opening time leaves the valve
+partly open when the close command comes; it then closes from there (eq. 2.65: above
+``1/(2 t_tr)`` a valve never opens fully).
+
+``s(t)`` is piecewise linear. :func:`opening_pieces` returns it as pieces ``s = a + b t`` on
+intervals whose ends are the command edges and the ramp ends. The *structure* (which ramp
+ends where) is decided with numeric transition times; the coefficients ``a, b`` are written
+with whatever the transition times are, numbers or CasADi symbols, so the same code gives the
+numbers for a simulation and the exact derivative with respect to the transition times.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+Num = Any
+
+PATTERNS = ("one-sided-A", "one-sided-B", "onset50", "onset50-BA", "onset50-AB", "offset25",
+            "offset25-BA", "offset25-AB")
+
+
+class PatternError(ValueError):
+    """A timing pattern or transition time that cannot be realised; the message says why."""
+
+
+@dataclass(frozen=True)
+class Pattern:
+    """Command windows per valve as fractions of the period ``[start, end)``, repeating.
+
+    ``always_open`` valves are open from before t = 0 (one-sided operation).
+    """
+
+    name: str
+    windows: dict[str, tuple[tuple[float, float], ...]]
+    always_open: tuple[str, ...] = ()
+
+    @property
+    def is_pumping(self) -> bool:
+        return not self.always_open and all(self.windows.get(v) for v in ("A", "B"))
+
+    @property
+    def direction(self) -> str:
+        """"BA" if the piston moves towards side A (B open while the stack pushes), else "AB"."""
+        first = {v: min(w[0] for w in self.windows[v]) for v in ("A", "B") if self.windows.get(v)}
+        if len(first) < 2:
+            return ""
+        return "BA" if first["B"] <= first["A"] else "AB"
+
+    def command_windows(self, freq: float, t_end: float) -> dict[str, list[tuple[float, float]]]:
+        """Absolute command windows ``(t_open, t_close)`` of each valve up to ``t_end`` [s]."""
+        T = 1.0 / freq
+        out: dict[str, list[tuple[float, float]]] = {}
+        for v in ("A", "B"):
+            if v in self.always_open:
+                out[v] = [(-np.inf, np.inf)]
+                continue
+            wins = []
+            k = 0
+            while k * T < t_end:
+                for a, b in self.windows.get(v, ()):
+                    t0, t1 = (k + a) * T, (k + b) * T
+                    if t0 < t_end:
+                        wins.append((t0, t1))
+                k += 1
+            out[v] = sorted(wins)
+        return out
+
+
+def parse_pattern(name: str) -> Pattern:
+    """A pattern by name: ``one-sided-A|B``, ``onset50[-BA|-AB]``, ``offset25[-BA|-AB]`` or
+    ``duty:B=0.2-0.45,A=0.7-0.95`` (open from-to as fractions of the period, stack pushing
+    during ``[0, 0.5]``).
+
+    >>> parse_pattern("offset25").windows["B"]
+    ((0.2, 0.45),)
+    >>> parse_pattern("onset50-AB").direction
+    'AB'
+    """
+    n = name.strip()
+    if n == "one-sided-A":
+        return Pattern(n, {"A": (), "B": ()}, always_open=("A",))
+    if n == "one-sided-B":
+        return Pattern(n, {"A": (), "B": ()}, always_open=("B",))
+    if n in ("onset50", "onset50-BA"):  # eq. 4.27
+        return Pattern("onset50-BA", {"B": ((0.0, 0.5),), "A": ((0.5, 1.0),)})
+    if n == "onset50-AB":
+        return Pattern(n, {"A": ((0.0, 0.5),), "B": ((0.5, 1.0),)})
+    if n in ("offset25", "offset25-BA"):  # eq. 5.3
+        return Pattern("offset25-BA", {"B": ((0.2, 0.45),), "A": ((0.7, 0.95),)})
+    if n == "offset25-AB":
+        return Pattern(n, {"A": ((0.2, 0.45),), "B": ((0.7, 0.95),)})
+    if n.startswith("duty:"):
+        windows: dict[str, list[tuple[float, float]]] = {"A": [], "B": []}
+        for part in filter(None, n[5:].split(",")):
+            m = re.fullmatch(r"\s*([AB])\s*=\s*([0-9.]+)\s*-\s*([0-9.]+)\s*", part)
+            if not m:
+                raise PatternError(f"pattern {name!r}: cannot read {part!r}; write e.g. "
+                                   "duty:B=0.2-0.45,A=0.7-0.95 (fractions of the period)")
+            v, a, b = m.group(1), float(m.group(2)), float(m.group(3))
+            if not (0.0 <= a < 1.0 and a < b <= a + 1.0):
+                raise PatternError(f"pattern {name!r}: valve {v} window {a}-{b} must satisfy "
+                                   "0 <= start < 1 and start < end <= start + 1")
+            windows[v].append((a, b))
+        for v, ws in windows.items():
+            ws.sort()
+            for (a0, b0), (a1, _) in zip(ws, ws[1:], strict=False):
+                if a1 < b0:
+                    raise PatternError(f"pattern {name!r}: valve {v} has overlapping windows "
+                                       f"{a0}-{b0} and {a1}-...; merge them")
+            if ws and ws[-1][1] > ws[0][0] + 1.0:
+                raise PatternError(f"pattern {name!r}: valve {v}'s last window runs into its "
+                                   "first one of the next period")
+        if not windows["A"] and not windows["B"]:
+            raise PatternError(f"pattern {name!r}: no window given")
+        return Pattern(n, {k: tuple(v) for k, v in windows.items()})
+    raise PatternError(f"unknown pattern {name!r}; use one of {', '.join(PATTERNS)} "
+                       "or duty:B=0.2-0.45,A=0.7-0.95")
+
+
+@dataclass(frozen=True)
+class ValveTimes:
+    """Transition times of one valve [s]: ramp up after an open command, down after a close."""
+
+    opening: float
+    closing: float
+
+    def __post_init__(self) -> None:
+        if self.opening < 0 or self.closing < 0:
+            raise PatternError("valve transition times must be >= 0 s")
+
+
+def check_timing(pattern: Pattern, freq: float, times: dict[str, ValveTimes]) -> None:
+    """Refuse transition times longer than half a period (sec. 2.7): the valve would never
+    settle within a stroke and the pattern's intent is lost."""
+    half = 0.5 / freq
+    for v, tv in times.items():
+        for label, t in (("opening", tv.opening), ("closing", tv.closing)):
+            if t > half:
+                raise PatternError(
+                    f"valve {v}: {label} time {t:g} s is longer than half a period "
+                    f"({half:g} s at {freq:g} Hz); lower the frequency below "
+                    f"{1 / (2 * t):g} Hz (eq. 2.65) or give a shorter transition time")
+
+
+@dataclass(frozen=True)
+class Piece:
+    """``s(t) = a + b t`` on ``[t0, t1]``; ``a, b`` may be CasADi expressions."""
+
+    t0: float
+    t1: float
+    a: Num
+    b: Num
+    kind: str  # "closed", "opening", "open", "closing"
+
+
+def opening_pieces(
+    windows: list[tuple[float, float]],
+    t_end: float,
+    t_open: Num,
+    t_close: Num,
+    t_open_num: float | None = None,
+    t_close_num: float | None = None,
+) -> list[Piece]:
+    """The opening of one valve on ``[0, t_end]`` as linear pieces (see the module docstring).
+
+    ``windows`` are absolute command windows (``(-inf, inf)`` for always open). ``t_open``,
+    ``t_close`` are the ramp times (numbers or symbols); ``*_num`` their numeric values, which
+    decide the structure (default: the same numbers).
+
+    >>> [(round(p.t0, 9), round(p.t1, 9), p.kind)
+    ...  for p in opening_pieces([(0.1, 0.3)], 0.5, 0.05, 0.05)]
+    [(0.0, 0.1, 'closed'), (0.1, 0.15, 'opening'), (0.15, 0.3, 'open'), (0.3, 0.35, 'closing'), (0.35, 0.5, 'closed')]
+    >>> p = opening_pieces([(0.1, 0.12)], 0.5, 0.05, 0.05)[2]  # closes at 40 % open
+    >>> p.kind, round(p.a + p.b * p.t0, 9), round(p.t1, 9)
+    ('closing', 0.4, 0.14)
+    """
+    to_n = float(t_open) if t_open_num is None else t_open_num
+    tc_n = float(t_close) if t_close_num is None else t_close_num
+    pieces: list[Piece] = []
+    t = 0.0
+    level: Num = 0.0  # symbolic level at time t
+    level_n = 0.0
+    if windows and windows[0][0] == -np.inf:
+        return [Piece(0.0, t_end, 1.0, 0.0, "open")]
+
+    def add(t0, t1, a, b, kind):
+        if t1 > t0 + 1e-15 and t0 < t_end:
+            pieces.append(Piece(t0, min(t1, t_end), a, b, kind))
+
+    for w_open, w_close in windows:
+        w_open = max(w_open, 0.0)
+        # closing (or closed) from t to w_open
+        if level_n > 0.0:
+            t_zero = t + level_n * tc_n
+            if t_zero <= w_open:
+                add(t, t_zero, level + t / t_close, -1.0 / t_close, "closing")
+                add(t_zero, w_open, 0.0, 0.0, "closed")
+                level, level_n = 0.0, 0.0
+            else:
+                add(t, w_open, level + t / t_close, -1.0 / t_close, "closing")
+                level = level - (w_open - t) / t_close
+                level_n = level_n - (w_open - t) / tc_n
+        else:
+            add(t, w_open, 0.0, 0.0, "closed")
+            level, level_n = 0.0, 0.0
+        # opening from w_open to w_close
+        t = w_open
+        if to_n == 0.0:
+            level, level_n = 1.0, 1.0
+        t_full = t + (1.0 - level_n) * to_n
+        if t_full <= w_close:
+            if t_full > t:
+                add(t, t_full, level - t / t_open, 1.0 / t_open, "opening")
+            add(t_full, w_close, 1.0, 0.0, "open")
+            level, level_n = 1.0, 1.0
+        else:
+            add(t, w_close, level - t / t_open, 1.0 / t_open, "opening")
+            level = level + (w_close - t) / t_open
+            level_n = level_n + (w_close - t) / to_n
+        t = w_close
+        if tc_n == 0.0:
+            level, level_n = 0.0, 0.0
+        if t >= t_end:
+            break
+    # after the last window
+    if t < t_end:
+        if level_n > 0.0:
+            t_zero = t + level_n * tc_n
+            add(t, t_zero, level + t / t_close, -1.0 / t_close, "closing")
+            add(t_zero, t_end, 0.0, 0.0, "closed")
+        else:
+            add(t, t_end, 0.0, 0.0, "closed")
+    return pieces
+
+
+def piece_at(pieces: list[Piece], t: float) -> Piece:
+    """The piece containing time ``t`` (the first one for t before the start)."""
+    for p in pieces:
+        if t <= p.t1:
+            return p
+    return pieces[-1]
+
+
+def overlap_free_limit(pattern: Pattern, t_tr: float) -> float:
+    """Highest frequency at which no valve is still closing while the other is opening [Hz].
+
+    Both valves share one transition time ``t_tr`` here. For ``offset25`` the gap between one
+    window's close and the other's open is ``0.25 T``, so ``F_max = 1/(4 t_tr)`` (table 5.3);
+    for ``onset50`` every edge is shared, so any ``t_tr > 0`` overlaps: the limit is then the
+    frequency ``1/(2 t_tr)`` above which the valve can no longer open fully (eq. 2.65).
+
+    >>> round(overlap_free_limit(parse_pattern("offset25"), 0.05), 9)
+    5.0
+    """
+    gaps = []
+    for v, other in (("A", "B"), ("B", "A")):
+        for _, close in pattern.windows.get(v, ()):
+            opens = [a for a, _ in pattern.windows.get(other, ())]
+            if opens:
+                gaps.append(min((a - close) % 1.0 for a in opens))
+    gap = min(gaps) if gaps else 0.0
+    if gap == 0.0:
+        return 1.0 / (2.0 * t_tr)
+    return gap / t_tr
+
+
+def schedule_from_commands(
+    t: np.ndarray,
+    command: np.ndarray,
+    open_level: float = 6.0,
+    closed_level: float = -1.5,
+    debounce: float = 0.0,
+) -> list[tuple[float, float]]:
+    """Command windows from a sampled command voltage (thesis: +6 V open, -1.5 V closed).
+
+    Thresholds with hysteresis at 1/3 and 2/3 between the two levels; an edge is taken at the
+    first sample past the threshold, and windows (or gaps) shorter than ``debounce`` [s] are
+    dropped as chatter.
+
+    >>> t = np.linspace(0, 1, 101); c = np.where((t > 0.2) & (t < 0.6), 6.0, -1.5)
+    >>> [(round(float(a), 2), round(float(b), 2)) for a, b in schedule_from_commands(t, c)]
+    [(0.21, 0.6)]
+    """
+    t = np.asarray(t, dtype=float)
+    c = np.asarray(command, dtype=float)
+    hi = closed_level + 2.0 * (open_level - closed_level) / 3.0
+    lo = closed_level + (open_level - closed_level) / 3.0
+    state = c[0] > hi
+    start = t[0] if state else None
+    wins: list[list[float]] = []
+    for ti, ci in zip(t, c, strict=True):
+        if not state and ci > hi:
+            state, start = True, ti
+        elif state and ci < lo:
+            state = False
+            wins.append([start, ti])
+    if state:
+        wins.append([start, np.inf])
+    merged: list[list[float]] = []
+    for w in wins:
+        if merged and w[0] - merged[-1][1] < debounce:
+            merged[-1][1] = w[1]
+        else:
+            merged.append(w)
+    return [(a, b) for a, b in merged if b - a >= debounce]
