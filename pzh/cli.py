@@ -88,27 +88,60 @@ def _drive_from_args(args: argparse.Namespace):
 def cmd_simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from pzh.model import build_model
-    from pzh.simulate import simulate
+    from pzh.metrics import displacement_per_cycle, return_per_cycle
+    from pzh.model import ModelOptions, build_model
+    from pzh.simulate import make_schedule, simulate
+    from pzh.twostage import simulate_two_stage
 
     rig = load_rig(args.rig, parse_set(args.overrides))
     drive = _drive_from_args(args)
-    model = build_model(rig)
+    t_tr = None
+    if args.transition_time is not None:
+        try:
+            t_tr = parse_quantity(args.transition_time, "time", "--transition-time")
+        except UnitError as exc:
+            raise RigError(str(exc)) from None
+        if t_tr < 0:
+            raise RigError("--transition-time must be >= 0 s")
+    schedule = make_schedule(args.pattern, rig, args.freq, float(drive.t[-1]), t_tr)
+    air_law = None if args.air_law == "auto" else args.air_law
+    model = build_model(rig, ModelOptions(air_law=air_law, pumping=schedule.is_pumping))
     with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
-        res = simulate(model, drive, valves=args.pattern)
+        if args.method == "two-stage":
+            if not schedule.is_pumping:
+                raise RigError("--method two-stage needs a pumping pattern "
+                               "(onset50, offset25, their -AB forms or duty:...)")
+            res = simulate_two_stage(model, drive, args.pattern, args.freq, t_tr)
+        else:
+            res = simulate(model, drive, valves=schedule)
     x = res.xc_um
-    n = args.points_per_cycle
-    last = x[-(n + 1):] if x.size > n else x
-    print(f"{res.label}")
-    print(f"  {drive.duration:.4g} s simulated, {x.size} samples")
-    print(f"  piston x_c: last-cycle peak-to-peak {np.ptp(last):.3f} um, "
-          f"final {x[-1]:.3f} um")
-    print(f"  stack: max voltage {res['voltage_V'].max():.1f} V "
-          f"(limit {rig.stack.max_voltage:.0f} V), max |current| "
-          f"{np.abs(res['current_A']).max():.3f} A (limit {rig.stack.max_current:.2f} A)")
-    low = min(res.min_pressures().items(), key=lambda kv: kv[1])
-    print(f"  lowest absolute pressure: {low[1]/1e3:.1f} kPa in {low[0]}")
+    print(res.label)
+    print(f"  {drive.duration:.4g} s simulated, {x.size} samples, air law {model.air_law}, "
+          f"method {args.method}")
+    if schedule.is_pumping:
+        direction = +1.0 if schedule.pattern.direction == "BA" else -1.0
+        dx = displacement_per_cycle(res.t, x, args.freq)
+        ret = return_per_cycle(res.t, x, args.freq, direction)
+        print("  displacement per cycle [um]: " + " ".join(f"{v:.2f}" for v in dx))
+        print("  return per cycle [um]:       " + " ".join(f"{v:.2f}" for v in ret))
+        if dx.size:
+            print(f"  speed (last cycle): {dx[-1] * args.freq / 1e3:.3f} mm/s")
+    else:
+        n = args.points_per_cycle
+        last = x[-(n + 1):] if x.size > n else x
+        print(f"  piston x_c: last-cycle peak-to-peak {np.ptp(last):.3f} um, final {x[-1]:.3f} um")
+    if args.method == "dae":
+        print(f"  stack: max voltage {res['voltage_V'].max():.1f} V "
+              f"(limit {rig.stack.max_voltage:.0f} V), max |current| "
+              f"{np.abs(res['current_A']).max():.3f} A (limit {rig.stack.max_current:.2f} A)")
+        lo = min(res.min_pressures().items(), key=lambda kv: kv[1])
+        hi = max(((k, float(v.max())) for k, v in res.node_pressures().items()),
+                 key=lambda kv: kv[1])
+        print(f"  pressure: lowest {lo[1] / 1e3:.1f} kPa absolute in {lo[0]}, "
+              f"highest {hi[1] / 1e6:.2f} MPa in {hi[0]}")
+        modes = {m for _, _, m in res.modes}
+        print(f"  valve modes visited: {', '.join(sorted(modes))}")
     for w in res.warnings:
         print(f"  warning: {w}")
     if args.out:
@@ -136,20 +169,29 @@ def build_parser() -> argparse.ArgumentParser:
     _add_rig_args(rs)
     rs.set_defaults(func=cmd_rig_show)
 
-    sim = sub.add_parser("simulate", help="simulate the unit")
+    sim = sub.add_parser(
+        "simulate", help="simulate the unit (default: offset25 BA pumping at 3 Hz, 3 cycles)")
     _add_rig_args(sim)
-    sim.add_argument("--pattern", default="one-sided-B",
-                     choices=["one-sided-B", "one-sided-A", "both", "none"],
-                     help="valve state (default one-sided-B: valve B open, A closed)")
-    sim.add_argument("--freq", type=float, default=50.0, help="drive frequency [Hz] (50)")
+    sim.add_argument("--pattern", default="offset25",
+                     help="one-sided-B|one-sided-A|both|none (fixed valves), "
+                          "onset50|onset50-AB|offset25|offset25-AB (pumping; plain = BA) or "
+                          "duty:B=0.2-0.45,A=0.7-0.95 (default offset25)")
+    sim.add_argument("--freq", type=float, default=3.0, help="drive frequency [Hz] (3)")
     g = sim.add_mutually_exclusive_group()
-    g.add_argument("--cycles", type=float, default=5, help="number of drive cycles (5)")
+    g.add_argument("--cycles", type=float, default=3, help="number of drive cycles (3)")
     g.add_argument("--duration", type=float, default=None, help="duration [s]")
     sim.add_argument("--amplitude", default="6.5mC",
                      help="peak-to-peak charge of the triangular drive (6.5mC, fig. 5.6)")
+    sim.add_argument("--transition-time", default=None,
+                     help="valve transition time, e.g. 0.05s (default: the rig's)")
+    sim.add_argument("--method", default="dae", choices=["dae", "two-stage"],
+                     help="dae: the whole-unit model; two-stage: the thesis's ch. 4 baseline")
+    sim.add_argument("--air-law", default="auto", choices=["auto", "linear", "polytropic"],
+                     help="auto: polytropic for pumping, linear (the thesis) otherwise")
     sim.add_argument("--points-per-cycle", type=int, default=200)
-    sim.add_argument("--out", default=None, help="CSV file (time_s, xc_um, ...)")
-    sim.add_argument("--plot", default=None, help="PNG file")
+    sim.add_argument("--out", default="out/simulate.csv",
+                     help="CSV file (time_s, xc_um, ...); default out/simulate.csv")
+    sim.add_argument("--plot", default="out/simulate.png", help="PNG file (out/simulate.png)")
     sim.set_defaults(func=cmd_simulate)
     return parser
 
@@ -159,7 +201,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (RigError, UnitError, ValueError) as exc:
+    except (RigError, UnitError, ValueError, KeyError) as exc:
         print(f"pzh: error: {exc}", file=sys.stderr)
         return 2
 

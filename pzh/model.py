@@ -143,6 +143,11 @@ class UnitModel:
         return ca.Function("ode", [self.t, self.x, self.u, self.p], [ode],
                            ["t", "x", "u", "p"], ["xdot"])
 
+    def ode_dae(self) -> dict[str, ca.SX]:
+        """The DAE with the algebraic states eliminated (they are explicit), for IDAS/CVODES."""
+        return {"t": self.t, "x": self.x, "u": self.u, "p": self.p,
+                "ode": ca.substitute(self.ode, self.z, self.z_explicit)}
+
     def algebraic_function(self) -> ca.Function:
         """``g(x, u, p) -> z``, the consistent valve flows (scaled)."""
         return ca.Function("zc", [self.t, self.x, self.u, self.p], [self.z_explicit])

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import tempfile
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import casadi as ca
@@ -58,6 +58,10 @@ class SolverOptions:
     atol: float = 1e-3  # on scaled states: MPa, cm^3/s, um, mm/s, mC
     max_order: int = 2
     max_num_steps: int = 1_000_000
+    keep_algebraic: bool = False
+    """Integrate the valve flows as algebraic states. Off by default: they are explicit
+    (``q = G(s) dp``), and eliminating them keeps the forward sensitivities consistent when a
+    valve input jumps (IDAS does not re-initialise algebraic sensitivities at a restart)."""
 
     def casadi(self) -> dict:
         return {
@@ -131,28 +135,30 @@ class SimResult:
         return write_atomic_csv(self.to_dataframe(), path)
 
     def plot(self, path: str | os.PathLike | None = None, title: str | None = None):
-        """Displacement, stack charge and voltage, valve openings on a shared time axis."""
+        """Displacement, valve openings and stack stroke on a shared time axis (fig. 5.47)."""
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(4, 1, sharex=True, figsize=(8, 8))
-        ax[0].plot(self.t, self["xc_um"], color="k")
-        ax[0].set_ylabel("piston x_c [um]")
-        ax[1].plot(self.t, self["charge_mC"], color="C0")
-        ax[1].set_ylabel("stack charge [mC]")
-        ax[2].plot(self.t, self["voltage_V"], color="C1")
-        ax[2].set_ylabel("stack voltage [V]")
-        ax[3].plot(self.t, self["s_A"], label="valve A")
-        ax[3].plot(self.t, self["s_B"], "--", label="valve B")
-        ax[3].set_ylabel("opening s [-]")
-        ax[3].set_ylim(-0.05, 1.05)
-        ax[3].legend(loc="upper right")
-        ax[3].set_xlabel("time [s]")
-        for a in ax:
+        panels = [("xc_um", "piston x_c [um]")]
+        panels.append(("valves", "valve opening s [-]"))
+        if "xr_um" in self.output_names:
+            panels.append(("xr_um", "stack stroke x_r [um]"))
+        panels.append(("charge_mC", "stack charge [mC]"))
+        fig, ax = plt.subplots(len(panels), 1, sharex=True, figsize=(8, 2.0 * len(panels) + 1))
+        for a, (name, ylabel) in zip(ax, panels, strict=True):
+            if name == "valves":
+                a.plot(self.t, self["s_A"], label="valve A")
+                a.plot(self.t, self["s_B"], "--", label="valve B")
+                a.set_ylim(-0.05, 1.05)
+                a.legend(loc="upper right")
+            else:
+                a.plot(self.t, self[name], color="k" if name == "xc_um" else "C2")
+            a.set_ylabel(ylabel)
             a.grid(True, alpha=0.3)
-        fig.suptitle(title or self.label)
+        ax[-1].set_xlabel("time [s]")
+        fig.suptitle(title or self.label, fontsize=10)
         fig.tight_layout()
         if path is not None:
             fig.savefig(path, dpi=120)
@@ -322,7 +328,8 @@ def _check_drive(model: UnitModel, drive: Drive) -> None:
 
 def integrator(model: UnitModel, t: np.ndarray, solver: SolverOptions) -> ca.Function:
     """The IDAS integrator of ``model`` with outputs at ``t[1:]``."""
-    return ca.integrator("sim", "idas", model.dae(), float(t[0]), t[1:], solver.casadi())
+    dae = model.dae() if solver.keep_algebraic else model.ode_dae()
+    return ca.integrator("sim", "idas", dae, float(t[0]), t[1:], solver.casadi())
 
 
 def simulate(
@@ -355,16 +362,20 @@ def simulate(
     z0 = np.asarray(model.algebraic_function()(t[0], x0, U[:, 0], p)).ravel()
     F = integrator(model, t, solver)
     try:
-        res = F(x0=x0, z0=z0, p=p, u=U)
+        res = F(x0=x0, z0=z0, p=p, u=U) if solver.keep_algebraic else F(x0=x0, p=p, u=U)
     except RuntimeError as exc:
         raise SimulationError(
             f"IDAS failed on {drive.label or 'the drive'} with valves {schedule.label}: {exc}. "
             "Try a tighter tolerance, fewer points per cycle, or check the parameters."
         ) from None
     X = np.hstack([np.asarray(x0).reshape(-1, 1), np.asarray(res["xf"])])
-    Zs = np.hstack([z0.reshape(-1, 1), np.asarray(res["zf"])])
     Uo = np.hstack([U[:, :1], U])
     n = X.shape[1]
+    if solver.keep_algebraic:
+        Zs = np.hstack([z0.reshape(-1, 1), np.asarray(res["zf"])])
+    else:  # consistent with the inputs of the interval ending at each output time
+        Zs = np.asarray(model.algebraic_function().map(n)(t.reshape(1, -1), X, Uo,
+                                                          np.tile(p.reshape(-1, 1), (1, n))))
     Y = np.asarray(model.outputs.map(n)(t.reshape(1, -1), X, Zs, Uo,
                                         np.tile(p.reshape(-1, 1), (1, n))))
     result = SimResult(
@@ -389,3 +400,81 @@ def _pressure_warnings(model: UnitModel, result: SimResult) -> None:
                "cavitate, so results there are not physical (thesis sec. 6.1)")
         result.warnings.append(msg)
         warnings.warn(msg, stacklevel=3)
+
+
+TIMING_PARAMS = (
+    "valves.transition_time",
+    "valves.A.opening_time", "valves.A.closing_time",
+    "valves.B.opening_time", "valves.B.closing_time",
+)
+
+
+def timing_symbols(names: list[str], schedule: ValveSchedule, th: ca.MX) -> dict:
+    """Map timing parameter names to the (t_open, t_close) of each valve, as symbols in ``th``
+    where named and as the schedule's numbers otherwise."""
+    timing = {v: [schedule.times[v].opening, schedule.times[v].closing] for v in ("A", "B")}
+    for i, n in enumerate(names):
+        if n not in TIMING_PARAMS:
+            raise KeyError(f"unknown timing parameter {n!r}; use one of {', '.join(TIMING_PARAMS)}")
+        if n == "valves.transition_time":
+            for v in ("A", "B"):
+                timing[v] = [th[i], th[i]]
+        else:
+            _, v, kind = n.split(".")
+            timing[v][0 if kind == "opening_time" else 1] = th[i]
+    return {v: tuple(timing[v]) for v in timing}
+
+
+def final_output_gradient(
+    model: UnitModel,
+    drive: Drive,
+    valves: str | Pattern | ValveSchedule,
+    output: str = "xc_um",
+    wrt: list[str] | tuple[str, ...] = ("valves.transition_time",),
+    params: dict[str, float] | None = None,
+    solver: SolverOptions | None = None,
+    freq: float | None = None,
+    transition_time: float | None = None,
+) -> tuple[float, dict[str, float]]:
+    """An output at the end of a run and its exact derivatives (IDAS forward sensitivities).
+
+    ``wrt`` may name model parameters and the timing parameters of :data:`TIMING_PARAMS`. The
+    transition times move the ramp ends; the opening is continuous in time, so the
+    derivative needs no jump terms and is exact up to the integrator's tolerance.
+    """
+    freq = freq if freq is not None else drive.freq
+    schedule = make_schedule(valves, model.rig, freq, float(drive.t[-1]), transition_time)
+    solver = solver or SolverOptions()
+    timing_names = [n for n in wrt if n in TIMING_PARAMS]
+    model_names = [n for n in wrt if n not in TIMING_PARAMS]
+    for n in model_names:
+        if n not in model.p_names:
+            raise KeyError(f"unknown parameter {n!r}; model parameters are "
+                           f"{', '.join(model.p_names)}; timing: {', '.join(TIMING_PARAMS)}")
+    p = model.params(params)
+    S = ca.MX.sym("s", len(model_names))  # the free model parameters only (forward mode)
+    P = ca.vertcat(*[S[model_names.index(n)] if n in model_names else p[i]
+                     for i, n in enumerate(model.p_names)])
+    TH = ca.MX.sym("th", len(timing_names))
+    t, U, _ = input_grid(drive, schedule, timing_symbols(timing_names, schedule, TH))
+    if not isinstance(U, ca.MX):
+        U = ca.MX(U)
+    x0, _ = model.rest_state(w0=float(drive.w[0]))
+    res = integrator(model, t, replace(solver, keep_algebraic=False))(x0=x0, p=P, u=U)
+    xf = res["xf"][:, -1]
+    zf = model.algebraic_function()(t[-1], xf, U[:, -1], P)
+    y = model.outputs(t[-1], xf, zf, U[:, -1], P)[model.output(output)]
+    f = ca.Function("grad", [S, TH], [y, ca.jacobian(y, S), ca.jacobian(y, TH)],
+                    {"ad_weight": 0, "ad_weight_sp": 0})
+    th_val = []
+    for n in timing_names:
+        if n == "valves.transition_time":
+            th_val.append(schedule.times["A"].opening)
+        else:
+            _, v, kind = n.split(".")
+            th_val.append(getattr(schedule.times[v], kind.removesuffix("_time")))
+    s_val = [p[model.p_names.index(n)] for n in model_names]
+    val, jp, jt = (np.asarray(a).ravel() for a in f(s_val, th_val))
+    grad = {n: float(jt[timing_names.index(n)]) if n in TIMING_PARAMS
+            else float(jp[model_names.index(n)]) for n in wrt}
+    return float(val[0]), grad
