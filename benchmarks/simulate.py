@@ -1,13 +1,14 @@
 """Simulation speed: pzh (IDAS on the CasADi DAE) against scipy solve_ivp on the same model.
 
-Prints a table. Usage: python benchmarks/simulate.py [--quick]
+Usage: python benchmarks/simulate.py [--quick]
 
-- one-sided 50 Hz on the default rig: wall time per simulated second, for pzh's default
-  solver settings and for scipy's BDF with the sparse Jacobian from CasADi (the valve flows
-  eliminated), each at the loosest tolerance that reaches the same accuracy against a
-  tight-tolerance IDAS reference (max error in x_c over the run);
-- cost versus lumps (every segment's lump count x1, x2, x4, x8).
-Ratios are taken within the same run, since the machines are noisy.
+Cases on the default rig: one-sided 50 Hz (oscillation), offset25 5 Hz and onset50 5 Hz
+(pumping through every valve mode). For each: wall time per simulated second of pzh's
+default solver, and of scipy's BDF on the same equations (valve flows eliminated, sparse
+Jacobian from CasADi, restarted at every input change), each at the loosest tolerance that
+reaches pzh's accuracy against a tight IDAS reference (max error in x_c). Then the cost of
+the oscillation case versus lumps (every segment's lump count x1, x2, x4, x8). Ratios are
+taken within one run, since the machines are noisy.
 """
 
 from __future__ import annotations
@@ -23,12 +24,13 @@ from scipy.integrate import solve_ivp
 from pzh.drives import triangular_charge
 from pzh.model import ModelOptions, build_model
 from pzh.rig import load_rig
-from pzh.simulate import SolverOptions, simulate
+from pzh.simulate import SolverOptions, input_grid, make_schedule, simulate
 
 warnings.filterwarnings("ignore", message=".*vapour pressure.*")
+REF = SolverOptions(rtol=1e-10, atol=1e-10, max_order=5)
 
 
-def best_of(fn, repeat: int) -> tuple[float, object]:
+def best_of(fn, repeat: int):
     best, out = np.inf, None
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -37,78 +39,91 @@ def best_of(fn, repeat: int) -> tuple[float, object]:
     return best, out
 
 
-def scipy_bdf(model, drive, rtol, atol_scaled):
-    """solve_ivp BDF on the ODE form, restarted at every corner of the drive."""
+def scipy_bdf(model, drive, valves, rtol, atol, budget_s):
+    """solve_ivp BDF on the ODE form; returns x_c [um] on the pzh grid (None past the budget)."""
     f = model.ode_function()
-    J = ca.Function("J", [model.x, model.u, model.p], [ca.jacobian(f(model.x, model.u, model.p),
-                                                                   model.x)])
+    J = ca.Function("J", [model.t, model.x, model.u, model.p],
+                    [ca.jacobian(f(model.t, model.x, model.u, model.p), model.x)])
     p = model.params()
-    x0, _ = model.rest_state()
-    rate = drive.rate
-    corners = np.flatnonzero(np.abs(np.diff(rate)) > 0) + 1
-    bounds = np.concatenate([[0], corners, [rate.size]])
-    xs = [x0]
-    x = x0
+    sched = make_schedule(valves, model.rig, drive.freq, float(drive.t[-1]))
+    t, U, _ = input_grid(drive, sched)
+    x = model.rest_state()[0]
+    change = np.flatnonzero(np.any(np.abs(np.diff(U, axis=1)) > 0, axis=0)) + 1
+    bounds = np.concatenate([[0], change, [U.shape[1]]])
+    out = [x]
+    t_start = time.perf_counter()
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        u = np.array([rate[a], 0.0, 1.0])
-        sol = solve_ivp(lambda t, y, u=u: np.asarray(f(y, u, p)).ravel(),
-                        (drive.t[a], drive.t[b]), x, method="BDF", t_eval=drive.t[a + 1:b + 1],
-                        jac=lambda t, y, u=u: J(y, u, p).sparse(), rtol=rtol, atol=atol_scaled)
+        u = U[:, a]
+        sol = solve_ivp(lambda tt, y, u=u: np.asarray(f(tt, y, u, p)).ravel(), (t[a], t[b]), x,
+                        method="BDF", t_eval=t[a + 1:b + 1], rtol=rtol, atol=atol,
+                        jac=lambda tt, y, u=u: J(tt, y, u, p).sparse())
         if not sol.success:
             raise RuntimeError(sol.message)
-        xs.append(sol.y.T)
+        out.extend(sol.y.T)
         x = sol.y[:, -1]
-    X = np.vstack([xs[0][None, :]] + xs[1:]).T
-    return X[model.index["x_c"]] * model.x_scale[model.index["x_c"]] * 1e6
+        if time.perf_counter() - t_start > budget_s:
+            return None
+    X = np.array(out).T
+    i = model.index["x_c"]
+    return X[i] * model.x_scale[i] * 1e6
+
+
+def case(name, model, drive, valves, repeat, budget_s):
+    T = drive.duration
+    ref = simulate(model, drive, valves, solver=REF).xc_um
+    t_pzh, res = best_of(lambda: simulate(model, drive, valves), repeat)
+    err_pzh = np.abs(res.xc_um - ref).max()
+    rows = [("pzh IDAS default (rtol 1e-5, BDF<=2)", t_pzh, err_pzh)]
+    t_base = None
+    for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
+        t0 = time.perf_counter()
+        xc = scipy_bdf(model, drive, valves, rtol, rtol * 10, budget_s)
+        t_s = time.perf_counter() - t0
+        if xc is None:
+            rows.append((f"solve_ivp BDF rtol {rtol:g}: stopped", t_s, np.nan))
+            break
+        err = np.abs(xc - ref).max()
+        rows.append((f"solve_ivp BDF rtol {rtol:g}", t_s, err))
+        if err <= err_pzh:
+            t_base = t_s
+            break
+    print(f"\n{name}: {T:g} s simulated, {model.nx} states")
+    print(f"  {'solver':44s} {'wall s':>8s} {'ms per sim s':>13s} {'max err um':>11s}")
+    for label, t, e in rows:
+        print(f"  {label:44s} {t:8.3f} {1e3 * t / T:13.1f} {e:11.2e}")
+    print(f"  pzh: {T / t_pzh:.1f}x faster than real time")
+    if t_base is not None:
+        print(f"  speed-up over solve_ivp at equal accuracy: {t_base / t_pzh:.0f}x")
+    else:
+        print(f"  solve_ivp did not reach pzh's accuracy within its budget: speed-up > "
+              f"{rows[-1][1] / t_pzh:.0f}x")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="short form for CI")
     args = ap.parse_args()
-    cycles = 2 if args.quick else 5
     repeat = 1 if args.quick else 3
+    budget = 5.0 if args.quick else 120.0
     rig = load_rig()
-    model = build_model(rig)
-    drive = triangular_charge(50.0, 6.5e-3, cycles=cycles)
-    T = drive.duration
+    osc = build_model(rig)
+    pump = build_model(rig, ModelOptions(pumping=True))
+    case("one-sided B, 50 Hz", osc,
+         triangular_charge(50.0, 6.5e-3, cycles=2 if args.quick else 10), "one-sided-B",
+         repeat, budget)
+    for pat in ("offset25", "onset50"):
+        case(f"{pat} BA, 5 Hz", pump,
+             triangular_charge(5.0, 6.5e-3, cycles=1 if args.quick else 5), pat, repeat, budget)
 
-    ref = simulate(model, drive, solver=SolverOptions(rtol=1e-10, atol=1e-10, max_order=5)).xc_um
-    t_pzh, res = best_of(lambda: simulate(model, drive), repeat)
-    err_pzh = np.abs(res.xc_um - ref).max()
-
-    rows = [("pzh IDAS (default: BDF<=2, rtol 1e-4)", t_pzh, err_pzh)]
-    cut = build_model(rig, ModelOptions(inertia_cutoff=20e3))
-    t_cut, res_cut = best_of(lambda: simulate(cut, drive), repeat)
-    rows.append(("pzh IDAS, inertia_cutoff 20 kHz", t_cut, np.abs(res_cut.xc_um - ref).max()))
-    t_base = None
-    for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
-        t_s, xc = best_of(lambda rtol=rtol: scipy_bdf(model, drive, rtol, 1e-3 * rtol / 1e-4),
-                          1)
-        err = np.abs(xc - ref).max()
-        rows.append((f"scipy solve_ivp BDF, rtol {rtol:g}", t_s, err))
-        if err <= err_pzh:
-            t_base = t_s
-            break
-    print(f"one-sided 50 Hz, default rig, {T:g} s simulated ({model.nx} states)")
-    print(f"{'solver':44s} {'wall s':>8s} {'s per sim s':>12s} {'max err um':>11s}")
-    for name, t, e in rows:
-        print(f"{name:44s} {t:8.3f} {t / T:12.3f} {e:11.2e}")
-    print(f"real-time factor of pzh: {T / t_pzh:.2f}x faster than real time")
-    if t_base is not None:
-        print(f"speed-up over solve_ivp at equal or better accuracy: {t_base / t_pzh:.1f}x")
-    else:
-        print("solve_ivp did not reach pzh's accuracy within rtol 1e-6 (speed-up > "
-              f"{rows[-1][1] / t_pzh:.1f}x)")
-
+    drive = triangular_charge(50.0, 6.5e-3, cycles=2 if args.quick else 10)
     print("\ncost versus lumps (one-sided 50 Hz, pzh default solver)")
-    print(f"{'lumps x':>8s} {'states':>7s} {'wall s':>8s} {'s per sim s':>12s} {'per state':>10s}")
+    print(f"  {'lumps x':>8s} {'states':>7s} {'ms per sim s':>13s} {'cost/state vs x1':>17s}")
     base = None
     for k in (1, 2, 4, 8):
         m = build_model(rig, ModelOptions(lump_factor=k))
         t, _ = best_of(lambda m=m: simulate(m, drive), repeat)
         base = base or t / m.nx
-        print(f"{k:8d} {m.nx:7d} {t:8.3f} {t / T:12.3f} {t / m.nx / base:10.2f}")
+        print(f"  {k:8d} {m.nx:7d} {1e3 * t / drive.duration:13.1f} {t / m.nx / base:17.2f}")
 
 
 if __name__ == "__main__":

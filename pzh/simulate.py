@@ -54,7 +54,7 @@ class SolverOptions:
     with it a 50 Hz run needs 5x fewer steps at the same accuracy (docs/numerics.md).
     """
 
-    rtol: float = 1e-4
+    rtol: float = 1e-5
     atol: float = 1e-3  # on scaled states: MPa, cm^3/s, um, mm/s, mC
     max_order: int = 2
     max_num_steps: int = 1_000_000

@@ -175,9 +175,8 @@ def opening_pieces(
     ``t_close`` are the ramp times (numbers or symbols); ``*_num`` their numeric values, which
     decide the structure (default: the same numbers).
 
-    >>> [(round(p.t0, 9), round(p.t1, 9), p.kind)
-    ...  for p in opening_pieces([(0.1, 0.3)], 0.5, 0.05, 0.05)]
-    [(0.0, 0.1, 'closed'), (0.1, 0.15, 'opening'), (0.15, 0.3, 'open'), (0.3, 0.35, 'closing'), (0.35, 0.5, 'closed')]
+    >>> [(round(p.t1, 9), p.kind) for p in opening_pieces([(0.1, 0.3)], 0.5, 0.05, 0.05)]
+    [(0.1, 'closed'), (0.15, 'opening'), (0.3, 'open'), (0.35, 'closing'), (0.5, 'closed')]
     >>> p = opening_pieces([(0.1, 0.12)], 0.5, 0.05, 0.05)[2]  # closes at 40 % open
     >>> p.kind, round(p.a + p.b * p.t0, 9), round(p.t1, 9)
     ('closing', 0.4, 0.14)

@@ -11,7 +11,8 @@ from pzh.cli import main
 
 def test_simulate_writes_csv_and_plot(tmp_path, capsys):
     out, png = tmp_path / "sim.csv", tmp_path / "sim.png"
-    rc = main(["simulate", "--freq", "30", "--cycles", "2", "--out", str(out),
+    rc = main(["simulate", "--pattern", "one-sided-B", "--freq", "30", "--cycles", "2",
+               "--out", str(out),
                "--plot", str(png), "--set", "fluid.viscosity=0.1 Pa*s"])
     assert rc == 0
     df = pd.read_csv(out)
@@ -32,6 +33,30 @@ def test_simulate_amplitude_and_duration(tmp_path):
     assert abs(df.charge_mC.max() - 2.0) < 1e-9
     # valve A open: the piston moves towards side B (negative x_c) while the stack pushes
     assert df.xc_um.min() < -5 and df.xc_um.max() < 1
+
+
+def test_default_simulate_is_offset25_pumping(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate"]) == 0
+    out = capsys.readouterr().out
+    assert "offset25-BA at 3 Hz" in out and "displacement per cycle" in out
+    df = pd.read_csv(tmp_path / "out" / "simulate.csv")
+    assert abs(df.time_s.iloc[-1] - 1.0) < 1e-9  # 3 cycles at 3 Hz
+    assert df.xc_um.iloc[-1] > 50  # BA: towards side A
+    assert (tmp_path / "out" / "simulate.png").stat().st_size > 10_000
+
+
+def test_two_stage_method_and_transition_time(tmp_path, capsys):
+    assert main(["simulate", "--method", "two-stage", "--pattern", "onset50-AB",
+                 "--transition-time", "20ms", "--out", str(tmp_path / "b.csv"),
+                 "--plot", str(tmp_path / "b.png")]) == 0
+    df = pd.read_csv(tmp_path / "b.csv")
+    assert df.xc_um.iloc[-1] < -50  # AB: towards side B
+
+
+def test_transition_time_too_long_for_the_frequency(capsys):
+    assert main(["simulate", "--freq", "5", "--transition-time", "0.2 s"]) == 2
+    assert "longer than half a period" in capsys.readouterr().err
 
 
 def test_bad_set_key_exits_2_with_message(capsys):
