@@ -153,6 +153,104 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _freqs(spec: str):
+    import numpy as np
+
+    try:
+        lo, hi, n = spec.split(":")
+        lo, hi, n = float(lo), float(hi), int(n)
+    except ValueError:
+        raise RigError(f"--freqs {spec!r}: write FROM:TO:COUNT in Hz, e.g. 1:1000:200") from None
+    if not (0 < lo < hi) or n < 2:
+        raise RigError(f"--freqs {spec!r}: need 0 < FROM < TO and COUNT >= 2")
+    return np.logspace(np.log10(lo), np.log10(hi), n)
+
+
+def cmd_bode(args: argparse.Namespace) -> int:
+    import numpy as np
+    import pandas as pd
+
+    from pzh.linear import bode_summary, linear_model
+    from pzh.simulate import write_atomic_csv
+
+    rig = load_rig(args.rig, parse_set(args.overrides))
+    freqs = _freqs(args.freqs)
+    lm = linear_model(rig, args.valves, args.input)
+    H = lm.freqresp(freqs)
+    unit = f"um_per_{lm.input_unit}"
+    summ = bode_summary(freqs, H)
+    print(f"{lm.label}: x_c / {args.input} [um/{lm.input_unit}], {lm.n} states")
+    print(f"  DC gain {summ.dc_gain:.4g} um/{lm.input_unit}; peak {summ.resonance_gain:.4g} at "
+          f"{summ.resonance_hz:.4g} Hz; -3 dB bandwidth {summ.bandwidth_hz:.4g} Hz; "
+          f"roll-off {summ.rolloff_db_per_decade:.3g} dB/decade over the decade above it")
+    for f in (10.0, 50.0, 90.0):
+        if freqs[0] <= f <= freqs[-1]:
+            h = lm.freqresp(np.array([f]))[0]
+            print(f"  at {f:g} Hz: {abs(h):.4g} um/{lm.input_unit}, "
+                  f"phase {np.degrees(np.angle(h)):.2f} deg")
+    df = pd.DataFrame({"freq_hz": freqs, f"mag_{unit}": np.abs(H),
+                       "phase_deg": np.degrees(np.unwrap(np.angle(H)))})
+    if args.out:
+        print(f"  wrote {write_atomic_csv(df, args.out)}")
+    if args.plot:
+        from pzh.plots import bode_plot
+
+        bode_plot({lm.label: (freqs, H)}, args.plot, f"um/{lm.input_unit}")
+        print(f"  wrote {args.plot}")
+    return 0
+
+
+def cmd_poles(args: argparse.Namespace) -> int:
+    from pzh.linear import linear_model
+
+    rig = load_rig(args.rig, parse_set(args.overrides))
+    lm = linear_model(rig, args.valves, "charge")
+    print(f"{lm.label}: slowest {args.count} poles of {lm.n} states")
+    print(f"  {'f_n [Hz]':>12s} {'zeta':>8s} {'real [1/s]':>12s} {'imag [rad/s]':>13s}")
+    for r in lm.pole_table(args.count):
+        print(f"  {r['fn_hz']:12.2f} {r['zeta']:8.4f} {r['real']:12.4g} {r['imag']:13.4g}")
+    return 0
+
+
+def cmd_convergence(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from pzh.linear import chain_convergence, first_converged, rig_convergence
+    from pzh.simulate import write_atomic_csv
+
+    if args.chain:
+        if args.chain != "thesis-table-3.3":
+            raise RigError(f"--chain {args.chain!r}: the only chain is thesis-table-3.3")
+        rows = chain_convergence(args.max_lumps)
+        print("generic chain of sec. 3.6.3 (table 3.3: k_o 1.26e4 N/m, b_o 48.9 kg/s, "
+              "m_o 8.74e-3 kg, k_in 1e4 N/m)")
+        print(f"  {'lumps':>5s} {'slowest pole [Hz]':>18s} {'change [%]':>11s}")
+        for r in rows:
+            print(f"  {r['lumps']:5d} {r['slowest_pole_hz']:18.3f} {r['change_pct']:11.3f}")
+        n1 = first_converged(rows)
+        print(f"  first lump count with a change under 1 %: {n1}")
+    else:
+        rig = load_rig(args.rig, parse_set(args.overrides))
+        rows = rig_convergence(rig, factors=tuple(range(1, args.max_factor + 1)),
+                               valves=args.valves, band_hz=args.band)
+        print(f"{rig.name}, valves {args.valves}: every segment's lumps multiplied")
+        print(f"  {'x lumps':>7s} {'states':>6s} {'slowest poles [Hz]':>40s} "
+              f"{'max |H| change to next [%]':>28s}")
+        for r in rows:
+            poles = " ".join(f"{v:8.1f}" for v in r["slowest_poles_hz"])
+            print(f"  {r['factor']:7d} {r['states']:6d} {poles:>40s} "
+                  f"{r['response_change_pct']:28.3f}")
+        rec = next((r["factor"] for r in rows if r["response_change_pct"] < 1.0), None)
+        print(f"  recommendation for a {args.band:g} Hz bandwidth: lump factor {rec} "
+              "(response within 1 % of the next refinement)" if rec else
+              "  no refinement converged to 1 %: raise --max-factor")
+        rows = [{k: (" ".join(f"{x:.3f}" for x in v) if isinstance(v, list) else v)
+                 for k, v in r.items()} for r in rows]
+    if args.out:
+        print(f"  wrote {write_atomic_csv(pd.DataFrame(rows), args.out)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from pzh import __version__
 
@@ -193,6 +291,32 @@ def build_parser() -> argparse.ArgumentParser:
                      help="CSV file (time_s, xc_um, ...); default out/simulate.csv")
     sim.add_argument("--plot", default="out/simulate.png", help="PNG file (out/simulate.png)")
     sim.set_defaults(func=cmd_simulate)
+
+    bode = sub.add_parser("bode", help="frequency response x_c / input at rest")
+    _add_rig_args(bode)
+    bode.add_argument("--valves", default="B-open", choices=["B-open", "A-open", "both", "none"])
+    bode.add_argument("--input", default="charge", choices=["charge", "current", "voltage"])
+    bode.add_argument("--freqs", default="1:1000:200", help="FROM:TO:COUNT [Hz], log-spaced")
+    bode.add_argument("--out", default=None, help="CSV: freq_hz, mag_um_per_mC, phase_deg")
+    bode.add_argument("--plot", default=None, help="PNG file")
+    bode.set_defaults(func=cmd_bode)
+
+    poles = sub.add_parser("poles", help="slowest poles of the unit at rest")
+    _add_rig_args(poles)
+    poles.add_argument("--valves", default="B-open", choices=["B-open", "A-open", "both", "none"])
+    poles.add_argument("--count", type=int, default=10)
+    poles.set_defaults(func=cmd_poles)
+
+    conv = sub.add_parser("convergence", help="lump convergence (thesis chain or a rig)")
+    _add_rig_args(conv)
+    conv.add_argument("--chain", default=None, help="thesis-table-3.3: the chain of sec. 3.6.3")
+    conv.add_argument("--max-lumps", type=int, default=20, help="chain: up to this many lumps")
+    conv.add_argument("--max-factor", type=int, default=6, help="rig: lump factors 1..N")
+    conv.add_argument("--valves", default="B-open", choices=["B-open", "A-open", "both", "none"])
+    conv.add_argument("--band", type=float, default=200.0,
+                      help="rig: bandwidth of interest [Hz] for the recommendation")
+    conv.add_argument("--out", default=None, help="CSV (lumps, slowest_pole_hz, change_pct)")
+    conv.set_defaults(func=cmd_convergence)
     return parser
 
 

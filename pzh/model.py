@@ -96,6 +96,7 @@ class UnitModel:
     output_units: list[str]
     outputs: ca.Function  # (t, x, z, u, p) -> vector of outputs, physical units
     index: dict[str, int] = field(default_factory=dict)
+    node_capacitance: ca.SX | None = None  # of the state nodes, in x order [m^3/Pa]
 
     # ---------------------------------------------------------------- parameters
     def params(self, values: dict[str, float] | None = None) -> np.ndarray:
@@ -306,6 +307,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
             net_flow[b.up] = net_flow[b.up] - q[id(b)]
     ode_p = []
     compress = []  # C dp/dt of every node, for the volume balance
+    node_C = []  # capacitance of every state node [m^3/Pa]
     for i in state_nodes:
         node = net.nodes[i]
         p_abs = p_i + dp_rel[i]
@@ -318,6 +320,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
             C = C + V * lump_compliance(li, p_abs)
         dVdt = piston_rate[node.piston] if node.piston else 0.0
         dpdt = (net_flow[i] - dVdt) / C
+        node_C.append(C)
         ode_p.append(dpdt)
         compress.append(C * dpdt)
 
@@ -397,6 +400,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
 
     return UnitModel(
         rig=rig, network=net, options=opts, air_law=air_law, volumes=volumes, control=control,
+        node_capacitance=ca.vertcat(*node_C),
         t=tt, x=X, z=Z, u=U, p=P, ode=ode, alg=alg_s, z_explicit=z_expl_v,
         x_names=x_names, z_names=z_names, u_names=u_names, p_names=p_names,
         p_default=p_default, x_scale=x_scale, z_scale=z_scale,

@@ -16,7 +16,9 @@ At the ends of a path:
   junction merges its last node into it (capacitances add); ``from = JUNCTION`` starts the
   path with a branch out of that node;
 - ``reservoir.NAME``: a node at fixed pressure (no state); a path ending there loses its last
-  lump's node, whose branch discharges into the reservoir.
+  lump's node, whose branch discharges into the reservoir;
+- ``from = "closed"``: a dead end; the first lump's node is bounded by a wall (its branch is
+  dropped, as at a piston).
 
 A segment marked ``valve = "A"`` or ``"B"`` is the valve's orifice: its branch is the switched
 valve branch (no inertance; flow is an algebraic state), its node an ordinary one.
@@ -171,7 +173,7 @@ def build_network(rig: Rig, lump_factor: int = 1) -> Network:
         lumps.extend(plumps)
 
         upstream: int | None
-        if path.from_ in ("pump", "cylinder.A", "cylinder.B"):
+        if path.from_ in ("pump", "cylinder.A", "cylinder.B", "closed"):
             upstream = None
         elif path.from_ in junctions:
             upstream = junctions[path.from_]
@@ -200,8 +202,9 @@ def build_network(rig: Rig, lump_factor: int = 1) -> Network:
             # the branch of this lump
             if upstream is None:
                 dropped.append(li)
-                nodes[node_i].piston = path.from_
-                pistons[path.from_] = node_i
+                if path.from_ != "closed":
+                    nodes[node_i].piston = path.from_
+                    pistons[path.from_] = node_i
             else:
                 branches.append(Branch(name=lp.name, lump=li, up=upstream, down=node_i,
                                        valve=lp.valve))
@@ -215,7 +218,8 @@ def _depends_rank(rig: Rig, i: int) -> int:
     path = rig.paths[i]
     seen = 0
     frm = path.from_
-    while frm not in ("pump", "cylinder.A", "cylinder.B") and not frm.startswith("reservoir."):
+    while frm not in ("pump", "cylinder.A", "cylinder.B", "closed") \
+            and not frm.startswith("reservoir."):
         creators = [j for j, p in enumerate(rig.paths) if p.to == frm]
         if not creators or seen > len(rig.paths):
             break

@@ -242,7 +242,7 @@ class Component(_Model):
     segments: Annotated[list[Segment], Field(min_length=1)]
 
 
-Terminal = str  # "pump", "cylinder.A", "cylinder.B", "reservoir.NAME" or a junction name
+Terminal = str  # "pump", "cylinder.A", "cylinder.B", "reservoir.NAME", "closed" or a junction
 
 
 class FluidPath(_Model):
@@ -336,7 +336,7 @@ def group_of(component: Component, segment: Segment) -> str:
 
 
 def _is_junction(terminal: str) -> bool:
-    return not (terminal == "pump" or terminal.startswith(("cylinder.", "reservoir.")))
+    return not (terminal in ("pump", "closed") or terminal.startswith(("cylinder.", "reservoir.")))
 
 
 # --------------------------------------------------------------------------------------

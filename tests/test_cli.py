@@ -80,3 +80,33 @@ def test_console_script_runs():
     r = subprocess.run([sys.executable, "-m", "pzh.cli", "rig", "list"], capture_output=True,
                        text=True, check=True)
     assert "nasser2000-single-ended" in r.stdout
+
+
+def test_bode_writes_the_documented_columns(tmp_path, capsys):
+    out = tmp_path / "b.csv"
+    assert main(["bode", "--freqs", "1:500:40", "--out", str(out),
+                 "--plot", str(tmp_path / "b.png")]) == 0
+    df = pd.read_csv(out)
+    assert list(df.columns) == ["freq_hz", "mag_um_per_mC", "phase_deg"]
+    assert len(df) == 40 and df.mag_um_per_mC.iloc[0] > df.mag_um_per_mC.iloc[-1]
+    assert "bandwidth" in capsys.readouterr().out
+
+
+def test_bode_bad_freqs(capsys):
+    assert main(["bode", "--freqs", "100:10:5"]) == 2
+    assert "--freqs" in capsys.readouterr().err
+
+
+def test_poles_and_chain_convergence(tmp_path, capsys):
+    assert main(["poles", "--count", "3"]) == 0
+    assert "f_n [Hz]" in capsys.readouterr().out
+    out = tmp_path / "c.csv"
+    assert main(["convergence", "--chain", "thesis-table-3.3", "--out", str(out)]) == 0
+    df = pd.read_csv(out)
+    assert list(df.columns) == ["lumps", "slowest_pole_hz", "change_pct"] and len(df) == 20
+    assert "change under 1 %: 11" in capsys.readouterr().out
+
+
+def test_rig_convergence_cli(capsys):
+    assert main(["convergence", "--max-factor", "2"]) == 0
+    assert "recommendation" in capsys.readouterr().out

@@ -1,0 +1,141 @@
+"""Linear analysis: exact Jacobians at rest, poles, frequency responses, convergence."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pzh.drives import sampled
+from pzh.linear import (
+    bode_summary,
+    chain_convergence,
+    first_converged,
+    line_convergence,
+    line_input_impedance,
+    linear_model,
+    linearize,
+    lumped_line_input_impedance,
+    rig_convergence,
+)
+from pzh.model import ModelOptions, build_model
+from pzh.simulate import TIGHT, simulate
+
+
+def test_thesis_chain_converges_after_11_lumps():
+    """Sec. 3.6.3, fig. 3.13-3.14: 'After the 11th lump, the percent change ... is less than 1%'."""
+    rows = chain_convergence(20)
+    assert first_converged(rows) == 11
+    f = [r["slowest_pole_hz"] for r in rows]
+    assert all(a < b for a, b in zip(f, f[1:], strict=False))  # rises towards convergence
+    # one lump: m x'' + b x' + (k_o + k_in) x = k_in x_in, overdamped; slow root by hand
+    a, w2 = 48.9 / 8.74e-3, (1.26e4 + 1e4) / 8.74e-3
+    slow = (a - math.sqrt(a * a - 4 * w2)) / 2
+    assert f[0] == pytest.approx(slow / (2 * math.pi), rel=1e-9)
+    assert 80 < f[0] < 82  # the bottom of fig. 3.13's axis
+    assert 50 < rows[1]["change_pct"] < 60  # the top of fig. 3.14
+
+
+@pytest.mark.parametrize("freq", [10.0, 50.0, 90.0])
+def test_linearisation_matches_small_amplitude_simulation(rig, freq):
+    """Within 1 % in amplitude and 1 degree in phase (fundamental by FFT over whole cycles)."""
+    m = build_model(rig, ModelOptions(air_law="linear"))
+    lm = linearize(m, "B-open", "charge")
+    n, cycles = 64, 12
+    t = np.arange(cycles * n + 1) / (n * freq)
+    q = 0.05e-3 * np.sin(2 * np.pi * freq * t)  # 0.05 mC: small signal
+    r = simulate(m, sampled(t, q, "charge"), valves="one-sided-B", solver=TIGHT)
+    keep = slice((cycles - 6) * n, cycles * n)  # the last 6 cycles, transient gone
+    X = np.fft.rfft(r.xc_um[keep])[6]
+    Q = np.fft.rfft(r["charge_mC"][keep])[6]
+    H_sim = X / Q
+    H_lin = lm.freqresp(np.array([freq]))[0]
+    assert abs(H_sim) == pytest.approx(abs(H_lin), rel=0.01)
+    assert abs(np.degrees(np.angle(H_sim / H_lin))) < 1.0
+
+
+def test_flow_driven_line_is_the_lumped_formula_and_converges_to_telegraph():
+    """pzh's lumped line (network -> DAE -> Jacobian) equals the recurrence for n lumps to
+    machine precision, and its resonances converge to the exact k c / 2L at second order."""
+    from pzh.linear import line_rig
+
+    D, L, mu, rho, B = 4e-3, 1.0, 0.03, 860.0, 1.5e9
+    A = math.pi * D**2 / 4
+    R, I, C = 128 * mu / (math.pi * D**4), rho / A, A / B
+    f = np.linspace(50, 6000, 50)
+    m = build_model(line_rig(D, L, 12, mu, rho, B))
+    inlet = next(x for x in m.x_names if x.startswith("p:"))[2:]
+    lm = linearize(m, "none", f"flow:{inlet}", [f"p:{inlet}"])
+    Z = lm.freqresp(f) * 1e6
+    Zl = lumped_line_input_impedance(f, R, I, C, L, 12)
+    assert np.abs(Z - Zl).max() < 1e-10 * np.abs(Zl).max()
+    rows = line_convergence(D, L, mu, rho, B, lumps=(10, 20, 40))
+    e1 = [r["res1_err_pct"] for r in rows]
+    assert e1[0] / e1[1] == pytest.approx(4, rel=0.05) and e1[1] / e1[2] == pytest.approx(4,
+                                                                                          rel=0.05)
+    assert rows[-1]["res5_err_pct"] < 1.0
+    # the impedance at a quarter of the first resonance converges too (first order)
+    z = [r["Z_err_pct_at_0.25f1"] for r in rows]
+    assert z[2] < z[1] < z[0] < 5
+    # sanity of the reference: a lossless line's impedance is that of a closed tube
+    Z0 = line_input_impedance(np.array([100.0]), 0.0, I, C, L)
+    k = 2 * math.pi * 100 / math.sqrt(B / rho)
+    assert Z0[0] == pytest.approx(-1j * math.sqrt(I / C) / math.tan(k * L), rel=1e-9)
+
+
+def test_models_a_and_b_are_alike_at_low_frequency(rig):
+    """Fig. 5.28: the symmetric cylinder makes A-open and B-open responses nearly equal."""
+    f = np.logspace(0, 2, 30)
+    Hb = linear_model(rig, "B-open").freqresp(f)
+    Ha = linear_model(rig, "A-open").freqresp(f)
+    assert np.abs(np.abs(Ha) - np.abs(Hb)).max() < 0.05 * np.abs(Hb).max()
+    assert np.real(Ha[0]) < 0 < np.real(Hb[0])  # opposite directions
+
+
+def test_air_softens_the_unit(rig):
+    """Fig. 5.63: air first cuts the high frequencies, then ever lower ones; at 5 Hz, 5 %
+    air lowers the magnitude and adds phase lag. (The static gain rises slightly: the softer
+    fluid lets the stack stroke further, and the piston gets the low side's volume share.)"""
+    from pzh.rig import load_rig
+
+    f = np.logspace(0, 3, 120)
+    H = []
+    for air in (1e-5, 0.01, 0.05):
+        r = load_rig(overrides={"fluid.air_fraction": air})
+        H.append(linear_model(r, "B-open").freqresp(f))
+    bw = [bode_summary(f, h).bandwidth_hz for h in H]
+    assert bw[0] > 5 * bw[1] > 5 * bw[2]
+    k50 = int(np.argmin(np.abs(f - 50)))
+    assert abs(H[0][k50]) > abs(H[1][k50]) > abs(H[2][k50])
+    k5 = int(np.argmin(np.abs(f - 5)))
+    assert abs(H[2][k5]) < abs(H[0][k5])
+    assert np.angle(H[2][k5]) < np.angle(H[0][k5]) - np.radians(10)
+
+
+def test_current_and_charge_inputs_agree(rig):
+    f = np.array([5.0, 40.0, 200.0])
+    Hq = linear_model(rig, "B-open", "charge").freqresp(f)
+    Hi = linear_model(rig, "B-open", "current").freqresp(f)  # um per A
+    # charge [mC] = current [A] / (j w) * 1e3
+    assert Hi == pytest.approx(Hq * 1e3 / (2j * np.pi * f), rel=1e-8)
+
+
+def test_voltage_input_dc_gain_against_charge(rig):
+    """Static: Q = C_pzt V - x_o F, so the two DC gains differ by the loaded capacitance."""
+    f = np.array([0.1])
+    Hv = abs(linear_model(rig, "B-open", "voltage").freqresp(f)[0])
+    Hq = abs(linear_model(rig, "B-open", "charge").freqresp(f)[0])
+    assert 0.5 * 39e-3 * Hq < Hv < 39e-3 * Hq * 2  # um/V vs um/mC * mC/V (C_pzt = 39 uF)
+
+
+def test_control_export(rig):
+    lm = linear_model(rig, "B-open")
+    sys = lm.to_control()
+    H = lm.freqresp(np.array([20.0]))[0]
+    Hc = sys(2j * np.pi * 20.0)
+    assert complex(np.asarray(Hc).ravel()[0]) == pytest.approx(H, rel=1e-8)
+
+
+def test_rig_convergence_shows_decreasing_change(rig):
+    rows = rig_convergence(rig, factors=(1, 2, 3), band_hz=200.0)
+    assert rows[0]["response_change_pct"] > rows[1]["response_change_pct"]
+    assert rows[1]["states"] > rows[0]["states"]
