@@ -325,6 +325,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # output piped into head & co.
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (RigError, UnitError, ValueError, KeyError) as exc:
         print(f"pzh: error: {exc}", file=sys.stderr)
         return 2
