@@ -13,24 +13,15 @@ timed as the baseline that works.
 from __future__ import annotations
 
 import argparse
-import time
 import warnings
 
 import numpy as np
+from _timing import best_of
 from scipy import signal
 
 from pzh.linear import linear_model
 from pzh.model import ModelOptions
 from pzh.rig import load_rig
-
-
-def best(fn, repeat):
-    t_best, out = np.inf, None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        t_best = min(t_best, time.perf_counter() - t0)
-    return t_best, out
 
 
 def main() -> None:
@@ -44,14 +35,14 @@ def main() -> None:
           f"{'scipy.signal':>14s} {'dense solve s':>14s} {'ratio':>7s} {'max rel diff':>13s}")
     for k in (1, 8):
         opts = ModelOptions(lump_factor=k)
-        t_lin, lm = best(lambda opts=opts: linear_model(rig, "B-open", options=opts), repeat)
-        t_fr, H = best(lambda lm=lm: lm.freqresp(f), repeat)
+        t_lin, lm = best_of(lambda opts=opts: linear_model(rig, "B-open", options=opts), repeat)
+        t_fr, H = best_of(lambda lm=lm: lm.freqresp(f), repeat)
         A = lm.A.toarray()
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 sysd = signal.StateSpace(A, lm.B, lm.C[:1], lm.D[:1])
-                t_sp, _ = best(lambda sysd=sysd: signal.freqresp(sysd, w=2 * np.pi * f), 1)
+                t_sp, _ = best_of(lambda sysd=sysd: signal.freqresp(sysd, w=2 * np.pi * f), 1)
             sp_txt = f"{t_sp:14.4f}"
         except (np.linalg.LinAlgError, ValueError):
             sp_txt = f"{'fails':>14s}"
@@ -61,7 +52,7 @@ def main() -> None:
             return np.array([lm.C[0] @ np.linalg.solve(2j * np.pi * fi * np.eye(n) - A,
                                                        lm.B[:, 0]) for fi in f])
 
-        t_d, Hd = best(dense, repeat)
+        t_d, Hd = best_of(dense, repeat)
         diff = np.abs(H - Hd).max() / np.abs(Hd).max()
         print(f"{k:8d} {lm.n:7d} {t_lin:12.3f} {t_fr:12.4f} {sp_txt} {t_d:14.4f} "
               f"{t_d / t_fr:7.1f} {diff:13.2e}")

@@ -19,6 +19,7 @@ import warnings
 
 import casadi as ca
 import numpy as np
+from _timing import best_of
 from scipy.integrate import solve_ivp
 
 from pzh.drives import triangular_charge
@@ -28,15 +29,6 @@ from pzh.simulate import SolverOptions, input_grid, make_schedule, simulate
 
 warnings.filterwarnings("ignore", message=".*vapour pressure.*")
 REF = SolverOptions(rtol=1e-10, atol=1e-10, max_order=5)
-
-
-def best_of(fn, repeat: int):
-    best, out = np.inf, None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
 
 
 def scipy_bdf(model, drive, valves, rtol, atol, budget_s):

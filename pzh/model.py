@@ -51,6 +51,16 @@ SCALES: dict[str, float] = {
 }
 
 
+# Scalar rig values that become named model parameters (besides fluid, air and loss groups).
+SCALAR_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "stack": ("stiffness", "x_o", "capacitance"),
+    "mechanics": ("rod_mass", "rod_stiffness", "pump_piston_mass", "output_piston_mass"),
+    "load": ("stiffness", "damping", "force"),
+    "friction": ("coulomb", "viscous"),
+    "valves": ("leakage",),
+}
+
+
 @dataclass(frozen=True)
 class ModelOptions:
     """Choices made when the DAE is built (they change its structure, not just numbers)."""
@@ -184,21 +194,8 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     ]
     pdef += [(f"air.{g}", rig.group_air_fraction(g)) for g in groups]
     pdef += [(f"loss.{g}", 1.0) for g in groups]
-    pdef += [
-        ("stack.stiffness", rig.stack.stiffness),
-        ("stack.x_o", rig.stack.x_o),
-        ("stack.capacitance", rig.stack.capacitance),
-        ("mechanics.rod_mass", rig.mechanics.rod_mass),
-        ("mechanics.rod_stiffness", rig.mechanics.rod_stiffness),
-        ("mechanics.pump_piston_mass", rig.mechanics.pump_piston_mass),
-        ("mechanics.output_piston_mass", rig.mechanics.output_piston_mass),
-        ("load.stiffness", rig.load.stiffness),
-        ("load.damping", rig.load.damping),
-        ("load.force", rig.load.force),
-        ("friction.coulomb", rig.friction.coulomb),
-        ("friction.viscous", rig.friction.viscous),
-        ("valves.leakage", rig.valves.leakage),
-    ]
+    pdef += [(f"{section}.{name}", float(getattr(getattr(rig, section), name)))
+             for section, names in SCALAR_PARAMETERS.items() for name in names]
     p_names = [n for n, _ in pdef]
     p_default = np.array([v for _, v in pdef], dtype=float)
     P = ca.SX.sym("p", len(pdef))
