@@ -251,6 +251,90 @@ def cmd_convergence(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_synth(args: argparse.Namespace) -> int:
+    import shlex
+
+    from pzh.synth import SynthSettings, synthesize
+
+    def q(v, dim, key):
+        try:
+            return parse_quantity(v, dim, key)
+        except UnitError as exc:
+            raise RigError(str(exc)) from None
+
+    params = {}
+    for item in args.param:
+        if "=" not in item:
+            raise RigError(f"--param {item!r}: write NAME=VALUE, e.g. --param air.pipe_A=0.0225")
+        k, v = item.split("=", 1)
+        try:
+            params[k.strip()] = float(v)
+        except ValueError:
+            raise RigError(f"--param {item!r}: the value must be a number in SI units") from None
+    settings = SynthSettings(
+        rate=q(args.rate, "frequency", "--rate"),
+        current_noise=q(args.current_noise, "current", "--current-noise"),
+        current_offset=q(args.current_offset, "current", "--current-offset"),
+        displacement_noise=args.displacement_noise,
+        vibrometer_half_range=q(args.vibrometer_range, "length", "--vibrometer-range"),
+        seed=args.seed,
+    )
+    t_tr = q(args.transition_time, "time", "--transition-time") if args.transition_time else None
+    paths = synthesize(args.out, args.name, rig=args.rig, pattern=args.pattern, freq=args.freq,
+                       cycles=args.cycles, amplitude=q(args.amplitude, "charge", "--amplitude"),
+                       transition_time=t_tr, rig_overrides=parse_set(args.overrides),
+                       params=params, settings=settings,
+                       command="pzh " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    for k, p in paths.items():
+        print(f"wrote {k}: {p}")
+    return 0
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from pzh.io import load_experiment
+    from pzh.metrics import (
+        displacement_per_cycle,
+        harmonics,
+        return_per_cycle,
+    )
+
+    e = load_experiment(args.experiment)
+    print(f"experiment {e.name}: {e.kind}, rig {e.rig}, pattern {e.pattern}, "
+          f"f = {e.freq} Hz")
+    print(f"  file {e.csv} (sha256 {e.sha256[:16]}), {e.t.size} samples at {e.rate:.6g} Hz, "
+          f"{e.t[-1] - e.t[0]:.4g} s")
+    if e.metadata:
+        print("  header: " + ", ".join(f"{k}={v}" for k, v in e.metadata.items()))
+    print("  conditioning:")
+    for line in e.report:
+        print(f"    - {line}")
+    x = e.xc_um
+    print("  metrics:")
+    if e.freq:
+        h = harmonics(e.t, x, e.freq, orders=(1, 2, 3, 5))
+        print("    harmonics [um]: " + ", ".join(f"{k}f {v:.3f}" for k, v in h.items()))
+        n = int(round(e.rate / e.freq))
+        print(f"    peak-to-peak of the last cycle: {np.ptp(x[-n:]):.3f} um")
+        if e.kind == "pumping":
+            d = displacement_per_cycle(e.t, x, e.freq)
+            direction = 1.0 if (d.size and d[-1] >= 0) else -1.0
+            r = return_per_cycle(e.t, x, e.freq, direction)
+            print("    displacement per cycle [um]: " + " ".join(f"{v:.2f}" for v in d))
+            print("    return per cycle [um]: " + " ".join(f"{v:.2f}" for v in r))
+            if d.size:
+                print(f"    speed: {np.mean(d) * e.freq / 1e3:.4f} mm/s")
+    if e.charge is not None:
+        print(f"    charge: {e.charge.min() * 1e3:.3f} to {e.charge.max() * 1e3:.3f} mC")
+    plot = args.plot or str(Path(args.experiment).with_suffix(".inspect.png"))
+    from pzh.plots import experiment_plot
+
+    experiment_plot(e, plot)
+    print(f"  wrote {plot}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from pzh import __version__
 
@@ -317,6 +401,33 @@ def build_parser() -> argparse.ArgumentParser:
                       help="rig: bandwidth of interest [Hz] for the recommendation")
     conv.add_argument("--out", default=None, help="CSV (lumps, slowest_pole_hz, change_pct)")
     conv.set_defaults(func=cmd_convergence)
+
+    syn = sub.add_parser("synth", help="write a synthetic lab file (CSV + description + truth)")
+    syn.add_argument("--rig", default=DEFAULT_RIG)
+    syn.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a rig value (see pzh simulate)")
+    syn.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="true model parameter in SI, e.g. --param air.pipe_A=0.0225")
+    syn.add_argument("--pattern", default="one-sided-B")
+    syn.add_argument("--freq", type=float, default=50.0)
+    syn.add_argument("--cycles", type=float, default=5)
+    syn.add_argument("--amplitude", default="6.5mC")
+    syn.add_argument("--transition-time", default=None)
+    syn.add_argument("--rate", default="10 kHz", help="DAQ sample rate")
+    syn.add_argument("--current-noise", default="10 mA")
+    syn.add_argument("--current-offset", default="15 mA")
+    syn.add_argument("--displacement-noise", type=float, default=0.01,
+                     help="standard deviation as a fraction of the trace's range (0.01)")
+    syn.add_argument("--vibrometer-range", default="2500 um", help="half range (wraps beyond)")
+    syn.add_argument("--seed", type=int, default=0)
+    syn.add_argument("--name", default="synthetic")
+    syn.add_argument("--out", default="out/synth")
+    syn.set_defaults(func=cmd_synth)
+
+    ins = sub.add_parser("inspect", help="load an experiment, show conditioning and metrics")
+    ins.add_argument("experiment", help="experiment description (TOML)")
+    ins.add_argument("--plot", default=None, help="PNG (default: next to the description)")
+    ins.set_defaults(func=cmd_inspect)
     return parser
 
 
@@ -330,7 +441,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (RigError, UnitError, ValueError, KeyError) as exc:
+    except (RigError, UnitError, ValueError, KeyError) as exc:  # ExperimentError too
         print(f"pzh: error: {exc}", file=sys.stderr)
         return 2
 

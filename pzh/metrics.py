@@ -25,20 +25,69 @@ def displacement_per_cycle(t: np.ndarray, x: np.ndarray, freq: float) -> np.ndar
     return np.diff(x[idx])
 
 
-def return_per_cycle(t: np.ndarray, x: np.ndarray, freq: float, direction: float) -> np.ndarray:
+def noise_level(x: np.ndarray) -> float:
+    """Standard deviation of white noise on a smooth trace, from its second differences.
+
+    ``MAD(diff2) / 0.6745 / sqrt(6)``: robust to the steps and corners of the signal itself.
+
+    >>> rng = np.random.default_rng(1); x = np.linspace(0, 50, 20000) + rng.normal(0, 0.5, 20000)
+    >>> round(noise_level(x), 1)
+    0.5
+    """
+    d2 = np.diff(np.asarray(x, dtype=float), 2)
+    return float(np.median(np.abs(d2 - np.median(d2))) / 0.6745 / np.sqrt(6.0))
+
+
+def return_per_cycle(t: np.ndarray, x: np.ndarray, freq: float, direction: float,
+                     threshold: float | None = None) -> np.ndarray:
     """Backward travel within each cycle: the 'spring effect' of sec. 5.5.3.
 
-    The sum of every movement against ``direction`` (+1: towards side A, x increasing; -1:
-    towards side B) over the cycle. Zero for a piston that only ever moves forward.
+    Every swing against ``direction`` (+1: towards side A, x increasing; -1: towards side B)
+    larger than ``threshold`` counts with its full size (peak to trough); smaller wiggles are
+    noise. By default a noisy trace is first averaged over 1 % of a period and the threshold
+    is eight times the remaining noise (zero for a clean simulation), so measured and
+    simulated traces are scored alike. A swing counts in the cycle where it starts.
 
     >>> t = np.linspace(0, 1, 5); x = np.array([0, 10, 7, 12, 12.0])
-    >>> return_per_cycle(t, x, 1.0, +1)
+    >>> return_per_cycle(t, x, 1.0, +1, threshold=0.0)
     array([3.])
     """
     idx = _cycles(t, freq)
-    dx = np.diff(x) * np.sign(direction)
-    back = np.maximum(-dx, 0.0)
-    return np.array([back[a:b].sum() for a, b in zip(idx[:-1], idx[1:], strict=True)])
+    y = np.asarray(x, dtype=float) * np.sign(direction)
+    if threshold is None:
+        sigma = noise_level(y)
+        if sigma > 0:
+            from scipy.ndimage import uniform_filter1d
+
+            w = max(1, int(round(0.01 / (freq * (t[1] - t[0])))))
+            y = uniform_filter1d(y, w, mode="nearest")
+            sigma /= np.sqrt(w)
+        h = 8.0 * sigma
+    else:
+        h = threshold
+    out = np.zeros(max(len(idx) - 1, 0))
+    peak, peak_i = y[0], 0
+    trough, back = y[0], False
+    for i in range(1, y.size):
+        v = y[i]
+        if not back:
+            if v >= peak:
+                peak, peak_i = v, i
+            elif peak - v > h:
+                back, trough = True, v
+        else:
+            if v < trough:
+                trough = v
+            elif v - trough > h:
+                k = int(np.searchsorted(idx, peak_i, side="right") - 1)
+                if 0 <= k < out.size:
+                    out[k] += peak - trough
+                back, peak, peak_i = False, v, i
+    if back:
+        k = int(np.searchsorted(idx, peak_i, side="right") - 1)
+        if 0 <= k < out.size:
+            out[k] += peak - trough
+    return out
 
 
 def speed(t: np.ndarray, x: np.ndarray, freq: float, skip: int = 1) -> float:

@@ -31,3 +31,43 @@ def bode_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: str | os.P
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def experiment_plot(e, path: str | os.PathLike):
+    """Raw and conditioned signals of an experiment on a shared time axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = []
+    if "current" in e.raw:
+        panels.append(("raw current [mA]", e.raw["current"] * 1e3, None))
+    if e.charge is not None:
+        panels.append(("charge [mC] (conditioned)", e.charge * 1e3, None))
+    if e.voltage is not None:
+        panels.append(("stack voltage [V]", e.voltage, None))
+    panels.append(("displacement [um]", e.raw["displacement"] * 1e6, e.xc_um))
+    if "valve_A" in e.raw:
+        panels.append(("valve commands [V]", e.raw["valve_A"], e.raw["valve_B"]))
+    fig, ax = plt.subplots(len(panels), 1, sharex=True, figsize=(8, 1.9 * len(panels) + 1))
+    ax = np.atleast_1d(ax)
+    for a, (label, y1, y2) in zip(ax, panels, strict=True):
+        if label.startswith("valve"):
+            a.plot(e.t, y1, label="A")
+            a.plot(e.t, y2, "--", label="B")
+            a.legend(loc="upper right")
+        elif y2 is not None:
+            a.plot(e.t, y1, color="0.6", lw=0.8, label="raw")
+            a.plot(e.t, y2, color="k", lw=1.0, label="conditioned")
+            a.legend(loc="upper left")
+        else:
+            a.plot(e.t, y1, lw=0.8)
+        a.set_ylabel(label)
+        a.grid(True, alpha=0.3)
+    ax[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{e.name}: {e.kind}, {e.freq} Hz", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

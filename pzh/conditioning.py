@@ -1,0 +1,101 @@
+"""Signal conditioning of lab traces: each step a small function that says what it did.
+
+Thesis sec. 5.4.1 and fig. 5.5-5.6: the shunt current is noisy, and integrating it as it is
+gives a charge that drifts; that drift must never reach the model. Fig. 5.30: the laser
+vibrometer wraps when the piston leaves its range.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+
+def _cycle_slices(t: np.ndarray, freq: float | None) -> list[slice]:
+    if freq is None:
+        return [slice(0, t.size)]
+    T = 1.0 / freq
+    n = int(np.floor((t[-1] - t[0]) / T + 1e-9))
+    idx = np.searchsorted(t, t[0] + T * np.arange(n + 1) - 1e-9 * T)
+    return [slice(a, b) for a, b in zip(idx[:-1], idx[1:], strict=True)] or [slice(0, t.size)]
+
+
+def charge_from_current(t: np.ndarray, current: np.ndarray, freq: float | None = None,
+                        remove_offset: bool = True, remove_drift: bool = True):
+    """Integrate a measured current [A] to charge [C] without the drift of fig. 5.5.
+
+    1. offset: the mean current over the whole cycles is removed (a periodic drive carries no
+       net charge per cycle);
+    2. integration by the trapezoidal rule;
+    3. drift: a straight line through the charge's minimum of every cycle is removed, so the
+       stack's lowest charge is the same (zero) in every cycle. The integration constant is
+       unknown from a current; it is set so that the lowest charge is 0, the discharged stack.
+
+    Returns ``(charge, report)``, ``report`` a list of what was done, with numbers.
+
+    >>> t = np.linspace(0, 1, 100001); i = np.where((t * 10) % 1 < 0.5, 0.13, -0.13) + 0.02
+    >>> q, rep = charge_from_current(t, i, freq=10.0)
+    >>> round(float(q.max()) * 1e3, 2), abs(round(float(q.min()) * 1e3, 6))
+    (6.5, 0.0)
+    """
+    t = np.asarray(t, dtype=float)
+    i = np.asarray(current, dtype=float)
+    report = []
+    cyc = _cycle_slices(t, freq)
+    if remove_offset:
+        whole = slice(cyc[0].start, cyc[-1].stop)
+        offset = float(np.mean(i[whole]))
+        i = i - offset
+        report.append(f"current offset {offset * 1e3:.3f} mA removed (mean over "
+                      f"{len(cyc)} whole cycle(s))")
+    q = np.concatenate([[0.0], np.cumsum(0.5 * (i[1:] + i[:-1]) * np.diff(t))])
+    report.append("current integrated to charge (trapezoidal rule)")
+    if remove_drift and freq is not None and len(cyc) >= 2:
+        k = [c.start + int(np.argmin(q[c])) for c in cyc]
+        slope, icpt = np.polyfit(t[k], q[k], 1)
+        q = q - (slope * t + icpt)
+        report.append(f"charge drift {slope * 1e3:.4f} mC/s removed (line through the "
+                      f"{len(cyc)} cycle minima)")
+    q = q - q[cyc[0]].min()
+    report.append("charge shifted so that its lowest value in the first cycle is 0")
+    return q, report
+
+
+def unwrap_range(x: np.ndarray, half_range: float):
+    """Undo the wrap of a vibrometer whose output jumps by its full span ``2 half_range``
+    when the target leaves ``[-half_range, half_range)``. Returns ``(x, n_jumps)``.
+
+    >>> x = np.array([2400.0, 2490.0, -2420.0, -2350.0]); y, n = unwrap_range(x, 2500.0)
+    >>> y.tolist(), n
+    ([2400.0, 2490.0, 2580.0, 2650.0], 1)
+    """
+    x = np.asarray(x, dtype=float)
+    span = 2.0 * half_range
+    jumps = int(np.sum(np.abs(np.diff(x)) > span / 2.0))
+    return np.unwrap(x, period=span, discont=span / 2.0), jumps
+
+
+def resample(t: np.ndarray, columns: dict[str, np.ndarray], rate: float):
+    """Linear interpolation of every column onto a uniform grid at ``rate`` [Hz]."""
+    n = int(np.floor((t[-1] - t[0]) * rate + 1e-9)) + 1
+    tn = t[0] + np.arange(n) / rate
+    return tn, {k: np.interp(tn, t, v) for k, v in columns.items()}
+
+
+def zero_phase_lowpass(x: np.ndarray, rate: float, cutoff: float, fundamental: float | None,
+                       order: int = 4):
+    """Butterworth low-pass run forwards and backwards (no phase shift).
+
+    The cutoff must be at least 12.5 times the fundamental: the filter's gain at the 5th
+    harmonic is then within 0.1 % of one (``1/(1+(f/fc)^(2 order))`` after two passes), so
+    the harmonics that tables 5.1-5.2 compare are not distorted.
+    """
+    if fundamental is not None and cutoff < 12.5 * fundamental:
+        raise ValueError(f"low-pass cutoff {cutoff:g} Hz is below 12.5 x the fundamental "
+                         f"{fundamental:g} Hz: it would distort the harmonics up to 5f; use "
+                         f"at least {12.5 * fundamental:g} Hz or no filter")
+    if cutoff >= rate / 2:
+        raise ValueError(f"low-pass cutoff {cutoff:g} Hz must be below the Nyquist frequency "
+                         f"{rate / 2:g} Hz")
+    sos = signal.butter(order, cutoff, fs=rate, output="sos")
+    return signal.sosfiltfilt(sos, x)

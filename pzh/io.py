@@ -1,0 +1,399 @@
+"""Lab measurements: experiment descriptions, safe CSV import, conditioned experiments.
+
+An *experiment description* (TOML) names a CSV, maps its columns to roles with their units,
+and says which rig and which test it is::
+
+    [experiment]
+    name = "offset25-BA-3Hz"
+    csv = "offset25-BA-3Hz.csv"          # relative to this file
+    rig = "nasser2000-double-ended"
+    kind = "pumping"                     # or "oscillation"
+    pattern = "offset25"                 # optional (the valve commands are used if given)
+    frequency = "3 Hz"
+
+    [columns]                            # role = { column = "...", unit = "..." }
+    time = { column = "time_s", unit = "s" }
+    current = { column = "current_mA", unit = "mA" }   # or charge / voltage
+    valve_A = { column = "valve_A_V", unit = "V" }
+    valve_B = { column = "valve_B_V", unit = "V" }
+    displacement = { column = "x_um", unit = "um" }
+
+    [conditioning]                       # every step optional, each reported
+    vibrometer_half_range = "2500 um"
+    lowpass = "500 Hz"
+    resample = "2 kHz"
+    gaps = "error"                       # or "interpolate"
+
+Every error names the file, the line or column, and the fix. A CSV may start with a block of
+metadata lines beginning with ``#`` (``# key: value`` or ``# key = value``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io as _io
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pzh import conditioning as cond
+from pzh.units import UnitError, parse_quantity
+from pzh.valves import schedule_from_commands
+
+ROLES = {  # role: (dimension, required, plausible absolute bound in SI)
+    "time": ("time", True, 1e6),
+    "current": ("current", False, 1e3),
+    "charge": ("charge", False, 1.0),
+    "voltage": ("voltage", False, 1e5),
+    "valve_A": ("voltage", False, 1e4),
+    "valve_B": ("voltage", False, 1e4),
+    "displacement": ("length", True, 1.0),
+}
+PRESSURE_PREFIX = "pressure_"  # pressure_<node> roles, dimension pressure
+
+
+class ExperimentError(ValueError):
+    """An experiment description or its CSV is not usable; the message says where and how."""
+
+
+@dataclass
+class Experiment:
+    """A measured (or synthetic) test, conditioned and ready to compare with the model.
+
+    Signals in SI units on a uniform grid ``t`` [s]: ``charge`` [C] (or ``voltage`` [V]),
+    ``displacement`` [m], ``valve_windows`` per valve (absolute command windows).
+    """
+
+    name: str
+    source: Path
+    csv: Path
+    rig: str
+    kind: str
+    freq: float | None
+    pattern: str | None
+    t: np.ndarray
+    displacement: np.ndarray
+    charge: np.ndarray | None = None
+    voltage: np.ndarray | None = None
+    raw: dict[str, np.ndarray] = field(default_factory=dict)
+    pressures: dict[str, np.ndarray] = field(default_factory=dict)
+    valve_windows: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    metadata: dict[str, str] = field(default_factory=dict)
+    report: list[str] = field(default_factory=list)
+    sha256: str = ""
+
+    @property
+    def rate(self) -> float:
+        return 1.0 / float(self.t[1] - self.t[0])
+
+    @property
+    def xc_um(self) -> np.ndarray:
+        return self.displacement * 1e6
+
+
+# ------------------------------------------------------------------------------- CSV
+
+
+def _split_header(path: Path) -> tuple[dict[str, str], int, list[str]]:
+    """Metadata from leading '#' lines, the number of those lines, and the column names."""
+    meta: dict[str, str] = {}
+    n = 0
+    with path.open("r", encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            if line.startswith("#"):
+                n += 1
+                body = line[1:].strip()
+                for sep in (":", "="):
+                    if sep in body:
+                        k, v = body.split(sep, 1)
+                        meta[k.strip()] = v.strip()
+                        break
+                continue
+            if not line.strip():
+                n += 1
+                continue
+            header = [c.strip() for c in line.rstrip("\r\n").split(",")]
+            return meta, n, header
+    raise ExperimentError(f"{path}: the file has no header line and no data; a CSV needs a "
+                          "first line of column names, e.g. time_s,current_mA,x_um")
+
+
+def read_csv_columns(path: str | Path, columns: list[str]) -> tuple[dict[str, np.ndarray],
+                                                                     dict[str, str]]:
+    """Read the named columns of a CSV as float64, refusing anything doubtful.
+
+    Returns the columns and the metadata of the header block. NaN and empty cells are kept as
+    NaN (the gap policy decides); text, duplicated or missing columns are errors naming the
+    line and column.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ExperimentError(f"{path}: no such file; check 'csv' in the experiment "
+                              "description (it is relative to the description's folder)")
+    if path.stat().st_size == 0:
+        raise ExperimentError(f"{path}: the file is empty")
+    meta, skip, header = _split_header(path)
+    dup = sorted({c for c in header if header.count(c) > 1})
+    if dup:
+        raise ExperimentError(f"{path}, line {skip + 1}: duplicated column name(s) {dup}; "
+                              "rename them so every column is unique")
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise ExperimentError(f"{path}, line {skip + 1}: column(s) {missing} not found; the "
+                              f"file has {header}; fix [columns] in the experiment description")
+    try:
+        df = pd.read_csv(path, skiprows=skip, usecols=columns, dtype=np.float64,
+                         engine="c", na_values=["", "nan", "NaN", "NA"], keep_default_na=False,
+                         float_precision="high")
+    except (ValueError, TypeError):
+        df = None
+    except pd.errors.ParserError as exc:
+        raise ExperimentError(f"{path}: not a well-formed CSV ({exc}); every line needs "
+                              "the same number of comma-separated fields") from None
+    if df is None:  # find the first offending cell, with its line number
+        raw = pd.read_csv(path, skiprows=skip, usecols=columns, dtype=str,
+                          keep_default_na=False, engine="c")
+        for c in columns:
+            s = raw[c].str.strip()
+            num = pd.to_numeric(s.replace({"": "nan", "NA": "nan"}), errors="coerce")
+            bad = num.isna() & ~s.isin(["", "nan", "NaN", "NA"])
+            if bad.any():
+                i = int(np.flatnonzero(bad.to_numpy())[0])
+                raise ExperimentError(
+                    f"{path}, line {skip + 2 + i}, column {c!r}: {raw[c].iloc[i]!r} is not a "
+                    "number; use a plain decimal number (e.g. 1.25e-3) and '.' as the "
+                    "decimal point")
+        raise ExperimentError(f"{path}: could not read columns {columns} as numbers")
+    if len(df) == 0:
+        raise ExperimentError(f"{path}: the file has a header but no data rows")
+    out = {c: df[c].to_numpy(dtype=np.float64, copy=False) for c in columns}
+    for c, v in out.items():
+        inf = np.isinf(v)
+        if inf.any():
+            i = int(np.flatnonzero(inf)[0])
+            raise ExperimentError(f"{path}, line {skip + 2 + i}, column {c!r}: value is "
+                                  "infinite or too large for a float; check the export")
+    return out, meta
+
+
+# ------------------------------------------------------------------------ description
+
+
+def _q(value: Any, dim: str, key: str, src: Path) -> float:
+    try:
+        return parse_quantity(value, dim, key)
+    except UnitError as exc:
+        raise ExperimentError(f"{src}: {exc}") from None
+
+
+EXAMPLE_UNIT = {"time": "s", "current": "mA", "charge": "mC", "voltage": "V", "length": "um",
+                "pressure": "MPa"}
+
+
+def _unit_factor(unit: Any, dim: str, key: str, src: Path) -> float:
+    if not isinstance(unit, str) or not unit.strip():
+        raise ExperimentError(f"{src}: {key}: give the column's unit as a string, e.g. "
+                              f"unit = \"{EXAMPLE_UNIT[dim]}\"")
+    return _q(f"1 {unit}", dim, key, src)
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read an experiment description and its CSV, validate, condition and report.
+
+    Fails before anything is simulated, naming the key, line or column at fault.
+    """
+    src = Path(path)
+    if not src.exists():
+        raise ExperimentError(f"{src}: no such experiment description")
+    try:
+        spec = tomllib.loads(src.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ExperimentError(f"{src}: not valid TOML ({exc})") from None
+    unknown = set(spec) - {"experiment", "columns", "conditioning"}
+    if unknown:
+        raise ExperimentError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: "
+                              "[experiment], [columns], [conditioning]")
+    exp = spec.get("experiment")
+    if not isinstance(exp, dict):
+        raise ExperimentError(f"{src}: missing [experiment] table (name, csv, rig, kind)")
+    for key in ("csv", "kind"):
+        if key not in exp:
+            raise ExperimentError(f"{src}: experiment.{key} is required")
+    allowed_exp = {"name", "csv", "rig", "kind", "pattern", "frequency", "notes"}
+    if set(exp) - allowed_exp:
+        raise ExperimentError(f"{src}: unknown key(s) experiment.{sorted(set(exp) - allowed_exp)};"
+                              f" allowed: {sorted(allowed_exp)}")
+    kind = exp["kind"]
+    if kind not in ("oscillation", "pumping"):
+        raise ExperimentError(f"{src}: experiment.kind = {kind!r}; use 'oscillation' or "
+                              "'pumping'")
+    freq = _q(exp["frequency"], "frequency", "experiment.frequency", src) \
+        if "frequency" in exp else None
+    if freq is not None and not freq > 0:
+        raise ExperimentError(f"{src}: experiment.frequency must be > 0 Hz")
+    cols = spec.get("columns")
+    if not isinstance(cols, dict):
+        raise ExperimentError(f"{src}: missing [columns] table mapping roles to CSV columns")
+    roles: dict[str, tuple[str, float, str, float]] = {}
+    for role, m in cols.items():
+        if role.startswith(PRESSURE_PREFIX):
+            dim, bound = "pressure", 1e9
+        elif role in ROLES:
+            dim, _, bound = ROLES[role]
+        else:
+            raise ExperimentError(f"{src}: columns.{role}: unknown role; roles are "
+                                  f"{sorted(ROLES)} and pressure_<node>")
+        if not isinstance(m, dict) or "column" not in m:
+            raise ExperimentError(f"{src}: columns.{role}: write {{ column = \"name\", "
+                                  "unit = \"...\" }")
+        factor = _unit_factor(m.get("unit"), dim, f"columns.{role}.unit", src)
+        roles[role] = (str(m["column"]), factor, dim, bound)
+    for role, (_, req, _) in ROLES.items():
+        if req and role not in roles:
+            raise ExperimentError(f"{src}: columns.{role} is required")
+    drives = [r for r in ("current", "charge", "voltage") if r in roles]
+    if len(drives) != 1:
+        raise ExperimentError(f"{src}: map exactly one of columns.current, columns.charge, "
+                              f"columns.voltage (found {drives or 'none'})")
+    if kind == "pumping" and not ({"valve_A", "valve_B"} <= set(roles)) and "pattern" not in exp:
+        raise ExperimentError(f"{src}: a pumping test needs columns.valve_A and valve_B "
+                              "(command voltages) or experiment.pattern")
+    conf = spec.get("conditioning", {})
+    allowed_c = {"vibrometer_half_range", "lowpass", "resample", "gaps", "remove_offset",
+                 "remove_drift", "open_level", "closed_level", "debounce"}
+    if set(conf) - allowed_c:
+        raise ExperimentError(f"{src}: unknown key(s) conditioning.{sorted(set(conf) - allowed_c)};"
+                              f" allowed: {sorted(allowed_c)}")
+
+    csv = (src.parent / exp["csv"]).resolve()
+    names = [c for c, *_ in roles.values()]
+    if len(set(names)) != len(names):
+        raise ExperimentError(f"{src}: two roles map to the same CSV column; each role needs "
+                              "its own column")
+    data, meta = read_csv_columns(csv, names)
+    sha = hashlib.sha256(csv.read_bytes()).hexdigest()
+    report: list[str] = [f"read {len(next(iter(data.values())))} rows of {csv.name} "
+                         f"(sha256 {sha[:12]}), header metadata: {len(meta)} entries"]
+    sig = {role: data[col] * factor for role, (col, factor, _, _) in roles.items()}
+
+    # gaps
+    gaps = conf.get("gaps", "error")
+    if gaps not in ("error", "interpolate"):
+        raise ExperimentError(f"{src}: conditioning.gaps = {gaps!r}; use 'error' or "
+                              "'interpolate'")
+    t = sig["time"]
+    if np.isnan(t).any():
+        i = int(np.flatnonzero(np.isnan(t))[0])
+        raise ExperimentError(f"{csv}, data row {i + 1}, column {roles['time'][0]!r}: time is "
+                              "missing; time may have no gaps")
+    for role, v in sig.items():
+        nan = np.isnan(v)
+        if nan.any():
+            if gaps == "error":
+                i = int(np.flatnonzero(nan)[0])
+                raise ExperimentError(
+                    f"{csv}, data row {i + 1}, column {roles[role][0]!r}: missing value (NaN "
+                    f"or empty), {int(nan.sum())} in all; fill it or set conditioning.gaps = "
+                    "\"interpolate\"")
+            ok = ~nan
+            if ok.sum() < 2:
+                raise ExperimentError(f"{csv}, column {roles[role][0]!r}: fewer than two values")
+            sig[role] = np.interp(t, t[ok], v[ok])
+            report.append(f"{role}: {int(nan.sum())} missing value(s) interpolated")
+    for role, v in sig.items():
+        bound = roles[role][3]
+        big = np.abs(v) > bound
+        if big.any():
+            i = int(np.flatnonzero(big)[0])
+            raise ExperimentError(
+                f"{csv}, data row {i + 1}, column {roles[role][0]!r}: {data[roles[role][0]][i]!r}"
+                f" is implausible for {role} (|value| > {bound:g} in SI); check the unit "
+                f"({cols[role].get('unit')!r}) and the export")
+    if t.size < 4:
+        raise ExperimentError(f"{csv}: only {t.size} rows; a trace needs at least 4 samples")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        i = int(np.flatnonzero(dt <= 0)[0])
+        raise ExperimentError(f"{csv}, data row {i + 2}, column {roles['time'][0]!r}: time "
+                              f"does not increase ({t[i]:.9g} then {t[i + 1]:.9g} s); sort the "
+                              "file or remove repeated rows")
+    rate_req = conf.get("resample")
+    nonuniform = np.abs(dt - np.median(dt)).max() > 1e-3 * np.median(dt)
+    if rate_req is not None:
+        rate = _q(rate_req, "frequency", "conditioning.resample", src)
+        t, sig2 = cond.resample(t, {k: v for k, v in sig.items() if k != "time"}, rate)
+        sig = {"time": t, **sig2}
+        report.append(f"resampled to {rate:g} Hz (linear interpolation)")
+    elif nonuniform:
+        raise ExperimentError(f"{csv}: time is not uniformly sampled (steps from {dt.min():.3g} "
+                              f"to {dt.max():.3g} s); set conditioning.resample = \"10 kHz\" "
+                              "(or the DAQ's rate)")
+    else:
+        # snap to the exact uniform grid the DAQ meant (removes float round-off in the file)
+        t = t[0] + np.arange(t.size) * (t[-1] - t[0]) / (t.size - 1)
+        sig["time"] = t
+    rate = 1.0 / (t[1] - t[0])
+
+    x = sig["displacement"]
+    if "vibrometer_half_range" in conf:
+        hr = _q(conf["vibrometer_half_range"], "length", "conditioning.vibrometer_half_range",
+                src)
+        x, n = cond.unwrap_range(x, hr)
+        report.append(f"vibrometer wrap of +-{hr * 1e6:g} um undone at {n} jump(s)")
+    if "lowpass" in conf:
+        fc = _q(conf["lowpass"], "frequency", "conditioning.lowpass", src)
+        try:
+            x = cond.zero_phase_lowpass(x, rate, fc, freq)
+        except ValueError as exc:
+            raise ExperimentError(f"{src}: conditioning.lowpass: {exc}") from None
+        report.append(f"displacement low-passed at {fc:g} Hz (Butterworth 4, zero phase)")
+    x = x - x[0]
+    report.append("displacement referred to its first sample (x_c = 0 at t = 0)")
+
+    charge = voltage = None
+    if "current" in sig:
+        charge, rep = cond.charge_from_current(t, sig["current"], freq,
+                                               conf.get("remove_offset", True),
+                                               conf.get("remove_drift", True))
+        report += rep
+    elif "charge" in sig:
+        charge = sig["charge"] - sig["charge"].min()
+        report.append("charge used as measured, shifted so its minimum is 0")
+    else:
+        voltage = sig["voltage"]
+        report.append("stack voltage used as measured")
+
+    windows: dict[str, list[tuple[float, float]]] = {}
+    if "valve_A" in sig and "valve_B" in sig:
+        lo = _q(conf.get("closed_level", "-1.5 V"), "voltage", "conditioning.closed_level", src)
+        hi = _q(conf.get("open_level", "6 V"), "voltage", "conditioning.open_level", src)
+        deb = _q(conf.get("debounce", "2 ms"), "time", "conditioning.debounce", src)
+        for v in ("A", "B"):
+            windows[v] = schedule_from_commands(t, sig[f"valve_{v}"], hi, lo, deb)
+        report.append(f"valve commands thresholded ({hi:g} V open, {lo:g} V closed, "
+                      f"debounce {deb * 1e3:g} ms): A {len(windows['A'])} and B "
+                      f"{len(windows['B'])} open window(s)")
+    pressures = {k[len(PRESSURE_PREFIX):]: v for k, v in sig.items()
+                 if k.startswith(PRESSURE_PREFIX)}
+    return Experiment(
+        name=str(exp.get("name", src.stem)), source=src, csv=csv,
+        rig=str(exp.get("rig", "nasser2000-double-ended")), kind=kind, freq=freq,
+        pattern=exp.get("pattern"), t=t, displacement=x, charge=charge, voltage=voltage,
+        raw={k: v for k, v in sig.items()}, pressures=pressures, valve_windows=windows,
+        metadata=meta, report=report, sha256=sha,
+    )
+
+
+def experiment_csv_text(columns: dict[str, np.ndarray], metadata: dict[str, str] | None = None,
+                        float_format: str = "%.7g") -> str:
+    """CSV text with an optional '#' metadata block (what :func:`load_experiment` reads)."""
+    buf = _io.StringIO()
+    for k, v in (metadata or {}).items():
+        buf.write(f"# {k}: {v}\n")
+    pd.DataFrame(columns).to_csv(buf, index=False, float_format=float_format)
+    return buf.getvalue()
+

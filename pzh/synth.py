@@ -1,0 +1,151 @@
+"""Synthetic lab files from the model, with stated true parameters (``pzh synth``).
+
+What a data acquisition would have written while the simulated unit ran: a shunt current
+with noise and an offset (an ideal square wave under the triangular charge), the valve
+command voltages (+6 V open, -1.5 V closed), a vibrometer displacement with noise, range wrap
+and quantisation. Each CSV gets an experiment description (TOML) and a sidecar (JSON) with the
+true parameters, the settings and the command that made it, so every file can be made again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import sys
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pzh import __version__
+from pzh.drives import triangular_charge
+from pzh.io import experiment_csv_text
+from pzh.model import ModelOptions, build_model
+from pzh.rig import load_rig
+from pzh.simulate import make_schedule, simulate
+
+
+@dataclass(frozen=True)
+class SynthSettings:
+    """How the synthetic DAQ records (SI units)."""
+
+    rate: float = 10e3  # sample rate [Hz], rounded so a period holds an even number of samples
+    current_noise: float = 0.01  # standard deviation of the shunt current noise [A]
+    current_offset: float = 0.015  # [A]
+    displacement_noise: float = 0.01  # standard deviation, as a fraction of the trace's range
+    vibrometer_half_range: float = 2500e-6  # [m]; output wraps outside +-this
+    adc_bits: int = 16  # over +-half range (displacement) and +-5 A (current)
+    valve_noise: float = 0.05  # [V]
+    seed: int = 0
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def synthesize(
+    out_dir: str | Path,
+    name: str,
+    rig: str = "nasser2000-double-ended",
+    pattern: str = "one-sided-B",
+    freq: float = 50.0,
+    cycles: float = 5,
+    amplitude: float = 6.5e-3,
+    transition_time: float | None = None,
+    rig_overrides: dict[str, str] | None = None,
+    params: dict[str, float] | None = None,
+    settings: SynthSettings | None = None,
+    command: str | None = None,
+) -> dict[str, Path]:
+    """Simulate, record like a DAQ and write ``NAME.csv``, ``NAME.toml``, ``NAME.truth.json``."""
+    s = settings or SynthSettings()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    r = load_rig(rig, rig_overrides)
+    schedule = make_schedule(pattern, r, freq, cycles / freq, transition_time)
+    model = build_model(r, ModelOptions(pumping=schedule.is_pumping))
+    ppc = max(4, int(round(s.rate / freq / 2.0)) * 2)
+    drive = triangular_charge(freq, amplitude, cycles=cycles, points_per_cycle=ppc)
+    res = simulate(model, drive, valves=schedule, params=params)
+    keep = np.isin(res.t, drive.t)  # the DAQ samples on the drive grid
+    t = res.t[keep]
+    rng = np.random.default_rng(s.seed)
+
+    # current: the drive's rate on the interval that starts at each sample
+    i_true = np.append(drive.rate, drive.rate[-1])
+    lsb_i = 10.0 / 2**s.adc_bits
+    i_meas = i_true + s.current_offset + rng.normal(0.0, s.current_noise, t.size)
+    i_meas = np.round(i_meas / lsb_i) * lsb_i
+    # displacement: noise, wrap, quantisation
+    x_true = res["xc_um"][keep] * 1e-6
+    sigma_x = s.displacement_noise * max(np.ptp(x_true), 1e-9)
+    x = x_true + rng.normal(0.0, sigma_x, t.size)
+    hr = s.vibrometer_half_range
+    x = (x + hr) % (2 * hr) - hr
+    lsb_x = 2 * hr / 2**s.adc_bits
+    x = np.round(x / lsb_x) * lsb_x
+    # valve commands
+    cmd = {}
+    for v in ("A", "B"):
+        on = np.zeros(t.size, dtype=bool)
+        if v in schedule.fixed:
+            on[:] = schedule.fixed[v] > 0
+        for a, b in schedule.windows.get(v, []):
+            on |= (t >= a) & (t < b)
+        cmd[v] = np.where(on, 6.0, -1.5) + rng.normal(0.0, s.valve_noise, t.size)
+
+    rate = 1.0 / (t[1] - t[0])
+    meta = {"generator": f"pzh {__version__} synth", "synthetic": "yes",
+            "rig": rig, "pattern": pattern, "frequency_Hz": f"{freq:g}",
+            "sample_rate_Hz": f"{rate:.6g}"}
+    csv_text = experiment_csv_text(
+        {"time_s": t, "current_mA": i_meas * 1e3, "valve_A_V": cmd["A"], "valve_B_V": cmd["B"],
+         "x_um": x * 1e6}, meta, float_format="%.8g")
+    kind = "pumping" if schedule.is_pumping else "oscillation"
+    toml = f'''# Synthetic experiment written by pzh synth; the truth is in {name}.truth.json
+[experiment]
+name = "{name}"
+csv = "{name}.csv"
+rig = "{rig}"
+kind = "{kind}"
+pattern = "{pattern}"
+frequency = "{freq:g} Hz"
+
+[columns]
+time = {{ column = "time_s", unit = "s" }}
+current = {{ column = "current_mA", unit = "mA" }}
+valve_A = {{ column = "valve_A_V", unit = "V" }}
+valve_B = {{ column = "valve_B_V", unit = "V" }}
+displacement = {{ column = "x_um", unit = "um" }}
+
+[conditioning]
+vibrometer_half_range = "{hr * 1e6:g} um"
+'''
+    truth = {
+        "synthetic": True,
+        "pzh_version": __version__,
+        "command": command or " ".join(shlex.quote(a) for a in sys.argv),
+        "rig": rig, "rig_overrides": rig_overrides or {},
+        "pattern": pattern, "frequency_hz": freq, "cycles": cycles,
+        "amplitude_C": amplitude,
+        "transition_time_s": schedule.times["A"].opening,
+        "air_law": model.air_law,
+        "params": dict(zip(model.p_names, map(float, model.params(params)), strict=True)),
+        "settings": asdict(s), "sample_rate_hz": rate,
+        "displacement_noise_m": float(sigma_x),
+    }
+    paths = {"csv": out / f"{name}.csv", "toml": out / f"{name}.toml",
+             "truth": out / f"{name}.truth.json"}
+    _write_atomic(paths["csv"], csv_text)
+    _write_atomic(paths["toml"], toml)
+    _write_atomic(paths["truth"], json.dumps(truth, indent=2) + "\n")
+    return paths
