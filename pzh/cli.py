@@ -284,7 +284,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
                        cycles=args.cycles, amplitude=q(args.amplitude, "charge", "--amplitude"),
                        transition_time=t_tr, rig_overrides=parse_set(args.overrides),
                        params=params, settings=settings,
-                       command="pzh " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+                       command="pzh " + " ".join(shlex.quote(a) for a in args.argv))
     for k, p in paths.items():
         print(f"wrote {k}: {p}")
     return 0
@@ -433,7 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
         return int(args.func(args) or 0)
     except BrokenPipeError:  # output piped into head & co.

@@ -147,8 +147,7 @@ def read_csv_columns(path: str | Path, columns: list[str]) -> tuple[dict[str, np
                               f"file has {header}; fix [columns] in the experiment description")
     try:
         df = pd.read_csv(path, skiprows=skip, usecols=columns, dtype=np.float64,
-                         engine="c", na_values=["", "nan", "NaN", "NA"], keep_default_na=False,
-                         float_precision="high")
+                         engine="c", na_values=["", "nan", "NaN", "NA"], keep_default_na=False)
     except (ValueError, TypeError):
         df = None
     except pd.errors.ParserError as exc:

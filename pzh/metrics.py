@@ -6,6 +6,7 @@ All take plain arrays, so the same functions score a simulation and a lab file.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 
 def _cycles(t: np.ndarray, freq: float) -> np.ndarray:
@@ -115,3 +116,37 @@ def harmonics(t: np.ndarray, x: np.ndarray, freq: float, orders=(1, 2, 3, 5)) ->
         raise ValueError("the trace is shorter than one period")
     X = np.fft.rfft(x[:n] - np.mean(x[:n]))
     return {k: float(2.0 * abs(X[k * n_cyc]) / n) for k in orders if k * n_cyc < X.size}
+
+
+def comparison_table(rows: list[dict]) -> pd.DataFrame:
+    """Measured against simulated in the layout of tables 5.1 and 5.2.
+
+    ``rows``: one dict per test with ``freq`` [Hz], ``t_meas``, ``x_meas``, ``t_sim``,
+    ``x_sim`` (same units). Columns: the fundamental, 3f, 5f and 2f content of the
+    simulation relative to the measurement (``simulated/measured - 1`` in %, table 5.1) and
+    the peak-to-peak of the last whole cycle of each with their difference (table 5.2).
+
+    >>> t = np.arange(2000) / 1000; x = np.sin(2 * np.pi * 10 * t)
+    >>> comparison_table([dict(freq=10, t_meas=t, x_meas=x, t_sim=t, x_sim=1.1 * x)]
+    ...                  )[["fund_pct", "pp_pct"]].round(6).values.tolist()
+    [[10.0, 10.0]]
+    """
+    out = []
+    for r in rows:
+        f = r["freq"]
+        hm = harmonics(r["t_meas"], r["x_meas"], f, orders=(1, 2, 3, 5))
+        hs = harmonics(r["t_sim"], r["x_sim"], f, orders=(1, 2, 3, 5))
+
+        def pct(k, hm=hm, hs=hs):
+            return (hs[k] / hm[k] - 1.0) * 100.0 if hm.get(k, 0) > 0 else float("nan")
+
+        def last_pp(t, x, f=f):
+            n = int(round(1.0 / (f * (t[1] - t[0]))))
+            return float(np.ptp(x[-n:]))
+
+        pm, ps = last_pp(r["t_meas"], r["x_meas"]), last_pp(r["t_sim"], r["x_sim"])
+        out.append({"freq_hz": f, "fund_pct": pct(1), "h3_freq_hz": 3 * f, "h3_pct": pct(3),
+                    "h5_freq_hz": 5 * f, "h5_pct": pct(5), "h2_freq_hz": 2 * f,
+                    "h2_pct": pct(2), "pp_measured": pm, "pp_simulated": ps,
+                    "pp_pct": (ps / pm - 1.0) * 100.0})
+    return pd.DataFrame(out)

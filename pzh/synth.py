@@ -76,8 +76,7 @@ def synthesize(
     ppc = max(4, int(round(s.rate / freq / 2.0)) * 2)
     drive = triangular_charge(freq, amplitude, cycles=cycles, points_per_cycle=ppc)
     res = simulate(model, drive, valves=schedule, params=params)
-    keep = np.isin(res.t, drive.t)  # the DAQ samples on the drive grid
-    t = res.t[keep]
+    t = drive.t  # the DAQ samples on the drive grid (a subset of the simulation's grid)
     rng = np.random.default_rng(s.seed)
 
     # current: the drive's rate on the interval that starts at each sample
@@ -86,7 +85,7 @@ def synthesize(
     i_meas = i_true + s.current_offset + rng.normal(0.0, s.current_noise, t.size)
     i_meas = np.round(i_meas / lsb_i) * lsb_i
     # displacement: noise, wrap, quantisation
-    x_true = res["xc_um"][keep] * 1e-6
+    x_true = np.interp(t, res.t, res.xc_um) * 1e-6
     sigma_x = s.displacement_noise * max(np.ptp(x_true), 1e-9)
     x = x_true + rng.normal(0.0, sigma_x, t.size)
     hr = s.vibrometer_half_range

@@ -1,5 +1,6 @@
 """The pzh command as a user runs it."""
 
+import json
 import subprocess
 import sys
 
@@ -110,3 +111,34 @@ def test_poles_and_chain_convergence(tmp_path, capsys):
 def test_rig_convergence_cli(capsys):
     assert main(["convergence", "--max-factor", "2"]) == 0
     assert "recommendation" in capsys.readouterr().out
+
+
+def test_synth_then_inspect(tmp_path, capsys):
+    assert main(["synth", "--pattern", "onset50", "--freq", "4", "--cycles", "2",
+                 "--rate", "2kHz", "--param", "air.pipe_A=0.02", "--name", "s",
+                 "--out", str(tmp_path)]) == 0
+    truth = json.loads((tmp_path / "s.truth.json").read_text())
+    assert truth["params"]["air.pipe_A"] == 0.02 and truth["synthetic"] is True
+    assert truth["command"].startswith("pzh synth")
+    assert main(["inspect", str(tmp_path / "s.toml"), "--plot", str(tmp_path / "s.png")]) == 0
+    out = capsys.readouterr().out
+    assert "displacement per cycle" in out and "charge drift" in out
+    assert (tmp_path / "s.png").stat().st_size > 10_000
+
+
+def test_inspect_bundled_case_ii(capsys, tmp_path):
+    from pathlib import Path
+
+    f = Path(__file__).resolve().parents[1] / "measurements" / "caseII" / "offset25-BA-3Hz.toml"
+    assert main(["inspect", str(f), "--plot", str(tmp_path / "i.png")]) == 0
+    assert "offset25" in capsys.readouterr().out
+
+
+def test_bad_experiment_file(tmp_path, capsys):
+    f = tmp_path / "e.toml"
+    f.write_text('[experiment]\ncsv = "nope.csv"\nkind = "pumping"\npattern = "offset25"\n'
+                 '[columns]\ntime = { column = "t", unit = "s" }\n'
+                 'charge = { column = "q", unit = "mC" }\n'
+                 'displacement = { column = "x", unit = "um" }\n')
+    assert main(["inspect", str(f)]) == 2
+    assert "nope.csv: no such file" in capsys.readouterr().err
