@@ -327,6 +327,32 @@ def cmd_inspect(args: argparse.Namespace) -> int:
                 print(f"    speed: {np.mean(d) * e.freq / 1e3:.4f} mm/s")
     if e.charge is not None:
         print(f"    charge: {e.charge.min() * 1e3:.3f} to {e.charge.max() * 1e3:.3f} mC")
+    if args.simulate:
+        import pandas as pd
+
+        from pzh.metrics import comparison_table
+        from pzh.model import ModelOptions, build_model
+        from pzh.simulate import simulate_recorded
+
+        rig = load_rig(e.rig, parse_set(args.overrides))
+        model = build_model(rig, ModelOptions(pumping=e.kind == "pumping"))
+        fixed = None
+        if not e.valve_windows:
+            fixed = {"A": 1.0, "B": 0.0} if (e.pattern or "").endswith("-A") else None
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            r = simulate_recorded(model, e.t, e.charge if e.charge is not None else e.voltage,
+                                  e.valve_windows, fixed,
+                                  "voltage" if e.charge is None else "charge")
+        for w in caught:
+            print(f"  warning: {w.message}")
+        xs = np.interp(e.t - e.t[0], r.t, r.xc_um)
+        table = comparison_table([dict(freq=e.freq, t_meas=e.t, x_meas=x, t_sim=e.t,
+                                       x_sim=xs)])
+        print(f"  simulated on {rig.name} with the recorded drive and commands "
+              "(tables 5.1/5.2 layout, simulated/measured - 1 in %):")
+        with pd.option_context("display.width", 160):
+            print("    " + table.round(2).to_string(index=False).replace("\n", "\n    "))
     plot = args.plot or str(Path(args.experiment).with_suffix(".inspect.png"))
     from pzh.plots import experiment_plot
 
@@ -427,6 +453,11 @@ def build_parser() -> argparse.ArgumentParser:
     ins = sub.add_parser("inspect", help="load an experiment, show conditioning and metrics")
     ins.add_argument("experiment", help="experiment description (TOML)")
     ins.add_argument("--plot", default=None, help="PNG (default: next to the description)")
+    ins.add_argument("--simulate", action="store_true",
+                     help="also simulate the experiment's rig on the recorded drive and "
+                          "commands and print the table 5.1/5.2 comparison")
+    ins.add_argument("--set", dest="overrides", action="append", default=[],
+                     metavar="KEY=VALUE", help="with --simulate: override a rig value")
     ins.set_defaults(func=cmd_inspect)
     return parser
 

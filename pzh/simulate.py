@@ -478,3 +478,29 @@ def final_output_gradient(
     grad = {n: float(jt[timing_names.index(n)]) if n in TIMING_PARAMS
             else float(jp[model_names.index(n)]) for n in wrt}
     return float(val[0]), grad
+
+
+def simulate_recorded(
+    model: UnitModel,
+    t: np.ndarray,
+    w: np.ndarray,
+    windows: dict[str, list[tuple[float, float]]] | None = None,
+    fixed: dict[str, float] | None = None,
+    kind: str = "charge",
+    params: dict[str, float] | np.ndarray | None = None,
+    transition_time: float | None = None,
+    solver: SolverOptions | None = None,
+) -> SimResult:
+    """Simulate the unit on a recorded test: the conditioned charge (or voltage) ``w`` on the
+    samples ``t``, and the valve command windows taken from the recorded commands (or fixed
+    openings). The result is on the recording's samples (plus the valve switch times)."""
+    drive = Drive(t=np.asarray(t, float) - float(t[0]), w=np.asarray(w, float),
+                  kind="voltage" if kind == "voltage" else "charge", label="recorded drive")
+    times = valve_times(model.rig, transition_time)
+    if windows:
+        wins = {v: [(a - float(t[0]), b - float(t[0])) for a, b in windows.get(v, [])]
+                for v in ("A", "B")}
+        sched = ValveSchedule(wins, times, "recorded commands")
+    else:
+        sched = ValveSchedule({}, times, "fixed", fixed=fixed or {"A": 0.0, "B": 1.0})
+    return simulate(model, drive, valves=sched, params=params, solver=solver)
