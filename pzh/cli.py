@@ -361,6 +361,57 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+DEFAULT_SPEC = Path(__file__).resolve().parents[1] / "identification" / "caseII.toml"
+
+
+def _default_spec() -> Path:
+    here = Path("identification/caseII.toml")
+    if here.exists():
+        return here
+    if DEFAULT_SPEC.exists():
+        return DEFAULT_SPEC
+    raise RigError("no fit specification given and the bundled identification/caseII.toml "
+                   "is not found (run pzh fit from a checkout, or give SPEC.toml)")
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    from pzh.identify import SpecError, fit, load_spec, write_report, write_result
+
+    spec_path = Path(args.spec) if args.spec else _default_spec()
+    try:
+        spec = load_spec(spec_path)
+    except SpecError as exc:
+        raise RigError(str(exc)) from None
+    if args.multistart is not None:
+        spec.multistart = args.multistart
+    print(f"fit {spec.name}: {len(spec.experiments)} experiment(s) on {spec.rig}, "
+          f"{len(spec.free)} free parameter(s): {', '.join(p.name for p in spec.free)}")
+    result = fit(spec, progress=not args.quiet, jobs=args.jobs)
+    out = Path(args.out or f"out/fit-{spec.name}")
+    path = write_result(result, out)
+    rep = write_report(path)
+    print(f"\n{result.status}: cost {result.cost:.6g} after {result.nfev} evaluations, "
+          f"{result.wall_s:.1f} s")
+    print(result.table())
+    for w in result.warnings:
+        print(f"warning: {w}")
+    for e in result.experiments:
+        print(f"  {e['name']:24s} NRMSE {e['nrmse']:.4f}  rms {e['rms_um']:.3g} um "
+              f"(noise {e['noise_um']:.3g} um)")
+    print(f"wrote {path} and {rep}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from pzh.identify import write_report
+
+    path = Path(args.dir) / "result.json"
+    if not path.exists():
+        raise RigError(f"{path}: no result.json in {args.dir}; run pzh fit --out {args.dir}")
+    print(f"wrote {write_report(path)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from pzh import __version__
 
@@ -459,6 +510,20 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="KEY=VALUE", help="with --simulate: override a rig value")
     ins.set_defaults(func=cmd_inspect)
+
+    ft = sub.add_parser("fit", help="identify parameters from experiments (default: the "
+                                    "bundled case-II set)")
+    ft.add_argument("spec", nargs="?", default=None, help="fit specification (TOML)")
+    ft.add_argument("--out", default=None, help="result folder (out/fit-NAME)")
+    ft.add_argument("--multistart", type=int, default=None,
+                    help="extra starts from a seeded Latin hypercube")
+    ft.add_argument("--jobs", type=int, default=1, help="experiments simulated in parallel")
+    ft.add_argument("--quiet", action="store_true", help="no progress lines")
+    ft.set_defaults(func=cmd_fit)
+
+    rp = sub.add_parser("report", help="re-render the report of a fit folder")
+    rp.add_argument("dir")
+    rp.set_defaults(func=cmd_report)
     return parser
 
 

@@ -59,6 +59,7 @@ class SolverOptions:
     max_order: int = 2
     max_num_steps: int = 1_000_000
     keep_algebraic: bool = False
+    sens_error_control: bool = True  # include forward sensitivities in IDAS's error test
     """Integrate the valve flows as algebraic states. Off by default: they are explicit
     (``q = G(s) dp``), and eliminating them keeps the forward sensitivities consistent when a
     valve input jumps (IDAS does not re-initialise algebraic sensitivities at a restart)."""
@@ -70,6 +71,7 @@ class SolverOptions:
             "max_order": self.max_order,
             "max_num_steps": self.max_num_steps,
             "linear_solver": "csparse",
+            "fsens_err_con": self.sens_error_control,
         }
 
 

@@ -1,0 +1,657 @@
+"""Parameter identification: fit the unknowns of a rig to several lab experiments at once.
+
+Weighted least squares on the piston displacement of every experiment, with the exact
+Jacobian: each experiment's simulation is one CasADi MX graph (valve inputs written with the
+transition times, IDAS forward sensitivities through every valve mode), so derivatives with
+respect to air fractions, loss multipliers, viscosity, masses and transition times are exact
+to the integrator's tolerance. The displacement offset of each experiment is eliminated
+analytically (variable projection: the residual and its Jacobian are centred per experiment).
+Solved with ``scipy.optimize.least_squares`` (trust-region reflective, bounds) on transformed
+parameters (log for positive ones: air fractions span decades). See docs/identification.md.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+import tomllib
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import least_squares
+
+from pzh import __version__
+from pzh.drives import Drive
+from pzh.io import Experiment, ExperimentError, load_experiment
+from pzh.metrics import comparison_table, noise_level
+from pzh.model import ModelOptions, UnitModel, build_model
+from pzh.rig import load_rig
+from pzh.simulate import (
+    TIMING_PARAMS,
+    SolverOptions,
+    ValveSchedule,
+    input_grid,
+    timing_symbols,
+    valve_times,
+)
+
+
+class SpecError(ValueError):
+    """A fit specification is invalid; the message names the key and the fix."""
+
+
+@dataclass(frozen=True)
+class FreeParameter:
+    name: str
+    guess: float
+    lower: float
+    upper: float
+    transform: str  # "log" or "linear"
+
+    def to_phi(self, v: float) -> float:
+        return math.log(v) if self.transform == "log" else v
+
+    def from_phi(self, p: float) -> float:
+        return math.exp(p) if self.transform == "log" else p
+
+
+@dataclass
+class ExperimentSpec:
+    path: Path
+    weight: float = 1.0
+    window: tuple[float, float] | None = None
+    points_per_cycle: int = 100
+
+
+@dataclass
+class FitSpec:
+    name: str
+    source: Path | None
+    rig: str
+    experiments: list[ExperimentSpec]
+    free: list[FreeParameter]
+    fixed: dict[str, float] = field(default_factory=dict)
+    priors: dict[str, tuple[float, float]] = field(default_factory=dict)
+    max_nfev: int = 40
+    multistart: int = 0
+    seed: int = 0
+    time_budget: float = 600.0
+    raw: dict = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------- the spec
+
+
+def _q(value: Any, dim: str, key: str, src: Path | None) -> float:
+    from pzh.units import UnitError, parse_quantity
+
+    try:
+        return parse_quantity(value, dim, key)
+    except UnitError as exc:
+        raise SpecError(f"{src}: {exc}") from None
+
+
+def load_spec(path: str | Path) -> FitSpec:
+    """Read and check a fit specification (TOML) before anything is simulated."""
+    src = Path(path)
+    if not src.exists():
+        raise SpecError(f"{src}: no such fit specification")
+    try:
+        raw = tomllib.loads(src.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{src}: not valid TOML ({exc})") from None
+    unknown = set(raw) - {"fit", "experiments", "parameters", "fixed", "priors", "solver"}
+    if unknown:
+        raise SpecError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: [fit], "
+                        "[[experiments]], [parameters], [fixed], [priors], [solver]")
+    fit = raw.get("fit", {})
+    rig = fit.get("rig", "nasser2000-double-ended")
+    exps = raw.get("experiments")
+    if not exps:
+        raise SpecError(f"{src}: no [[experiments]]; give at least one experiment description")
+    especs = []
+    for i, e in enumerate(exps):
+        if "file" not in e:
+            raise SpecError(f"{src}: experiments[{i}].file is required")
+        extra = set(e) - {"file", "weight", "window", "points_per_cycle"}
+        if extra:
+            raise SpecError(f"{src}: experiments[{i}]: unknown key(s) {sorted(extra)}")
+        w = float(e.get("weight", 1.0))
+        if not w > 0:
+            raise SpecError(f"{src}: experiments[{i}].weight must be > 0")
+        win = None
+        if "window" in e:
+            a, b = (_q(v, "time", f"experiments[{i}].window", src) for v in e["window"])
+            if not b > a:
+                raise SpecError(f"{src}: experiments[{i}].window must be [start, end], start < end")
+            win = (a, b)
+        especs.append(ExperimentSpec((src.parent / e["file"]).resolve(), w, win,
+                                     int(e.get("points_per_cycle", 100))))
+    model = build_model(load_rig(rig))
+    allowed = set(model.p_names) | set(TIMING_PARAMS)
+    params = raw.get("parameters", {})
+    if not params:
+        raise SpecError(f"{src}: [parameters] is empty; free at least one parameter")
+    free = []
+    for name, p in params.items():
+        if name not in allowed:
+            raise SpecError(f"{src}: parameters.{name}: unknown parameter; parameters are "
+                            f"{', '.join(sorted(allowed))}")
+        try:
+            g, lo, hi = float(p["guess"]), float(p["min"]), float(p["max"])
+        except (KeyError, TypeError, ValueError):
+            raise SpecError(f"{src}: parameters.{name}: write {{ guess = ..., min = ..., "
+                            "max = ... } in SI units") from None
+        if not lo < g < hi:
+            raise SpecError(f"{src}: parameters.{name}: the guess {g:g} must lie strictly "
+                            f"between min {lo:g} and max {hi:g}")
+        tr = p.get("transform", "log" if lo > 0 else "linear")
+        if tr not in ("log", "linear"):
+            raise SpecError(f"{src}: parameters.{name}.transform must be 'log' or 'linear'")
+        if tr == "log" and lo <= 0:
+            raise SpecError(f"{src}: parameters.{name}: a log transform needs min > 0")
+        if name.startswith("air.") and not (0 <= lo and hi < 1):
+            raise SpecError(f"{src}: parameters.{name}: air fractions lie in [0, 1)")
+        free.append(FreeParameter(name, g, lo, hi, tr))
+    fixed = {}
+    for name, v in raw.get("fixed", {}).items():
+        if name not in allowed:
+            raise SpecError(f"{src}: fixed.{name}: unknown parameter")
+        if name in params:
+            raise SpecError(f"{src}: {name} is both free and fixed")
+        fixed[name] = float(v)
+    priors = {}
+    for name, p in raw.get("priors", {}).items():
+        if name not in params:
+            raise SpecError(f"{src}: priors.{name}: a prior needs a free parameter of that name")
+        priors[name] = (float(p["mean"]), float(p["sd"]))
+    sol = raw.get("solver", {})
+    budget = _q(sol["time_budget"], "time", "solver.time_budget", src) \
+        if "time_budget" in sol else 600.0
+    spec = FitSpec(name=fit.get("name", src.stem), source=src, rig=rig, experiments=especs,
+                   free=free, fixed=fixed, priors=priors,
+                   max_nfev=int(sol.get("max_nfev", 40)),
+                   multistart=int(sol.get("multistart", 0)), seed=int(sol.get("seed", 0)),
+                   time_budget=budget, raw=raw)
+    # every experiment must load and be on this rig
+    for i, e in enumerate(spec.experiments):
+        try:
+            ex = load_experiment(e.path)
+        except ExperimentError as exc:
+            raise SpecError(f"{src}: experiments[{i}]: {exc}") from None
+        if ex.rig != rig:
+            raise SpecError(f"{src}: experiments[{i}] ({e.path.name}) is on rig {ex.rig!r}, "
+                            f"the fit on {rig!r}; one fit is one rig")
+        if ex.freq is None:
+            raise SpecError(f"{src}: experiments[{i}] ({e.path.name}) has no "
+                            "experiment.frequency")
+    return spec
+
+
+# --------------------------------------------------------------- one experiment's model
+
+
+@dataclass
+class PreparedExperiment:
+    """An experiment cut to the samples the fit uses, with its noise estimate."""
+
+    exp: Experiment
+    spec: ExperimentSpec
+    t: np.ndarray  # fit samples [s], from 0
+    y: np.ndarray  # measured displacement [um] at t
+    w: np.ndarray  # drive (charge [C]) on t
+    sigma: float  # noise standard deviation [um]
+    fixed_openings: dict[str, float] | None
+    sel: np.ndarray  # samples inside the window
+
+
+def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
+    step = max(1, int(round(exp.rate / (exp.freq * spec.points_per_cycle))))
+    idx = np.arange(0, exp.t.size, step)
+    t = exp.t[idx] - exp.t[0]
+    y = exp.xc_um[idx]
+    w = exp.charge[idx] if exp.charge is not None else exp.voltage[idx]
+    sel = np.ones(t.size, dtype=bool)
+    if spec.window:
+        sel = (t >= spec.window[0]) & (t <= spec.window[1])
+    sigma = max(noise_level(exp.xc_um), 1e-6)
+    fixed = None
+    if not exp.valve_windows:
+        fixed = {"A": 1.0, "B": 0.0} if (exp.pattern or "").endswith("-A") else {"A": 0.0,
+                                                                                  "B": 1.0}
+    return PreparedExperiment(exp, spec, t, y, w, sigma, fixed, sel)
+
+
+def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]):
+    times = valve_times(model.rig)
+    from pzh.valves import ValveTimes
+
+    for v in ("A", "B"):
+        o = timing.get(f"valves.{v}.opening_time", timing.get("valves.transition_time",
+                                                              times[v].opening))
+        c = timing.get(f"valves.{v}.closing_time", timing.get("valves.transition_time",
+                                                              times[v].closing))
+        times[v] = ValveTimes(o, c)
+    if pe.fixed_openings is not None:
+        return ValveSchedule({}, times, "fixed", fixed=pe.fixed_openings)
+    wins = {v: [(a - pe.exp.t[0], b - pe.exp.t[0]) for a, b in pe.exp.valve_windows.get(v, [])]
+            for v in ("A", "B")}
+    return ValveSchedule(wins, times, "recorded commands")
+
+
+def sensitivity_dae(model: UnitModel, free: list[str]) -> dict:
+    """The DAE augmented with its forward variational equations for the ``free`` parameters.
+
+    ``S' = (df/dx) S + df/dp_free + (df/du) dU/dtheta``: one IDAS run gives the trajectory
+    and its exact sensitivities (error-controlled like the states). Transition times act
+    through the inputs (``dU/dtheta``, constant on each interval of the split grid). Measured
+    16x faster than CasADi's built-in forward sensitivities for 6 directions on this model
+    (docs/identification.md).
+    """
+    f = ca.substitute(model.ode, model.z, model.z_explicit)
+    n = len(free)
+    S = ca.SX.sym("S", model.nx, n)
+    dU = ca.SX.sym("dU", model.u.numel(), n)
+    cols = []
+    fp = ca.jacobian(f, model.p)
+    for name in free:
+        if name in TIMING_PARAMS:
+            cols.append(ca.SX.zeros(model.nx, 1))
+        else:
+            cols.append(fp[:, model.p_names.index(name)])
+    rhs = ca.mtimes(ca.jacobian(f, model.x), S) + ca.horzcat(*cols) + \
+        ca.mtimes(ca.jacobian(f, model.u), dU)
+    return {"t": model.t, "x": ca.vertcat(model.x, ca.vec(S)),
+            "u": ca.vertcat(model.u, ca.vec(dU)), "p": model.p,
+            "ode": ca.vertcat(f, ca.vec(rhs))}
+
+
+def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str],
+                        values: dict[str, float], solver: SolverOptions,
+                        sens_dae: dict | None = None):
+    """``f(theta) -> (x_c [um] at the fit samples, d x_c / d theta)`` for one experiment.
+
+    Built for the numeric values in ``values`` (they decide the split grid: ramp ends move
+    with the transition times); ``theta`` are the ``free`` parameters in SI.
+    """
+    timing_names = [n for n in free if n in TIMING_PARAMS]
+    timing_vals = {n: values[n] for n in TIMING_PARAMS if n in values}
+    sched = _schedule(model, pe, timing_vals)
+    drive = Drive(t=pe.t, w=pe.w, kind="charge" if model.control != "voltage" else "voltage")
+    th_t = ca.MX.sym("th", len(timing_names))
+    t_grid, U, _ = input_grid(drive, sched, timing_symbols(timing_names, sched, th_t)
+                              if timing_names else None)
+    nu = model.u.numel()
+    if timing_names:
+        Uf = ca.Function("U", [th_t], [U, ca.jacobian(ca.vec(U), th_t)])
+        th_vals = [values.get(n, sched.times["A"].opening) for n in timing_names]
+        Uv, dUv = (np.asarray(a) for a in Uf(th_vals))
+        dUv = dUv.reshape(nu, -1, len(timing_names), order="F")  # nu x N x n_timing
+    else:
+        Uv, dUv = np.asarray(U, dtype=float), None
+    N = Uv.shape[1]
+    dU_all = np.zeros((nu, len(free), N))
+    for j, n in enumerate(free):
+        if n in timing_names:
+            dU_all[:, j, :] = dUv[:, :, timing_names.index(n)]
+    U_aug = np.vstack([Uv, dU_all.reshape(nu * len(free), N, order="F")])
+    dae = sens_dae or sensitivity_dae(model, free)
+    F = ca.integrator("sens", "idas", dae, float(t_grid[0]), t_grid[1:], solver.casadi())
+    p = model.params({k: v for k, v in values.items() if k in model.p_names})
+    x0, _ = model.rest_state(w0=float(pe.w[0]))
+    rows = np.searchsorted(t_grid, pe.t - 1e-12)  # column of X at each sample
+
+    def evaluate(theta):
+        pv = p.copy()
+        for j, n in enumerate(free):
+            if n in model.p_names:
+                pv[model.p_names.index(n)] = theta[j]
+        X = np.asarray(F(x0=np.concatenate([x0, np.zeros(model.nx * len(free))]), p=pv,
+                         u=U_aug)["xf"])
+        X = np.hstack([np.concatenate([x0, np.zeros(model.nx * len(free))])[:, None], X])
+        ix = model.index["x_c"]
+        scale = model.x_scale[ix] * 1e6
+        y = X[ix, rows] * scale
+        J = np.stack([X[model.nx + j * model.nx + ix, rows] * scale
+                      for j in range(len(free))], axis=1)
+        return y, J
+
+    return evaluate
+
+
+# ------------------------------------------------------------------------------ fitting
+
+
+@dataclass
+class FitResult:
+    spec: FitSpec
+    names: list[str]
+    estimate: dict[str, float]
+    std_error: dict[str, float]
+    interval95: dict[str, tuple[float, float]]
+    correlation: np.ndarray
+    singular_values: np.ndarray
+    warnings: list[str]
+    cost: float
+    nfev: int
+    wall_s: float
+    status: str
+    experiments: list[dict]
+    traces: list[dict]
+
+    def table(self) -> str:
+        lines = [f"{'parameter':28s} {'estimate':>12s} {'std error':>11s} "
+                 f"{'95 % interval':>27s}"]
+        for n in self.names:
+            lo, hi = self.interval95[n]
+            lines.append(f"{n:28s} {self.estimate[n]:12.5g} {self.std_error[n]:11.3g} "
+                         f"[{lo:11.5g}, {hi:11.5g}]")
+        return "\n".join(lines)
+
+
+class _BudgetError(Exception):
+    pass
+
+
+def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = True,
+        jobs: int = 1) -> FitResult:
+    """Run the fit of ``spec``; interruptible with Ctrl-C (keeps the best point so far)."""
+    solver = solver or SolverOptions()
+    t_start = time.perf_counter()
+    rig = load_rig(spec.rig)
+    kinds = set()
+    exps = []
+    for e in spec.experiments:
+        ex = load_experiment(e.path)
+        kinds.add(ex.kind)
+        exps.append(prepare(ex, e))
+    # one model per kind of test, with the same air-law rule as pzh simulate and pzh synth
+    # (fluid.air_law = "auto": linear for oscillation, polytropic for pumping)
+    models = {k: build_model(rig, ModelOptions(pumping=k == "pumping")) for k in kinds}
+    names = [p.name for p in spec.free]
+    sdaes = {k: sensitivity_dae(m, names) for k, m in models.items()}
+    lo = np.array([p.to_phi(p.lower) for p in spec.free])
+    hi = np.array([p.to_phi(p.upper) for p in spec.free])
+    best = {"cost": np.inf, "phi": None}
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    nfev = [0]
+
+    def values_of(phi):
+        v = dict(spec.fixed)
+        v.update({p.name: p.from_phi(x) for p, x in zip(spec.free, phi, strict=True)})
+        return v
+
+    def evaluate(phi):
+        key = np.asarray(phi).tobytes()
+        if key in cache:
+            return cache[key]
+        if time.perf_counter() - t_start > spec.time_budget:
+            raise _BudgetError()
+        vals = values_of(phi)
+        theta = np.array([vals[n] for n in names])
+        dtheta = np.array([p.from_phi(x) if p.transform == "log" else 1.0
+                           for p, x in zip(spec.free, phi, strict=True)])
+        res, jac = [], []
+        failed = None
+        for pe in exps:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    k = pe.exp.kind
+                    f = experiment_function(models[k], pe, names, vals, solver, sdaes[k])
+                    y, J = f(theta)
+                y = np.asarray(y).ravel()
+                J = np.asarray(J)
+            except RuntimeError as exc:
+                failed = f"{pe.exp.name}: {str(exc).splitlines()[-1][:200]}"
+                break
+            r = (y - pe.y)[pe.sel]
+            Jr = (J * dtheta)[pe.sel]
+            r = r - r.mean()  # displacement offset eliminated (variable projection)
+            Jr = Jr - Jr.mean(axis=0)
+            s = math.sqrt(pe.spec.weight / r.size) / pe.sigma
+            res.append(r * s)
+            jac.append(Jr * s)
+        if failed is not None:  # reject the step, not the fit
+            n = sum(int(pe.sel.sum()) for pe in exps)
+            out = (np.full(n, 1e3), np.zeros((n, len(names))))
+            if progress:
+                print(f"  integrator failed at a trial point ({failed}); step rejected")
+            cache[key] = out
+            return out
+        for i, p in enumerate(spec.free):  # Gaussian priors as extra residuals
+            if p.name in spec.priors:
+                m, sd = spec.priors[p.name]
+                res.append(np.array([(theta[i] - m) / sd]))
+                row = np.zeros((1, len(names)))
+                row[0, i] = dtheta[i] / sd
+                jac.append(row)
+        r, J = np.concatenate(res), np.vstack(jac)
+        cost = 0.5 * float(r @ r)
+        nfev[0] += 1
+        if cost < best["cost"]:
+            best.update(cost=cost, phi=np.array(phi, dtype=float))
+        if progress:
+            print(f"  eval {nfev[0]:3d}  cost {cost:12.6g}  worst |r| {np.abs(r).max():9.3g}  "
+                  + "  ".join(f"{n}={vals[n]:.4g}" for n in names), flush=True)
+        cache[key] = (r, J)
+        return r, J
+
+    starts = [np.array([p.to_phi(p.guess) for p in spec.free])]
+    if spec.multistart > 0:
+        from scipy.stats import qmc
+
+        lhs = qmc.LatinHypercube(d=len(names), seed=spec.seed).random(spec.multistart)
+        starts += [lo + (hi - lo) * (0.05 + 0.9 * u) for u in lhs]
+    status = "converged"
+    for k, x0 in enumerate(starts):
+        if progress and len(starts) > 1:
+            print(f" start {k + 1}/{len(starts)}")
+        try:
+            sol = least_squares(lambda p: evaluate(p)[0], x0, jac=lambda p: evaluate(p)[1],
+                                bounds=(lo, hi), method="trf", x_scale="jac",
+                                max_nfev=spec.max_nfev, xtol=1e-8, ftol=1e-10, gtol=1e-10)
+            if sol.status == 0:
+                status = "stopped at max_nfev"
+        except _BudgetError:
+            status = "stopped at the time budget (best point kept)"
+            break
+        except KeyboardInterrupt:
+            status = "interrupted (best point kept)"
+            break
+    phi = best["phi"]
+    r, J = evaluate(phi)
+    return _summarise(spec, exps, models, names, phi, r, J, best["cost"], nfev[0],
+                      time.perf_counter() - t_start, status, solver, sdaes)
+
+
+def _summarise(spec, exps, models, names, phi, r, J, cost, nfev, wall, status, solver, sdaes):
+    n, p = J.shape
+    dof = max(n - p, 1)
+    s2 = 2 * cost / dof
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    warn = []
+    tol = S[0] * 1e-8 if S.size else 0
+    Sinv = np.where(S > tol, 1.0 / np.where(S > 0, S, 1), 0.0)
+    cov_phi = s2 * (Vt.T * Sinv**2) @ Vt
+    se_phi = np.sqrt(np.maximum(np.diag(cov_phi), 0))
+    d = np.where(se_phi > 0, se_phi, 1)
+    corr = cov_phi / np.outer(d, d)
+    est, se, ci = {}, {}, {}
+    for i, fp in enumerate(spec.free):
+        v = fp.from_phi(phi[i])
+        est[fp.name] = v
+        if fp.transform == "log":
+            se[fp.name] = v * se_phi[i]
+            ci[fp.name] = (math.exp(phi[i] - 1.96 * se_phi[i]),
+                           math.exp(phi[i] + 1.96 * se_phi[i]))
+        else:
+            se[fp.name] = se_phi[i]
+            ci[fp.name] = (v - 1.96 * se_phi[i], v + 1.96 * se_phi[i])
+    if S.size and S[-1] < 1e-3 * S[0]:
+        for k in np.flatnonzero(S < 1e-3 * S[0]):
+            v = Vt[k]
+            top = np.argsort(-np.abs(v))[:3]
+            combo = " ".join(f"{v[j]:+.2f}*{'log ' if spec.free[j].transform == 'log' else ''}"
+                             f"{names[j]}" for j in top if abs(v[j]) > 0.1)
+            warn.append(f"the data cannot separate the combination {combo} "
+                        f"(singular value {S[k] / S[0]:.2g} of the largest): those "
+                        "parameters are not identified one by one; their intervals are "
+                        "not to be trusted")
+    for i, nme in enumerate(names):
+        if spec.free[i].transform == "log" and se_phi[i] > 0.5:
+            warn.append(f"{nme} is poorly determined (relative standard error "
+                        f"{se_phi[i] * 100:.0f} %)")
+        if abs(phi[i] - spec.free[i].to_phi(spec.free[i].lower)) < 1e-6 or \
+                abs(phi[i] - spec.free[i].to_phi(spec.free[i].upper)) < 1e-6:
+            warn.append(f"{nme} is at a bound ({est[nme]:.4g}); its interval is not valid")
+    # per-experiment metrics and traces at the estimate
+    vals = dict(spec.fixed)
+    vals.update(est)
+    exp_rows, traces = [], []
+    for pe in exps:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            k = pe.exp.kind
+            f = experiment_function(models[k], pe, names, vals, solver, sdaes[k])
+            y = np.asarray(f(np.array([vals[n] for n in names]))[0]).ravel()
+        off = float(np.mean((pe.y - y)[pe.sel]))
+        ysim = y + off
+        resid = (ysim - pe.y)[pe.sel]
+        row = {"name": pe.exp.name, "file": str(pe.exp.csv), "sha256": pe.exp.sha256,
+               "kind": pe.exp.kind, "freq_hz": pe.exp.freq, "samples": int(pe.sel.sum()),
+               "noise_um": pe.sigma, "offset_um": off,
+               "rms_um": float(np.sqrt(np.mean(resid**2))),
+               "nrmse": float(np.sqrt(np.mean(resid**2)) / max(np.ptp(pe.y[pe.sel]), 1e-12))}
+        if pe.exp.kind == "oscillation":
+            tab = comparison_table([dict(freq=pe.exp.freq, t_meas=pe.t, x_meas=pe.y,
+                                         t_sim=pe.t, x_sim=ysim)])
+            row["table_5_1_5_2"] = {k: float(v) for k, v in tab.iloc[0].items()}
+        exp_rows.append(row)
+        traces.append({"name": pe.exp.name, "t": pe.t.tolist(), "measured": pe.y.tolist(),
+                       "fitted": ysim.tolist()})
+    return FitResult(spec=spec, names=names, estimate=est, std_error=se, interval95=ci,
+                     correlation=corr, singular_values=S / S[0] if S.size else S,
+                     warnings=warn, cost=cost, nfev=nfev, wall_s=wall, status=status,
+                     experiments=exp_rows, traces=traces)
+
+
+# ------------------------------------------------------------------------------ results
+
+
+def write_result(result: FitResult, out_dir: str | Path) -> Path:
+    """``result.json`` (atomically) with everything needed to reproduce and judge the fit."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    spec = result.spec
+    doc = {
+        "pzh_version": __version__,
+        "spec": spec.raw, "spec_file": str(spec.source) if spec.source else None,
+        "spec_sha256": hashlib.sha256(spec.source.read_bytes()).hexdigest()
+        if spec.source else None,
+        "rig": spec.rig,
+        "status": result.status, "cost": result.cost, "evaluations": result.nfev,
+        "wall_s": result.wall_s,
+        "parameters": {n: {"estimate": result.estimate[n], "std_error": result.std_error[n],
+                           "interval95": list(result.interval95[n])} for n in result.names},
+        "fixed": spec.fixed,
+        "correlation": {"names": result.names, "matrix": result.correlation.tolist()},
+        "singular_values_scaled": result.singular_values.tolist(),
+        "warnings": result.warnings,
+        "experiments": result.experiments,
+        "traces": result.traces,
+    }
+    path = out / "result.json"
+    fd, tmp = tempfile.mkstemp(prefix=".result.json.", dir=out)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(doc, fh, indent=1)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_report(result_json: str | Path) -> Path:
+    """Markdown report with figures (measured vs fitted, residuals, parameters)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(result_json)
+    doc = json.loads(path.read_text())
+    out = path.parent
+    figs = []
+    for k, tr in enumerate(doc["traces"]):
+        t, m, f = (np.array(tr[x]) for x in ("t", "measured", "fitted"))
+        fig, (a, b) = plt.subplots(2, 1, sharex=True, figsize=(8, 5),
+                                   gridspec_kw={"height_ratios": [3, 1]})
+        a.plot(t, m, ".", ms=2, color="0.5", label="measured")
+        a.plot(t, f, "-", color="C0", lw=1.2, label="fitted")
+        a.set_ylabel("x_c [um]")
+        a.legend(loc="best")
+        a.set_title(tr["name"], fontsize=10)
+        b.plot(t, m - f, ".", ms=2, color="C3")
+        b.set_ylabel("residual [um]")
+        b.set_xlabel("time [s]")
+        for ax in (a, b):
+            ax.grid(True, alpha=0.3)
+        fig.tight_layout()
+        name = f"trace_{k}.png"
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        figs.append((tr["name"], name))
+    lines = [f"# Fit report: {doc['spec'].get('fit', {}).get('name', '')}", "",
+             f"pzh {doc['pzh_version']}, rig `{doc['rig']}`, status: {doc['status']}, "
+             f"{doc['evaluations']} evaluations, {doc['wall_s']:.1f} s, cost {doc['cost']:.6g}",
+             "", "## Parameters", "",
+             "| parameter | estimate | std error | 95 % interval |", "|---|---|---|---|"]
+    for n, v in doc["parameters"].items():
+        lo, hi = v["interval95"]
+        lines.append(f"| `{n}` | {v['estimate']:.5g} | {v['std_error']:.3g} | "
+                     f"[{lo:.5g}, {hi:.5g}] |")
+    if doc["fixed"]:
+        lines += ["", "Held fixed: " + ", ".join(f"`{k}` = {v:g}"
+                                                  for k, v in doc["fixed"].items())]
+    lines += ["", "## Identifiability", "",
+              "Singular values of the scaled sensitivity matrix (relative to the largest): "
+              + ", ".join(f"{s:.3g}" for s in doc["singular_values_scaled"])]
+    names = doc["correlation"]["names"]
+    C = np.array(doc["correlation"]["matrix"])
+    lines += ["", "| correlation | " + " | ".join(f"`{n}`" for n in names) + " |",
+              "|---" * (len(names) + 1) + "|"]
+    for i, n in enumerate(names):
+        lines.append(f"| `{n}` | " + " | ".join(f"{C[i, j]:+.2f}" for j in range(len(names)))
+                     + " |")
+    lines += ["", "## Warnings", ""] + ([f"- {w}" for w in doc["warnings"]] or ["- none"])
+    lines += ["", "## Experiments", "",
+              "| experiment | kind | f [Hz] | samples | noise [um] | rms [um] | NRMSE |",
+              "|---|---|---|---|---|---|---|"]
+    for e in doc["experiments"]:
+        lines.append(f"| {e['name']} | {e['kind']} | {e['freq_hz']:g} | {e['samples']} | "
+                     f"{e['noise_um']:.3g} | {e['rms_um']:.3g} | {e['nrmse']:.4f} |")
+    osc = [e for e in doc["experiments"] if "table_5_1_5_2" in e]
+    if osc:
+        lines += ["", "Oscillation tests in the layout of tables 5.1 and 5.2 "
+                  "(fitted/measured - 1, %):", "",
+                  "| experiment | f | 3f | 5f | 2f | p-p measured [um] | p-p fitted [um] | p-p % |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for e in osc:
+            t = e["table_5_1_5_2"]
+            lines.append(f"| {e['name']} | {t['fund_pct']:+.2f} | {t['h3_pct']:+.2f} | "
+                         f"{t['h5_pct']:+.2f} | {t['h2_pct']:+.2f} | {t['pp_measured']:.2f} | "
+                         f"{t['pp_simulated']:.2f} | {t['pp_pct']:+.2f} |")
+    lines += ["", "## Traces", ""] + [f"![{n}]({f})" for n, f in figs]
+    rep = out / "report.md"
+    rep.write_text("\n".join(lines) + "\n")
+    return rep
