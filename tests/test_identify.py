@@ -77,3 +77,11 @@ def test_bad_specs_fail_before_simulating(tmp_path, pump_exp):
                      .replace('csv = "p.csv"', f'csv = "{pump_exp.parent / "p.csv"}"'))
     with pytest.raises(SpecError, match="one fit is one rig"):
         load_spec(spec('"air.pipe_A" = { guess = 0.01, min = 0.001, max = 0.1 }', exp=other))
+
+
+def test_default_spec_loads():
+    from pathlib import Path
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "identification" / "caseII.toml")
+    assert len(spec.experiments) == 4 and len(spec.free) == 6
+    assert {p.transform for p in spec.free} == {"log"}
