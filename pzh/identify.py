@@ -247,7 +247,8 @@ def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]
     return ValveSchedule(wins, times, "recorded commands")
 
 
-def sensitivity_dae(model: UnitModel, free: list[str]) -> dict:
+def sensitivity_dae(model: UnitModel, free: list[str],
+                    drive: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """The DAE augmented with its forward variational equations for the ``free`` parameters.
 
     ``S' = (df/dx) S + df/dp_free + (df/du) dU/dtheta``: one IDAS run gives the trajectory
@@ -257,6 +258,14 @@ def sensitivity_dae(model: UnitModel, free: list[str]) -> dict:
     (docs/identification.md).
     """
     f = ca.substitute(model.ode, model.z, model.z_explicit)
+    if drive is not None:
+        # the recorded drive as a function of time (linear between samples) instead of a
+        # rate input that changes at every sample: IDAS then restarts only at valve events
+        iw = model.index["w"]
+        Q = ca.interpolant("drive", "linear", [np.asarray(drive[0], float)],
+                           np.asarray(drive[1], float))(model.t) / model.x_scale[iw]
+        f = ca.substitute(f, model.x[iw], Q)
+        f = ca.vertcat(f[:iw], ca.jacobian(Q, model.t), f[iw + 1:])
     n = len(free)
     S = ca.SX.sym("S", model.nx, n)
     dU = ca.SX.sym("dU", model.u.numel(), n)
@@ -302,8 +311,10 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
     for j, n in enumerate(free):
         if n in timing_names:
             dU_all[:, j, :] = dUv[:, :, timing_names.index(n)]
+    Uv = Uv.copy()
+    Uv[0, :] = 0.0  # the drive enters as a function of time (sensitivity_dae)
     U_aug = np.vstack([Uv, dU_all.reshape(nu * len(free), N, order="F")])
-    dae = sens_dae or sensitivity_dae(model, free)
+    dae = sensitivity_dae(model, free, (pe.t, pe.w))
     F = ca.integrator("sens", "idas", dae, float(t_grid[0]), t_grid[1:], solver.casadi())
     p = model.params({k: v for k, v in values.items() if k in model.p_names})
     x0, _ = model.rest_state(w0=float(pe.w[0]))

@@ -107,6 +107,7 @@ class UnitModel:
     outputs: ca.Function  # (t, x, z, u, p) -> vector of outputs, physical units
     index: dict[str, int] = field(default_factory=dict)
     node_capacitance: ca.SX | None = None  # of the state nodes, in x order [m^3/Pa]
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     # ---------------------------------------------------------------- parameters
     def params(self, values: dict[str, float] | None = None) -> np.ndarray:
@@ -156,12 +157,25 @@ class UnitModel:
 
     def ode_dae(self) -> dict[str, ca.SX]:
         """The DAE with the algebraic states eliminated (they are explicit), for IDAS/CVODES."""
-        return {"t": self.t, "x": self.x, "u": self.u, "p": self.p,
-                "ode": ca.substitute(self.ode, self.z, self.z_explicit)}
+        if "ode_dae" not in self._cache:
+            self._cache["ode_dae"] = {"t": self.t, "x": self.x, "u": self.u, "p": self.p,
+                                      "ode": ca.substitute(self.ode, self.z, self.z_explicit)}
+        return self._cache["ode_dae"]
 
     def algebraic_function(self) -> ca.Function:
-        """``g(x, u, p) -> z``, the consistent valve flows (scaled)."""
-        return ca.Function("zc", [self.t, self.x, self.u, self.p], [self.z_explicit])
+        """``g(t, x, u, p) -> z``, the consistent valve flows (scaled)."""
+        if "zc" not in self._cache:
+            self._cache["zc"] = ca.Function("zc", [self.t, self.x, self.u, self.p],
+                                            [self.z_explicit])
+        return self._cache["zc"]
+
+    def mapped(self, name: str, n: int) -> ca.Function:
+        """``outputs`` or ``algebraic`` mapped over ``n`` time points (cached)."""
+        key = (name, n)
+        if key not in self._cache:
+            base = self.outputs if name == "outputs" else self.algebraic_function()
+            self._cache[key] = base.map(n)
+        return self._cache[key]
 
 
 def _lump_frequency(rig: Rig, net: Network, li: int) -> float:

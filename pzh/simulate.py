@@ -376,10 +376,10 @@ def simulate(
     if solver.keep_algebraic:
         Zs = np.hstack([z0.reshape(-1, 1), np.asarray(res["zf"])])
     else:  # consistent with the inputs of the interval ending at each output time
-        Zs = np.asarray(model.algebraic_function().map(n)(t.reshape(1, -1), X, Uo,
-                                                          np.tile(p.reshape(-1, 1), (1, n))))
-    Y = np.asarray(model.outputs.map(n)(t.reshape(1, -1), X, Zs, Uo,
-                                        np.tile(p.reshape(-1, 1), (1, n))))
+        Zs = np.asarray(model.mapped("algebraic", n)(t.reshape(1, -1), X, Uo,
+                                                     np.tile(p.reshape(-1, 1), (1, n))))
+    Y = np.asarray(model.mapped("outputs", n)(t.reshape(1, -1), X, Zs, Uo,
+                                              np.tile(p.reshape(-1, 1), (1, n))))
     result = SimResult(
         t=t.copy(), y=Y, x=X, z=Zs,
         output_names=model.output_names, output_units=model.output_units,
