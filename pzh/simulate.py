@@ -282,7 +282,8 @@ def input_grid(drive: Drive, schedule: ValveSchedule, timing: dict | None = None
             while j < len(ps) - 1 and m > ps[j].t1:
                 j += 1
             rows[v].append((ps[j].a, ps[j].b))
-    symbolic = any(isinstance(x, (ca.MX, ca.SX)) for v in rows for ab in rows[v] for x in ab)
+    symbolic = timing is not None and any(
+        isinstance(x, (ca.MX, ca.SX)) for v in rows for ab in rows[v] for x in ab)
     if not symbolic:
         U = np.vstack([rate, [a for a, _ in rows["A"]], [b for _, b in rows["A"]],
                        [a for a, _ in rows["B"]], [b for _, b in rows["B"]]]).astype(float)
@@ -370,16 +371,16 @@ def simulate(
             f"IDAS failed on {drive.label or 'the drive'} with valves {schedule.label}: {exc}. "
             "Try a tighter tolerance, fewer points per cycle, or check the parameters."
         ) from None
-    X = np.hstack([np.asarray(x0).reshape(-1, 1), np.asarray(res["xf"])])
+    X = np.hstack([np.asarray(x0).reshape(-1, 1), res["xf"].full()])
     Uo = np.hstack([U[:, :1], U])
     n = X.shape[1]
     if solver.keep_algebraic:
-        Zs = np.hstack([z0.reshape(-1, 1), np.asarray(res["zf"])])
+        Zs = np.hstack([z0.reshape(-1, 1), res["zf"].full()])
     else:  # consistent with the inputs of the interval ending at each output time
-        Zs = np.asarray(model.mapped("algebraic", n)(t.reshape(1, -1), X, Uo,
-                                                     np.tile(p.reshape(-1, 1), (1, n))))
-    Y = np.asarray(model.mapped("outputs", n)(t.reshape(1, -1), X, Zs, Uo,
-                                              np.tile(p.reshape(-1, 1), (1, n))))
+        Zs = model.mapped("algebraic", n)(t.reshape(1, -1), X, Uo,
+                                          np.tile(p.reshape(-1, 1), (1, n))).full()
+    Y = model.mapped("outputs", n)(t.reshape(1, -1), X, Zs, Uo,
+                                   np.tile(p.reshape(-1, 1), (1, n))).full()
     result = SimResult(
         t=t.copy(), y=Y, x=X, z=Zs,
         output_names=model.output_names, output_units=model.output_units,
