@@ -373,6 +373,8 @@ def load_experiment(path: str | Path) -> Experiment:
         deb = _q(conf.get("debounce", "2 ms"), "time", "conditioning.debounce", src)
         for v in ("A", "B"):
             windows[v] = schedule_from_commands(t, sig[f"valve_{v}"], hi, lo, deb)
+            if kind == "oscillation":  # one-sided: a valve open at the start was open before
+                windows[v] = [(-np.inf if a <= t[0] else a, b) for a, b in windows[v]]
         report.append(f"valve commands thresholded ({hi:g} V open, {lo:g} V closed, "
                       f"debounce {deb * 1e3:g} ms): A {len(windows['A'])} and B "
                       f"{len(windows['B'])} open window(s)")

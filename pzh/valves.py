@@ -282,7 +282,9 @@ def schedule_from_commands(
 
     Thresholds with hysteresis at 1/3 and 2/3 between the two levels; an edge is taken at the
     first sample past the threshold, and windows (or gaps) shorter than ``debounce`` [s] are
-    dropped as chatter.
+    dropped as chatter. A valve commanded open at the first sample opens at that sample (the
+    caller decides whether it was open before: :func:`pzh.io.load_experiment` does so for
+    oscillation tests); one still open at the last sample stays open (+inf).
 
     >>> t = np.linspace(0, 1, 101); c = np.where((t > 0.2) & (t < 0.6), 6.0, -1.5)
     >>> [(round(float(a), 2), round(float(b), 2)) for a, b in schedule_from_commands(t, c)]

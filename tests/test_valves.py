@@ -91,3 +91,8 @@ def test_schedule_from_noisy_commands_with_debounce():
     assert wins[0][0] == pytest.approx(0.0, abs=1e-3)
     assert wins[0][1] == pytest.approx(0.25, abs=1e-3)
     assert wins[1][0] == pytest.approx(0.5, abs=1e-3)
+
+
+def test_valve_open_at_the_first_sample():
+    t = np.linspace(0, 1, 101)
+    assert schedule_from_commands(t, np.full(t.size, 6.0)) == [(0.0, np.inf)]
