@@ -462,6 +462,8 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
 
         lhs = qmc.LatinHypercube(d=len(names), seed=spec.seed).random(spec.multistart)
         starts += [lo + (hi - lo) * (0.05 + 0.9 * u) for u in lhs]
+    # tolerances match the integrator's (rtol 1e-5): below ~1e-6 the cost only moves by the
+    # integration error and the solver would keep stepping in place
     status = "converged"
     for k, x0 in enumerate(starts):
         if progress and len(starts) > 1:
@@ -469,7 +471,7 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         try:
             sol = least_squares(lambda p: evaluate(p)[0], x0, jac=lambda p: evaluate(p)[1],
                                 bounds=(lo, hi), method="trf", x_scale="jac",
-                                max_nfev=spec.max_nfev, xtol=1e-8, ftol=1e-10, gtol=1e-10)
+                                max_nfev=spec.max_nfev, xtol=1e-6, ftol=1e-6, gtol=1e-8)
             if sol.status == 0:
                 status = "stopped at max_nfev"
         except _BudgetError:
