@@ -412,6 +412,31 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_predict(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from pzh.predict import params_from_result, performance_curve, plot_performance
+    from pzh.simulate import write_atomic_csv
+
+    rig = load_rig(args.rig, parse_set(args.overrides))
+    try:
+        lo, hi, n = args.freqs.split(":")
+        freqs = np.linspace(float(lo), float(hi), int(n))
+    except ValueError:
+        raise RigError(f"--freqs {args.freqs!r}: write FROM:TO:COUNT in Hz, e.g. 1:10:19") from None
+    params = params_from_result(args.params) if args.params else None
+    patterns = args.pattern or ["offset25", "onset50"]
+    df = performance_curve(rig, patterns, freqs, params, cycles=args.cycles)
+    cols = ["pattern", "freq_hz", "speed_mm_s", "dx_per_cycle_um", "return_um", "overlap",
+            "overlap_free_limit_hz"]
+    print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    if args.out:
+        print(f"wrote {write_atomic_csv(df[cols], args.out)}")
+    if args.plot:
+        print(f"wrote {plot_performance(df, args.plot)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from pzh import __version__
 
@@ -521,6 +546,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="parallel experiments (not implemented yet: the fit runs serially)")
     ft.add_argument("--quiet", action="store_true", help="no progress lines")
     ft.set_defaults(func=cmd_fit)
+
+    pr = sub.add_parser("predict", help="speed and displacement per cycle vs frequency")
+    _add_rig_args(pr)
+    pr.add_argument("--params", default=None, help="result.json of pzh fit")
+    pr.add_argument("--pattern", action="append", default=None,
+                    help="timing pattern (repeat; default offset25 and onset50, BA)")
+    pr.add_argument("--freqs", default="1:9:9", help="FROM:TO:COUNT [Hz], linear")
+    pr.add_argument("--cycles", type=int, default=4)
+    pr.add_argument("--out", default=None, help="CSV: pattern, freq_hz, speed_mm_s, ...")
+    pr.add_argument("--plot", default=None, help="PNG file")
+    pr.set_defaults(func=cmd_predict)
 
     rp = sub.add_parser("report", help="re-render the report of a fit folder")
     rp.add_argument("dir")
