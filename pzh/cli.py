@@ -336,13 +336,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
         rig = load_rig(e.rig, parse_set(args.overrides))
         model = build_model(rig, ModelOptions(pumping=e.kind == "pumping"))
-        fixed = None
-        if not e.valve_windows:
-            fixed = {"A": 1.0, "B": 0.0} if (e.pattern or "").endswith("-A") else None
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             r = simulate_recorded(model, e.t, e.charge if e.charge is not None else e.voltage,
-                                  e.valve_windows, fixed,
+                                  e.valve_windows, e.fixed_openings,
                                   "voltage" if e.charge is None else "charge")
         for w in caught:
             print(f"  warning: {w.message}")

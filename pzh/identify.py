@@ -37,8 +37,8 @@ from pzh.rig import load_rig
 from pzh.simulate import (
     TIMING_PARAMS,
     SolverOptions,
-    ValveSchedule,
     input_grid,
+    recorded_schedule,
     timing_symbols,
     valve_times,
 )
@@ -209,7 +209,6 @@ class PreparedExperiment:
     y: np.ndarray  # measured displacement [um] at t
     w: np.ndarray  # drive (charge [C]) on t
     sigma: float  # noise standard deviation [um]
-    fixed_openings: dict[str, float] | None
     sel: np.ndarray  # samples inside the window
 
 
@@ -223,11 +222,7 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
     if spec.window:
         sel = (t >= spec.window[0]) & (t <= spec.window[1])
     sigma = max(noise_level(exp.xc_um), 1e-6)
-    fixed = None
-    if not exp.valve_windows:
-        fixed = {"A": 1.0, "B": 0.0} if (exp.pattern or "").endswith("-A") else {"A": 0.0,
-                                                                                  "B": 1.0}
-    return PreparedExperiment(exp, spec, t, y, w, sigma, fixed, sel)
+    return PreparedExperiment(exp, spec, t, y, w, sigma, sel)
 
 
 def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]):
@@ -240,11 +235,8 @@ def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]
         c = timing.get(f"valves.{v}.closing_time", timing.get("valves.transition_time",
                                                               times[v].closing))
         times[v] = ValveTimes(o, c)
-    if pe.fixed_openings is not None:
-        return ValveSchedule({}, times, "fixed", fixed=pe.fixed_openings)
-    wins = {v: [(a - pe.exp.t[0], b - pe.exp.t[0]) for a, b in pe.exp.valve_windows.get(v, [])]
-            for v in ("A", "B")}
-    return ValveSchedule(wins, times, "recorded commands")
+    return recorded_schedule(times, pe.exp.valve_windows, float(pe.exp.t[0]),
+                             pe.exp.fixed_openings)
 
 
 def sensitivity_dae(model: UnitModel, free: list[str],
@@ -284,8 +276,7 @@ def sensitivity_dae(model: UnitModel, free: list[str],
 
 
 def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str],
-                        values: dict[str, float], solver: SolverOptions,
-                        sens_dae: dict | None = None):
+                        values: dict[str, float], solver: SolverOptions):
     """``f(theta) -> (x_c [um] at the fit samples, d x_c / d theta)`` for one experiment.
 
     Built for the numeric values in ``values`` (they decide the split grid: ramp ends move
@@ -388,7 +379,6 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     # (fluid.air_law = "auto": linear for oscillation, polytropic for pumping)
     models = {k: build_model(rig, ModelOptions(pumping=k == "pumping")) for k in kinds}
     names = [p.name for p in spec.free]
-    sdaes = {k: sensitivity_dae(m, names) for k, m in models.items()}
     lo = np.array([p.to_phi(p.lower) for p in spec.free])
     hi = np.array([p.to_phi(p.upper) for p in spec.free])
     best = {"cost": np.inf, "phi": None}
@@ -417,7 +407,7 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     k = pe.exp.kind
-                    f = experiment_function(models[k], pe, names, vals, solver, sdaes[k])
+                    f = experiment_function(models[k], pe, names, vals, solver)
                     y, J = f(theta)
                 y = np.asarray(y).ravel()
                 J = np.asarray(J)
@@ -483,10 +473,10 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     phi = best["phi"]
     r, J = evaluate(phi)
     return _summarise(spec, exps, models, names, phi, r, J, best["cost"], nfev[0],
-                      time.perf_counter() - t_start, status, solver, sdaes)
+                      time.perf_counter() - t_start, status, solver)
 
 
-def _summarise(spec, exps, models, names, phi, r, J, cost, nfev, wall, status, solver, sdaes):
+def _summarise(spec, exps, models, names, phi, r, J, cost, nfev, wall, status, solver):
     n, p = J.shape
     dof = max(n - p, 1)
     s2 = 2 * cost / dof
@@ -534,7 +524,7 @@ def _summarise(spec, exps, models, names, phi, r, J, cost, nfev, wall, status, s
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             k = pe.exp.kind
-            f = experiment_function(models[k], pe, names, vals, solver, sdaes[k])
+            f = experiment_function(models[k], pe, names, vals, solver)
             y = np.asarray(f(np.array([vals[n] for n in names]))[0]).ravel()
         off = float(np.mean((pe.y - y)[pe.sel]))
         ysim = y + off

@@ -94,6 +94,15 @@ class Experiment:
     def xc_um(self) -> np.ndarray:
         return self.displacement * 1e6
 
+    @property
+    def fixed_openings(self) -> dict[str, float] | None:
+        """Valve openings of a test recorded without command columns: valve A open for a
+        ``*-A`` pattern, else valve B (None when the commands were recorded)."""
+        if self.valve_windows:
+            return None
+        return {"A": 1.0, "B": 0.0} if (self.pattern or "").endswith("-A") else \
+            {"A": 0.0, "B": 1.0}
+
 
 # ------------------------------------------------------------------------------- CSV
 

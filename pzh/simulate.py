@@ -499,11 +499,20 @@ def simulate_recorded(
     openings). The result is on the recording's samples (plus the valve switch times)."""
     drive = Drive(t=np.asarray(t, float) - float(t[0]), w=np.asarray(w, float),
                   kind="voltage" if kind == "voltage" else "charge", label="recorded drive")
-    times = valve_times(model.rig, transition_time)
-    if windows:
-        wins = {v: [(a - float(t[0]), b - float(t[0])) for a, b in windows.get(v, [])]
-                for v in ("A", "B")}
-        sched = ValveSchedule(wins, times, "recorded commands")
-    else:
-        sched = ValveSchedule({}, times, "fixed", fixed=fixed or {"A": 0.0, "B": 1.0})
+    sched = recorded_schedule(valve_times(model.rig, transition_time), windows, float(t[0]),
+                              fixed)
     return simulate(model, drive, valves=sched, params=params, solver=solver)
+
+
+def recorded_schedule(
+    times: dict[str, ValveTimes],
+    windows: dict[str, list[tuple[float, float]]] | None,
+    t0: float,
+    fixed: dict[str, float] | None = None,
+) -> ValveSchedule:
+    """The schedule of a recording: its command windows shifted to start at ``t0``, or fixed
+    openings (valve B open by default) when no commands were recorded."""
+    if windows:
+        wins = {v: [(a - t0, b - t0) for a, b in windows.get(v, [])] for v in ("A", "B")}
+        return ValveSchedule(wins, times, "recorded commands")
+    return ValveSchedule({}, times, "fixed", fixed=fixed or {"A": 0.0, "B": 1.0})

@@ -8,7 +8,6 @@ from pzh.identify import (
     experiment_function,
     load_spec,
     prepare,
-    sensitivity_dae,
 )
 from pzh.io import load_experiment
 from pzh.model import ModelOptions, build_model
@@ -43,15 +42,14 @@ def test_exact_jacobian_matches_central_differences(pump_exp):
     vals = {"air.pipe_A": 0.02, "loss.valves": 1.0, "valves.transition_time": 0.05}
     pe = prepare(load_experiment(pump_exp), ExperimentSpec(pump_exp, points_per_cycle=40))
     so = SolverOptions(rtol=1e-10, atol=1e-10, max_order=5)
-    sd = sensitivity_dae(m, names)
-    y, J = experiment_function(m, pe, names, vals, so, sd)(np.array([vals[n] for n in names]))
+    y, J = experiment_function(m, pe, names, vals, so)(np.array([vals[n] for n in names]))
     for j, n in enumerate(names):
         h = vals[n] * 1e-4
         vp, vm = dict(vals), dict(vals)
         vp[n] += h
         vm[n] -= h
-        yp, _ = experiment_function(m, pe, names, vp, so, sd)(np.array([vp[k] for k in names]))
-        ym, _ = experiment_function(m, pe, names, vm, so, sd)(np.array([vm[k] for k in names]))
+        yp, _ = experiment_function(m, pe, names, vp, so)(np.array([vp[k] for k in names]))
+        ym, _ = experiment_function(m, pe, names, vm, so)(np.array([vm[k] for k in names]))
         fd = (yp - ym) / (2 * h)
         scale = np.abs(fd).max()
         assert scale > 0
