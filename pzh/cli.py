@@ -1,4 +1,5 @@
-"""The ``pzh`` command: rig inspection and simulation (more subcommands as the issues land)."""
+"""The ``pzh`` command: rigs, simulation, linear analysis, measurements, fits, predictions
+and sweeps."""
 
 from __future__ import annotations
 
@@ -409,28 +410,107 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_predict(args: argparse.Namespace) -> int:
+def _freqs(text: str, flag: str = "--freqs"):
     import numpy as np
 
-    from pzh.predict import params_from_result, performance_curve, plot_performance
+    try:
+        lo, hi, n = text.split(":")
+        return np.linspace(float(lo), float(hi), int(n))
+    except ValueError:
+        raise RigError(f"{flag} {text!r}: write FROM:TO:COUNT, e.g. 1:10:19") from None
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    from pzh.predict import (
+        params_from_result,
+        performance_bands,
+        performance_curve,
+        plot_performance,
+    )
     from pzh.simulate import write_atomic_csv
 
     rig = load_rig(args.rig, parse_set(args.overrides))
-    try:
-        lo, hi, n = args.freqs.split(":")
-        freqs = np.linspace(float(lo), float(hi), int(n))
-    except ValueError:
-        raise RigError(f"--freqs {args.freqs!r}: write FROM:TO:COUNT in Hz, e.g. 1:10:19") from None
-    params = params_from_result(args.params) if args.params else None
+    freqs = _freqs(args.freqs)
     patterns = args.pattern or ["offset25", "onset50"]
-    df = performance_curve(rig, patterns, freqs, params, cycles=args.cycles)
     cols = ["pattern", "freq_hz", "speed_mm_s", "dx_per_cycle_um", "return_um", "overlap",
-            "overlap_free_limit_hz"]
+            "overlap_free_limit_hz", "max_voltage_V", "max_current_A", "limits_exceeded"]
+    if args.bands:
+        if not args.params:
+            raise RigError("--bands N needs --params result.json (the fit's covariance)")
+        df = performance_bands(rig, args.params, patterns, freqs, samples=args.bands,
+                               cycles=args.cycles)
+        cols[3:3] = ["speed_mm_s_lo", "speed_mm_s_hi"]
+    else:
+        params = params_from_result(args.params) if args.params else None
+        df = performance_curve(rig, patterns, freqs, params, cycles=args.cycles)
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    flagged = df[df.limits_exceeded.astype(str) != ""]
+    if len(flagged):
+        print(f"note: {len(flagged)} point(s) pass the amplifier's limits "
+              f"({rig.stack.max_voltage:.0f} V, {rig.stack.max_current:.2f} A): "
+              "see limits_exceeded")
     if args.out:
-        print(f"wrote {write_atomic_csv(df[cols], args.out)}")
+        df = df[cols + [c for c in df.columns if c not in cols]]
+        print(f"wrote {write_atomic_csv(df, args.out)}")
     if args.plot:
         print(f"wrote {plot_performance(df, args.plot)}")
+    return 0
+
+
+def cmd_timing(args: argparse.Namespace) -> int:
+    from pzh.predict import optimise_timing, params_from_result
+
+    rig = load_rig(args.rig, parse_set(args.overrides))
+    t_tr = parse_quantity(args.transition_time, "time", "--transition-time") \
+        if args.transition_time else None
+    params = params_from_result(args.params) if args.params else None
+    opt = optimise_timing(rig, args.freq, t_tr, params, direction=args.direction)
+    print(f"best symmetric timing at {opt.freq_hz:g} Hz, transition time "
+          f"{opt.transition_time_s * 1e3:.1f} ms ({opt.evaluations} simulations):")
+    print(f"  phase {opt.phase:.3f} T, duty {opt.duty:.3f} T -> {opt.speed_mm_s:.4g} mm/s")
+    print(f"  pattern: {opt.pattern}")
+    return 0
+
+
+def cmd_force(args: argparse.Namespace) -> int:
+    from pzh.predict import blocked_force, force_curve, params_from_result
+    from pzh.simulate import write_atomic_csv
+
+    rig = load_rig(args.rig, parse_set(args.overrides))
+    params = params_from_result(args.params) if args.params else None
+    lim = blocked_force(rig, args.pattern, args.freq, params, cycles=args.cycles)
+    print(f"largest load at {args.freq:g} Hz, {args.pattern}: {lim.force:.1f} N "
+          f"(limited by {lim.limited_by}; {lim.dx_free_um:.3g} um per cycle unloaded)")
+    df = force_curve(rig, args.pattern, args.freq, _freqs(args.forces, "--forces"), params,
+                     cycles=args.cycles)
+    cols = ["load_force_N", "speed_mm_s", "dx_per_cycle_um", "load_power_mW",
+            "hydraulic_work_mJ", "electrical_energy_mJ", "efficiency"]
+    print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    if args.out:
+        print(f"wrote {write_atomic_csv(df, args.out)}")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from pzh.sweep import load_sweep, run_sweep
+
+    spec = load_sweep(args.spec)
+    out = Path(args.out or Path("out") / f"sweep-{Path(args.spec).stem}")
+    backend = "dask" if args.scheduler else args.backend
+    run = run_sweep(spec, out, backend=backend, jobs=args.jobs, scheduler=args.scheduler,
+                    progress=not args.quiet)
+    ok = (run.table.status == "ok").sum()
+    print(f"{len(run.table)} cases ({run.ran} run now, {run.resumed} from before) in "
+          f"{run.wall_s:.1f} s on {backend}; {ok} ok")
+    print(f"wrote {out / 'results.csv'} and results.parquet")
+    if run.indices is not None and len(run.indices):
+        key = "ST" if spec.method == "sobol" else "mu_star"
+        print(f"{key} of {spec.outputs[0]} (rows: parameter; all outputs in indices.csv):")
+        first = run.indices[run.indices.output == spec.outputs[0]]
+        piv = first.pivot_table(index="parameter", columns=["pattern", "freq_hz"],
+                                values=key, aggfunc="first")
+        print(piv.to_string(float_format=lambda v: f"{v:.3f}"))
+        print(f"wrote {out / 'indices.csv'}")
     return 0
 
 
@@ -555,6 +635,37 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--plot", default=None, help="PNG file")
     pr.set_defaults(func=cmd_predict)
 
+    pr.add_argument("--bands", type=int, default=0, metavar="N",
+                    help="2.5-97.5 %% bands from N samples of the fit's covariance "
+                         "(needs --params)")
+    tm = sub.add_parser("timing", help="valve phase and duty that maximise speed")
+    _add_rig_args(tm)
+    tm.add_argument("--freq", type=float, default=5.0, help="drive frequency [Hz]")
+    tm.add_argument("--transition-time", default=None, help="e.g. 50ms (default: the rig's)")
+    tm.add_argument("--direction", choices=["BA", "AB"], default="BA")
+    tm.add_argument("--params", default=None, help="result.json of pzh fit")
+    tm.set_defaults(func=cmd_timing)
+    fo = sub.add_parser("force", help="speed against an opposing load and the blocked force")
+    _add_rig_args(fo)
+    fo.add_argument("--pattern", default="offset25-BA")
+    fo.add_argument("--freq", type=float, default=5.0, help="drive frequency [Hz]")
+    fo.add_argument("--forces", default="0:400:5", help="FROM:TO:COUNT [N]")
+    fo.add_argument("--cycles", type=int, default=4)
+    fo.add_argument("--params", default=None, help="result.json of pzh fit")
+    fo.add_argument("--out", default=None, help="CSV file")
+    fo.set_defaults(func=cmd_force)
+    sw = sub.add_parser("sweep", help="parameter grid or Sobol/Morris sensitivity study")
+    sw.add_argument("spec", help="sweep specification (TOML; see pzh.sweep)")
+    sw.add_argument("--out", default=None, help="result folder (default out/sweep-NAME); "
+                                                "rerun to resume an interrupted sweep")
+    sw.add_argument("--backend", choices=["local", "dask", "serial"], default="local",
+                    help="local processes (default), a dask LocalCluster, or in-process")
+    sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="address of a running dask scheduler (implies --backend dask)")
+    sw.add_argument("--jobs", type=int, default=None, help="workers (default: all cores)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
+
     rp = sub.add_parser("report", help="re-render the report of a fit folder")
     rp.add_argument("dir")
     rp.set_defaults(func=cmd_report)
@@ -573,7 +684,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (RigError, UnitError, ValueError, KeyError) as exc:  # ExperimentError too
+    except (RigError, UnitError, ValueError, KeyError) as exc:  # Sweep/ExperimentError too
         print(f"pzh: error: {exc}", file=sys.stderr)
         return 2
 

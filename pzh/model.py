@@ -393,6 +393,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
         ("voltage_V", "V", V_stack),
         ("current_A", "A", I_stack),
         ("force_N", "N", F_pzt),
+        ("pressure_force_N", "N", A_B * p_B - A_A * p_A),
         ("s_A", "-", opening["A"]),
         ("s_B", "-", opening["B"]),
     ]

@@ -39,3 +39,86 @@ def test_predict_cli_with_a_fit_result(tmp_path, capsys):
     df = pd.read_csv(out)
     assert list(df.columns[:4]) == ["pattern", "freq_hz", "speed_mm_s", "dx_per_cycle_um"]
     assert (df.speed_mm_s < 0).all()  # AB: towards side B
+
+
+def test_covariance_samples_reproduce_the_fit_uncertainty():
+    """Samples are drawn in the fit's (log) space: their spread matches the reported one."""
+    import json
+    from pathlib import Path
+
+    from pzh.predict import parameter_samples
+
+    res = Path(__file__).resolve().parents[1] / "identification" / "results" / \
+        "caseII-default.result.json"
+    doc = json.loads(res.read_text())
+    draws = parameter_samples(res, 4000, seed=3)
+    names = doc["correlation"]["names"]
+    logs = {n: np.log([d[n] for d in draws]) for n in names}
+    for n in names:
+        est, se = doc["parameters"][n]["estimate"], doc["parameters"][n]["std_error"]
+        assert np.mean(logs[n]) == pytest.approx(np.log(est), abs=4 * se / est / np.sqrt(4000))
+        assert np.std(logs[n]) == pytest.approx(se / est, rel=0.06)
+    C = np.array(doc["correlation"]["matrix"])
+    emp = np.corrcoef(np.vstack([logs[n] for n in names]))
+    assert np.abs(emp - C).max() < 0.06
+    assert all(d["air.pump"] == doc["fixed"]["air.pump"] for d in draws[:5])
+
+
+def test_load_work_balances_the_pressure_work_and_the_blocked_force():
+    """Over a steady cycle the piston's kinetic energy returns to itself, so the pressure
+    work on the piston equals the work done on the load (F dx), and pumping stops at the
+    blocked force."""
+    from pzh.predict import blocked_force, pumping_point
+
+    rig = load_rig()
+    for F in (100.0, 200.0):
+        r = pumping_point(rig, "offset25-BA", 3.0, cycles=3, load_force=F)
+        assert r["hydraulic_work_mJ"] == pytest.approx(F * r["dx_per_cycle_um"] * 1e-3,
+                                                       rel=0.02)
+        assert 0 < r["efficiency"] < 0.05  # the stack's reactive energy is not recovered
+    lim = blocked_force(rig, "offset25-BA", 3.0, cycles=3)
+    from pzh.network import build_network
+
+    A = build_network(rig).piston_area("cylinder.B")
+    assert 100.0 < lim.force < 2 * rig.fluid.fill_pressure * A  # closed unit: p_i bounds it
+    ok = pumping_point(rig, "offset25-BA", 3.0, cycles=3, load_force=lim.force)
+    assert 0 < ok["dx_per_cycle_um"] < lim.dx_free_um
+    assert ok["min_pressure_kPa"] * 1e3 > rig.fluid.vapour_pressure
+    bad = pumping_point(rig, "offset25-BA", 3.0, cycles=3,
+                        load_force=lim.force + lim.resolution)
+    assert 0 < lim.resolution < 1.0
+    assert (bad["dx_per_cycle_um"] <= 0 if lim.limited_by == "stall"
+            else bad["min_pressure_kPa"] * 1e3 <= rig.fluid.vapour_pressure)
+    # AB pumps the other way: the same load magnitude opposes it
+    ab = pumping_point(rig, "offset25-AB", 3.0, cycles=3, load_force=150.0)
+    ab0 = pumping_point(rig, "offset25-AB", 3.0, cycles=3)
+    assert ab0["dx_per_cycle_um"] < ab["dx_per_cycle_um"] < 0
+
+
+def test_timing_optimiser_beats_the_thesis_patterns():
+    """The optimiser searches a family containing offset25 (phase 0.2, duty 0.25) and onset50
+    (phase 0, duty 0.5): its optimum is at least as fast as both."""
+    from pzh.predict import duty_pattern, optimise_timing, pumping_point
+
+    rig = load_rig()
+    opt = optimise_timing(rig, 5.0, 0.05, grid=4, cycles=3)
+    base = [pumping_point(rig, p, 5.0, cycles=3)["speed_mm_s"] for p in
+            ("offset25-BA", "onset50-BA", duty_pattern(0.2, 0.25))]
+    assert base[0] == pytest.approx(base[2], rel=1e-6)  # the family really holds offset25
+    assert opt.speed_mm_s >= max(base) - 1e-9
+    again = pumping_point(rig, opt.pattern, 5.0, cycles=3)["speed_mm_s"]
+    assert again == pytest.approx(opt.speed_mm_s, rel=1e-3)
+
+
+def test_amplifier_limits_are_flagged():
+    rig = load_rig()
+    r = pumping_point_at(rig, 3e-3)
+    assert r["limits_exceeded"] == ""
+    hot = pumping_point_at(rig, 7e-3)  # 7 mC on 39 uF is ~180 V > 150 V
+    assert "voltage" in hot["limits_exceeded"] and hot["max_voltage_V"] > 150
+
+
+def pumping_point_at(rig, amplitude):
+    from pzh.predict import pumping_point
+
+    return pumping_point(rig, "offset25-BA", 3.0, cycles=2, amplitude=amplitude)
