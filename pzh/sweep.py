@@ -1,0 +1,532 @@
+"""Parameter sweeps and global sensitivity of pumping, on local processes or a Dask cluster.
+
+A sweep spec (TOML) names a rig, the operating points, the parameters and how to sample
+them::
+
+    rig = "nasser2000-double-ended"
+    method = "sobol"            # grid | sobol | morris
+    samples = 64                # sobol: base samples N (a power of 2); morris: trajectories
+    outputs = ["speed_mm_s", "dx_per_cycle_um"]
+    cycles = 3
+    seed = 1
+
+    [operating]                 # every case is run at every operating point
+    pattern = ["offset25-BA"]
+    freq_hz = [3, 5, 7]
+
+    [parameters]                # grid: lists of values; sobol/morris: [low, high]
+    "air.cylinder" = [0.001, 0.02]
+    "valves.transition_time" = ["30 ms", "70 ms"]
+    "loss.valves" = [0.5, 2.0]
+
+    [log]                       # sample these uniformly in log (air spans decades)
+    "air.cylinder" = true
+
+Parameters are the model's named parameters (``pzh rig show`` lists the groups; e.g.
+``air.<group>``, ``loss.<group>``, ``fluid.viscosity``, ``load.force``), the valve
+``valves.transition_time``, the drive ``amplitude`` [C p-p], or any key ``--set`` accepts
+(``stack.max_voltage``...), which rebuilds the model for that case. Values may carry units.
+
+Every case is one call of :func:`pzh.predict.pumping_point`, so a sweep gives the same
+numbers as ``pzh predict``. Results are appended to ``DIR/results.jsonl`` as they arrive (one
+line per case, written by the coordinating process only), so an interrupted sweep resumes
+where it stopped; at the end ``DIR/results.csv`` (and ``.parquet``) is the tidy table, one
+row per case, sorted by case id, and for ``sobol``/``morris`` ``DIR/indices.csv`` holds the
+SALib indices per operating point and output.
+
+Backends share one code path (:func:`run_sweep`): ``serial`` (in-process, the baseline),
+``local`` (a process pool, all cores by default; a worker that dies is replaced and its cases
+re-run) and ``dask`` (an existing scheduler by address, or a ``LocalCluster`` started for the
+run; the scheduler re-runs tasks of a lost worker, and ``retries`` covers failures inside a
+task).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import itertools
+import json
+import math
+import os
+import tempfile
+import time
+import tomllib
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+
+from pzh.units import registry
+
+Backend = Literal["serial", "local", "dask"]
+METHODS = ("grid", "sobol", "morris")
+OUTPUTS = ("dx_per_cycle_um", "return_um", "speed_mm_s", "max_voltage_V", "max_current_A",
+           "electrical_energy_mJ", "hydraulic_work_mJ", "efficiency", "min_pressure_kPa")
+SPECIAL = ("valves.transition_time", "amplitude")
+
+
+class SweepError(ValueError):
+    """A sweep spec that cannot be run; the message names the file and key."""
+
+
+@dataclass
+class SweepSpec:
+    """A validated sweep specification."""
+
+    rig: str
+    method: str
+    parameters: dict[str, list[float]]
+    log: dict[str, bool]
+    operating: list[dict[str, Any]]
+    outputs: list[str]
+    samples: int = 16
+    cycles: int = 3
+    amplitude: float = 6.5e-3
+    seed: int = 1
+    levels: int = 4
+    units: dict[str, str] = field(default_factory=dict)
+    """SI base unit of each swept value given with one (rig overrides are written back with
+    it, since rig files require units)."""
+    source: Path | None = None
+    raw: dict = field(default_factory=dict)
+
+    @property
+    def digest(self) -> str:
+        """Hash of everything that decides the cases (a resumed sweep must match it)."""
+        return hashlib.sha256(json.dumps(self.raw, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _si(value: Any, where: str) -> float:
+    if isinstance(value, bool):
+        raise SweepError(f"{where}: expected a number, got {value!r}")
+    if isinstance(value, int | float):
+        return float(value)
+    try:
+        return float(registry().Quantity(str(value)).to_base_units().magnitude)
+    except Exception:
+        raise SweepError(f"{where}: cannot read {value!r} as a number with units "
+                         "(e.g. 0.02, \"50 ms\", \"0.38 Pa*s\")") from None
+
+
+def _rig_keys(rig_name: str) -> set[str]:
+    """Swept keys that change the rig itself (``--set`` keys that are not model parameters)."""
+    p_names, settable = _parameter_names(rig_name)
+    return settable - p_names - set(SPECIAL)
+
+
+@functools.lru_cache(maxsize=8)
+def _parameter_names(rig_name: str) -> tuple[frozenset[str], frozenset[str]]:
+    from pzh.predict import pumping_model
+    from pzh.rig import load_rig, settable_keys
+
+    model = pumping_model(load_rig(rig_name))
+    return frozenset(model.p_names), frozenset(settable_keys())
+
+
+def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
+    """Validate a sweep spec given as a dict (the parsed TOML); see the module docstring."""
+    src = str(source) if source else "sweep spec"
+    known = {"rig", "method", "samples", "outputs", "cycles", "amplitude", "seed", "levels",
+             "operating", "parameters", "log"}
+    for k in raw:
+        if k not in known:
+            raise SweepError(f"{src}: unknown key {k!r}; keys are {', '.join(sorted(known))}")
+    from pzh.rig import DEFAULT_RIG, RigError
+
+    rig = str(raw.get("rig", DEFAULT_RIG))
+    method = str(raw.get("method", "grid"))
+    if method not in METHODS:
+        raise SweepError(f"{src}: method = {method!r}; use one of {', '.join(METHODS)}")
+    try:
+        p_names, settable = _parameter_names(rig)
+    except RigError as exc:
+        raise SweepError(f"{src}: rig = {rig!r}: {exc}") from None
+    params_raw = raw.get("parameters", {})
+    if not isinstance(params_raw, dict) or (method != "grid" and not params_raw):
+        raise SweepError(f"{src}: [parameters] must list at least one parameter for "
+                         f"method = {method!r}")
+    params: dict[str, list[float]] = {}
+    units: dict[str, str] = {}
+    for name, vals in params_raw.items():
+        where = f"{src}: parameters.{name}"
+        if name not in p_names and name not in settable and name not in SPECIAL:
+            close = sorted(n for n in p_names | set(SPECIAL)
+                           if n.split(".")[0] == name.split(".")[0])
+            raise SweepError(f"{where}: unknown parameter; "
+                             + (f"in this section: {', '.join(close)}" if close else
+                                "use a model parameter (air.<group>, loss.<group>, ...), "
+                                "valves.transition_time, amplitude or a --set key"))
+        if not isinstance(vals, list) or not vals:
+            raise SweepError(f"{where}: give a list (grid: values; sobol/morris: [low, high])")
+        v = [_si(x, where) for x in vals]
+        strs = [x for x in vals if isinstance(x, str)]
+        if strs:
+            units[name] = str(registry().Quantity(strs[0]).to_base_units().units)
+        if method != "grid" and (len(v) != 2 or not v[0] < v[1]):
+            raise SweepError(f"{where}: for method = {method!r} give [low, high] with "
+                             f"low < high (got {vals!r})")
+        params[name] = v
+    log = {k: bool(v) for k, v in raw.get("log", {}).items()}
+    for k, on in log.items():
+        if k not in params:
+            raise SweepError(f"{src}: log.{k}: not a swept parameter")
+        if on and min(params[k]) <= 0:
+            raise SweepError(f"{src}: log.{k}: a log scale needs values > 0")
+    op = raw.get("operating", {})
+    pats = op.get("pattern", ["offset25-BA"])
+    freqs = op.get("freq_hz", [5.0])
+    pats = [pats] if isinstance(pats, str) else list(pats)
+    freqs = [freqs] if isinstance(freqs, int | float) else list(freqs)
+    from pzh.valves import PatternError, parse_pattern
+
+    for p in pats:
+        try:
+            parse_pattern(p)
+        except PatternError as exc:
+            raise SweepError(f"{src}: operating.pattern: {exc}") from None
+    for f in freqs:
+        if not isinstance(f, int | float) or f <= 0:
+            raise SweepError(f"{src}: operating.freq_hz: {f!r} must be a frequency > 0 in Hz")
+    extra = set(op) - {"pattern", "freq_hz"}
+    if extra:
+        raise SweepError(f"{src}: operating.{sorted(extra)[0]}: unknown; use pattern, freq_hz")
+    outputs = list(raw.get("outputs", ["speed_mm_s", "dx_per_cycle_um"]))
+    for o in outputs:
+        if o not in OUTPUTS:
+            raise SweepError(f"{src}: outputs: {o!r} unknown; choose from {', '.join(OUTPUTS)}")
+    samples = int(raw.get("samples", 16))
+    if method == "sobol" and (samples < 2 or samples & (samples - 1)):
+        raise SweepError(f"{src}: samples = {samples}: Sobol' sampling needs a power of 2 "
+                         "(e.g. 16, 64, 256)")
+    return SweepSpec(
+        rig=rig, method=method, parameters=params, log=log,
+        operating=[{"pattern": p, "freq_hz": float(f)} for p in pats for f in freqs],
+        outputs=outputs, samples=samples, cycles=int(raw.get("cycles", 3)),
+        amplitude=_si(raw.get("amplitude", 6.5e-3), f"{src}: amplitude"),
+        seed=int(raw.get("seed", 1)), levels=int(raw.get("levels", 4)), units=units,
+        source=source,
+        raw=raw,
+    )
+
+
+def load_sweep(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep spec file."""
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise SweepError(f"{p}: no such sweep spec") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{p}: not valid TOML: {exc}") from None
+    return spec_from_dict(raw, p)
+
+
+# ------------------------------------------------------------------------------ sampling
+
+
+def problem(spec: SweepSpec) -> dict:
+    """The SALib problem: bounds in the sampling space (log10 where ``log`` is set)."""
+    names = list(spec.parameters)
+    bounds = [[math.log10(v) for v in spec.parameters[n]] if spec.log.get(n)
+              else spec.parameters[n] for n in names]
+    return {"num_vars": len(names), "names": names, "bounds": bounds}
+
+
+def sample_matrix(spec: SweepSpec) -> np.ndarray:
+    """Parameter sets, one row each, in physical units (columns: ``spec.parameters``)."""
+    names = list(spec.parameters)
+    if spec.method == "grid":
+        if not names:
+            return np.zeros((1, 0))
+        return np.array(list(itertools.product(*(spec.parameters[n] for n in names))))
+    prob = problem(spec)
+    if spec.method == "sobol":
+        from SALib.sample import sobol
+
+        X = sobol.sample(prob, spec.samples, calc_second_order=False, seed=spec.seed)
+    else:
+        from SALib.sample import morris
+
+        X = morris.sample(prob, spec.samples, num_levels=spec.levels, seed=spec.seed)
+    for j, n in enumerate(names):
+        if spec.log.get(n):
+            X[:, j] = 10.0 ** X[:, j]
+    return X
+
+
+def cases(spec: SweepSpec) -> list[dict[str, Any]]:
+    """Every case: operating point x parameter set, with a stable integer ``case`` id."""
+    X = sample_matrix(spec)
+    names = list(spec.parameters)
+    out = []
+    for k, (op, row) in enumerate(itertools.product(spec.operating, X)):
+        out.append({"case": k, **op, **{n: float(v) for n, v in zip(names, row, strict=True)}})
+    return out
+
+
+# ------------------------------------------------------------------------------ one case
+
+
+_RIGS: dict[str, Any] = {}
+"""Per-process memo of loaded rigs, keyed by name and overrides (at most 8)."""
+
+
+def run_case(spec: SweepSpec, case: dict[str, Any]) -> dict[str, Any]:
+    """Simulate one case (in whatever process runs it) and return its row."""
+    from pzh.predict import pumping_point
+    from pzh.rig import load_rig
+
+    t0 = time.perf_counter()
+    values = {n: case[n] for n in spec.parameters}
+    overrides = {k: v for k, v in values.items() if k in _rig_keys(spec.rig)}
+    params = {k: v for k, v in values.items() if k not in overrides and k != "amplitude"}
+    key = json.dumps([spec.rig, sorted(overrides.items())])
+    if key not in _RIGS:
+        if len(_RIGS) >= 8:
+            _RIGS.pop(next(iter(_RIGS)))
+        _RIGS[key] = load_rig(spec.rig, {k: f"{v!r} {spec.units.get(k, '')}".strip()
+                                         for k, v in overrides.items()} or None)
+    rig = _RIGS[key]
+    res = pumping_point(rig, case["pattern"], case["freq_hz"], params, spec.cycles,
+                        values.get("amplitude", spec.amplitude))
+    row = {**case, **{o: res[o] for o in spec.outputs}, "overlap": res["overlap"],
+           "limits_exceeded": res["limits_exceeded"], "status": res["status"],
+           "seconds": time.perf_counter() - t0, "worker": os.getpid()}
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in row.items()}
+
+
+# ------------------------------------------------------------------------------ backends
+
+
+def _serial(fn, spec, todo, retries) -> Iterator[dict]:
+    for c in todo:
+        yield fn(spec, c)
+
+
+def _local(fn, spec, todo, retries, jobs) -> Iterator[dict]:
+    import multiprocessing as mp
+
+    pending = {c["case"]: c for c in todo}
+    tries = dict.fromkeys(pending, 0)
+    while pending:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+            futs = {ex.submit(fn, spec, c): k for k, c in pending.items()}
+            try:
+                while futs:
+                    finished, _ = wait(futs, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        k = futs.pop(fut)
+                        try:
+                            row = fut.result()
+                        except BrokenProcessPool:
+                            raise
+                        except Exception as exc:  # noqa: BLE001 - the case's own failure
+                            tries[k] += 1
+                            if tries[k] <= retries:
+                                futs[ex.submit(fn, spec, pending[k])] = k
+                                continue
+                            row = {**pending[k], "status": f"failed: {exc}"}
+                        pending.pop(k)
+                        yield row
+            except BrokenProcessPool:  # a worker died: new pool, its cases run again
+                for k in pending:
+                    tries[k] += 1
+                for k in [k for k in pending if tries[k] > retries + 2]:
+                    yield {**pending.pop(k), "status": "failed: worker died repeatedly"}
+
+
+def _dask(fn, spec, todo, retries, jobs, scheduler) -> Iterator[dict]:
+    from dask.distributed import Client, LocalCluster
+    from dask.distributed import as_completed as dask_completed
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        futs = client.map(fn, [spec] * len(todo), todo, retries=retries, pure=False,
+                          key=[f"pzh-case-{spec.digest}-{c['case']}" for c in todo])
+        by_key = {f.key: c for f, c in zip(futs, todo, strict=True)}
+        for fut in dask_completed(futs):
+            try:
+                row = fut.result()
+            except Exception as exc:  # noqa: BLE001 - retries exhausted for this case
+                row = {**by_key[fut.key], "status": f"failed: {exc}"}
+            fut.release()
+            yield row
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# ------------------------------------------------------------------------------ driver
+
+
+@dataclass
+class SweepRun:
+    """What a sweep did: the table and how it got there."""
+
+    table: pd.DataFrame
+    ran: int
+    resumed: int
+    wall_s: float
+    backend: str
+    out_dir: Path | None
+    indices: pd.DataFrame | None = None
+
+
+def _read_journal(path: Path) -> dict[int, dict]:
+    done: dict[int, dict] = {}
+    if not path.exists():
+        return done
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut by an interruption: that case runs again
+        done[int(row["case"])] = row
+    return done
+
+
+def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir: str | Path | None = None,
+    backend: Backend = "local",
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    retries: int = 2,
+    progress: bool = True,
+    on_row: Callable[[dict, int], None] | None = None,
+    case_function: Callable[[SweepSpec, dict], dict] = run_case,
+) -> SweepRun:
+    """Run every case of ``spec`` not already in ``out_dir``'s journal and return the table.
+
+    ``on_row(row, n_done)`` is called in this process after each result is journalled (for
+    progress displays and tests). ``case_function`` must be importable by the workers.
+    """
+    t0 = time.perf_counter()
+    all_cases = cases(spec)
+    out = Path(out_dir) if out_dir is not None else None
+    done: dict[int, dict] = {}
+    journal = None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        meta = out / "sweep.json"
+        if meta.exists():
+            old = json.loads(meta.read_text())
+            if old.get("digest") != spec.digest:
+                raise SweepError(f"{out}: holds results of a different sweep (spec digest "
+                                 f"{old.get('digest')}, this one {spec.digest}); use another "
+                                 "--out or delete the directory")
+        else:
+            _write_atomic(meta, lambda p: p.write_text(json.dumps(
+                {"digest": spec.digest, "spec": spec.raw, "cases": len(all_cases)}, indent=1)))
+        journal = out / "results.jsonl"
+        done = _read_journal(journal)
+    resumed = len(done)
+    todo = [c for c in all_cases if c["case"] not in done]
+    jobs = jobs or os.cpu_count() or 1
+    if backend == "serial":
+        rows: Iterable[dict] = _serial(case_function, spec, todo, retries)
+    elif backend == "local":
+        rows = _local(case_function, spec, todo, retries, jobs)
+    elif backend == "dask":
+        rows = _dask(case_function, spec, todo, retries, jobs, scheduler)
+    else:
+        raise SweepError(f"backend {backend!r}: use serial, local or dask")
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(all_cases), initial=resumed, unit="sim", desc=f"sweep {backend}")
+    fh = journal.open("a") if journal is not None else None
+    ran = 0
+    try:
+        for row in rows:
+            done[int(row["case"])] = row
+            ran += 1
+            if fh is not None:
+                fh.write(json.dumps(row) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            if bar is not None:
+                bar.update(1)
+            if on_row is not None:
+                on_row(row, len(done))
+    finally:
+        if fh is not None:
+            fh.close()
+        if bar is not None:
+            bar.close()
+        if hasattr(rows, "close"):
+            rows.close()
+    table = pd.DataFrame([done[k] for k in sorted(done)])
+    indices = analyse(spec, table) if spec.method in ("sobol", "morris") else None
+    if out is not None:
+        _write_atomic(out / "results.csv", lambda p: table.to_csv(p, index=False))
+        _write_atomic(out / "results.parquet", lambda p: table.to_parquet(p, index=False))
+        if indices is not None:
+            _write_atomic(out / "indices.csv", lambda p: indices.to_csv(p, index=False))
+    return SweepRun(table=table, ran=ran, resumed=resumed, wall_s=time.perf_counter() - t0,
+                    backend=backend, out_dir=out, indices=indices)
+
+
+def analyse(spec: SweepSpec, table: pd.DataFrame) -> pd.DataFrame:
+    """SALib indices per operating point and output (Sobol: S1, ST with confidence;
+    Morris: mu*, sigma). Failed cases (NaN outputs) make the indices NaN, not wrong."""
+    prob = problem(spec)
+    names = prob["names"]
+    X = sample_matrix(spec)
+    rows = []
+    for op in spec.operating:
+        sel = table[(table.pattern == op["pattern"]) & (table.freq_hz == op["freq_hz"])]
+        sel = sel.sort_values("case")
+        if len(sel) != X.shape[0]:
+            continue  # incomplete (interrupted) operating point
+        for o in spec.outputs:
+            Y = sel[o].to_numpy(dtype=float)
+            base = {**op, "output": o}
+            if not np.all(np.isfinite(Y)):
+                rows += [{**base, "parameter": n} for n in names]
+                continue
+            if spec.method == "sobol":
+                from SALib.analyze import sobol
+
+                Si = sobol.analyze(prob, Y, calc_second_order=False, seed=spec.seed)
+                rows += [{**base, "parameter": n, "S1": Si["S1"][j],
+                          "S1_conf": Si["S1_conf"][j], "ST": Si["ST"][j],
+                          "ST_conf": Si["ST_conf"][j]} for j, n in enumerate(names)]
+            else:
+                from SALib.analyze import morris
+
+                Xs = X.copy()
+                for j, n in enumerate(names):
+                    if spec.log.get(n):
+                        Xs[:, j] = np.log10(Xs[:, j])
+                Si = morris.analyze(prob, Xs, Y, num_levels=spec.levels, seed=spec.seed)
+                rows += [{**base, "parameter": n, "mu_star": Si["mu_star"][j],
+                          "mu_star_conf": Si["mu_star_conf"][j], "sigma": Si["sigma"][j]}
+                         for j, n in enumerate(names)]
+    return pd.DataFrame(rows)
