@@ -52,7 +52,7 @@ import os
 import tempfile
 import time
 import tomllib
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -305,65 +305,93 @@ def run_case(spec: SweepSpec, case: dict[str, Any]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------ backends
 
 
-def _serial(fn, spec, todo, retries) -> Iterator[dict]:
-    for c in todo:
-        yield fn(spec, c)
+def run_chunk(fn: Callable[[SweepSpec, dict], dict], spec: SweepSpec,
+              chunk: list[dict]) -> list[dict]:
+    """One task: a few cases in a row (amortises the per-task cost of the backends)."""
+    return [fn(spec, c) for c in chunk]
 
 
-def _local(fn, spec, todo, retries, jobs) -> Iterator[dict]:
+def chunked(todo: list[dict], jobs: int, size: int | None = None) -> list[list[dict]]:
+    """Cases in tasks of ``size`` (default: enough tasks for ~8 per worker, at most 8 cases
+    each, so that progress stays smooth and a lost worker costs little)."""
+    if size is None:
+        size = max(1, min(8, len(todo) // (8 * max(jobs, 1))))
+    return [todo[i:i + size] for i in range(0, len(todo), size)]
+
+
+def _serial(fn, spec, chunks, retries, jobs) -> Iterator[list[dict]]:
+    for ch in chunks:
+        yield run_chunk(fn, spec, ch)
+
+
+def _failed(chunk: list[dict], why: str) -> list[dict]:
+    return [{**c, "status": f"failed: {why}"} for c in chunk]
+
+
+def _local(fn, spec, chunks, retries, jobs) -> Iterator[list[dict]]:
     import multiprocessing as mp
 
-    pending = {c["case"]: c for c in todo}
+    pending = dict(enumerate(chunks))
     tries = dict.fromkeys(pending, 0)
     while pending:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-            futs = {ex.submit(fn, spec, c): k for k, c in pending.items()}
+            futs = {ex.submit(run_chunk, fn, spec, ch): k for k, ch in pending.items()}
             try:
                 while futs:
                     finished, _ = wait(futs, return_when=FIRST_COMPLETED)
                     for fut in finished:
                         k = futs.pop(fut)
                         try:
-                            row = fut.result()
+                            rows = fut.result()
                         except BrokenProcessPool:
                             raise
-                        except Exception as exc:  # noqa: BLE001 - the case's own failure
+                        except Exception as exc:  # noqa: BLE001 - the task's own failure
                             tries[k] += 1
                             if tries[k] <= retries:
-                                futs[ex.submit(fn, spec, pending[k])] = k
+                                futs[ex.submit(run_chunk, fn, spec, pending[k])] = k
                                 continue
-                            row = {**pending[k], "status": f"failed: {exc}"}
+                            rows = _failed(pending[k], str(exc))
                         pending.pop(k)
-                        yield row
-            except BrokenProcessPool:  # a worker died: new pool, its cases run again
+                        yield rows
+            except BrokenProcessPool:  # a worker died: new pool, its tasks run again
                 for k in pending:
                     tries[k] += 1
                 for k in [k for k in pending if tries[k] > retries + 2]:
-                    yield {**pending.pop(k), "status": "failed: worker died repeatedly"}
+                    yield _failed(pending.pop(k), "worker died repeatedly")
 
 
-def _dask(fn, spec, todo, retries, jobs, scheduler) -> Iterator[dict]:
+def _quiet_dask_logs() -> None:
+    import logging
+
+    for name in ("distributed", "distributed.nanny", "distributed.worker",
+                 "distributed.scheduler", "distributed.core", "tornado"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
+def _dask(fn, spec, chunks, retries, jobs, scheduler) -> Iterator[list[dict]]:
     from dask.distributed import Client, LocalCluster
     from dask.distributed import as_completed as dask_completed
 
     cluster = None
     if scheduler is None:
+        _quiet_dask_logs()
         cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=None, silence_logs=50)
         client = Client(cluster)
     else:
         client = Client(scheduler)
     try:
-        futs = client.map(fn, [spec] * len(todo), todo, retries=retries, pure=False,
-                          key=[f"pzh-case-{spec.digest}-{c['case']}" for c in todo])
-        by_key = {f.key: c for f, c in zip(futs, todo, strict=True)}
+        keys = [f"pzh-{spec.digest}-{ch[0]['case']}-{len(ch)}" for ch in chunks]
+        futs = client.map(run_chunk, [fn] * len(chunks), [spec] * len(chunks), chunks,
+                          retries=retries, pure=False, key=keys)
+        by_key = dict(zip(keys, chunks, strict=True))
         for fut in dask_completed(futs):
             try:
-                row = fut.result()
-            except Exception as exc:  # noqa: BLE001 - retries exhausted for this case
-                row = {**by_key[fut.key], "status": f"failed: {exc}"}
+                rows = fut.result()
+            except Exception as exc:  # noqa: BLE001 - retries exhausted for this task
+                rows = _failed(by_key[fut.key], str(exc))
             fut.release()
-            yield row
+            yield rows
     finally:
         client.close()
         if cluster is not None:
@@ -420,11 +448,13 @@ def run_sweep(
     progress: bool = True,
     on_row: Callable[[dict, int], None] | None = None,
     case_function: Callable[[SweepSpec, dict], dict] = run_case,
+    chunk_size: int | None = None,
 ) -> SweepRun:
     """Run every case of ``spec`` not already in ``out_dir``'s journal and return the table.
 
     ``on_row(row, n_done)`` is called in this process after each result is journalled (for
     progress displays and tests). ``case_function`` must be importable by the workers.
+    Cases travel in tasks of ``chunk_size`` (default: see :func:`chunked`).
     """
     t0 = time.perf_counter()
     all_cases = cases(spec)
@@ -448,14 +478,13 @@ def run_sweep(
     resumed = len(done)
     todo = [c for c in all_cases if c["case"] not in done]
     jobs = jobs or os.cpu_count() or 1
-    if backend == "serial":
-        rows: Iterable[dict] = _serial(case_function, spec, todo, retries)
-    elif backend == "local":
-        rows = _local(case_function, spec, todo, retries, jobs)
-    elif backend == "dask":
-        rows = _dask(case_function, spec, todo, retries, jobs, scheduler)
-    else:
+    runners = {"serial": _serial, "local": _local, "dask": _dask}
+    if backend not in runners:
         raise SweepError(f"backend {backend!r}: use serial, local or dask")
+    extra = (scheduler,) if backend == "dask" else ()
+    tasks = chunked(todo, jobs, chunk_size)
+    batches: Iterator[list[dict]] = runners[backend](case_function, spec, tasks, retries,
+                                                     jobs, *extra)
     bar = None
     if progress and todo:
         from tqdm import tqdm
@@ -464,24 +493,24 @@ def run_sweep(
     fh = journal.open("a") if journal is not None else None
     ran = 0
     try:
-        for row in rows:
-            done[int(row["case"])] = row
-            ran += 1
+        for batch in batches:
             if fh is not None:
-                fh.write(json.dumps(row) + "\n")
+                fh.write("".join(json.dumps(row) + "\n" for row in batch))
                 fh.flush()
                 os.fsync(fh.fileno())
+            for row in batch:
+                done[int(row["case"])] = row
+                ran += 1
+                if on_row is not None:
+                    on_row(row, len(done))
             if bar is not None:
-                bar.update(1)
-            if on_row is not None:
-                on_row(row, len(done))
+                bar.update(len(batch))
     finally:
         if fh is not None:
             fh.close()
         if bar is not None:
             bar.close()
-        if hasattr(rows, "close"):
-            rows.close()
+        batches.close()
     table = pd.DataFrame([done[k] for k in sorted(done)])
     indices = analyse(spec, table) if spec.method in ("sobol", "morris") else None
     if out is not None:
