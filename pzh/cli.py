@@ -619,8 +619,9 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--out", default=None, help="result folder (out/fit-NAME)")
     ft.add_argument("--multistart", type=int, default=None,
                     help="extra starts from a seeded Latin hypercube")
-    ft.add_argument("--jobs", type=int, default=1,
-                    help="parallel experiments (not implemented yet: the fit runs serially)")
+    ft.add_argument("--jobs", type=int, default=0,
+                    help="worker processes simulating experiments in parallel (default 0: "
+                         "all cores; 1: serial, in this process)")
     ft.add_argument("--quiet", action="store_true", help="no progress lines")
     ft.set_defaults(func=cmd_fit)
 

@@ -240,14 +240,19 @@ def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]
 
 
 def sensitivity_dae(model: UnitModel, free: list[str],
-                    drive: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
+                    drive: tuple[np.ndarray, np.ndarray] | None = None,
+                    scale: np.ndarray | None = None) -> dict:
     """The DAE augmented with its forward variational equations for the ``free`` parameters.
 
-    ``S' = (df/dx) S + df/dp_free + (df/du) dU/dtheta``: one IDAS run gives the trajectory
+    ``S' = (df/dx) S + (df/dp_free + (df/du) dU/dtheta) c``: one IDAS run gives the trajectory
     and its exact sensitivities (error-controlled like the states). Transition times act
-    through the inputs (``dU/dtheta``, constant on each interval of the split grid). Measured
-    16x faster than CasADi's built-in forward sensitivities for 6 directions on this model
-    (docs/identification.md).
+    through the inputs (``dU/dtheta``, constant on each interval of the split grid).
+
+    ``scale`` (``c``, default 1) makes the integrated sensitivities ``dx/dtheta * c``; with
+    ``c = theta`` they are relative (``dx/d ln theta``), of the size of the (scaled) states,
+    so that IDAS's absolute tolerance means the same for both. Unscaled, the sensitivity to a
+    1 % air fraction is 100 times the states and its error test forced 35x more steps on the
+    pumping tests (docs/identification.md).
     """
     f = ca.substitute(model.ode, model.z, model.z_explicit)
     if drive is not None:
@@ -268,8 +273,10 @@ def sensitivity_dae(model: UnitModel, free: list[str],
             cols.append(ca.SX.zeros(model.nx, 1))
         else:
             cols.append(fp[:, model.p_names.index(name)])
-    rhs = ca.mtimes(ca.jacobian(f, model.x), S) + ca.horzcat(*cols) + \
-        ca.mtimes(ca.jacobian(f, model.u), dU)
+    forcing = ca.horzcat(*cols) + ca.mtimes(ca.jacobian(f, model.u), dU)
+    if scale is not None:
+        forcing = ca.mtimes(forcing, ca.diag(ca.DM(np.asarray(scale, dtype=float))))
+    rhs = ca.mtimes(ca.jacobian(f, model.x), S) + forcing
     return {"t": model.t, "x": ca.vertcat(model.x, ca.vec(S)),
             "u": ca.vertcat(model.u, ca.vec(dU)), "p": model.p,
             "ode": ca.vertcat(f, ca.vec(rhs))}
@@ -305,7 +312,9 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
     Uv = Uv.copy()
     Uv[0, :] = 0.0  # the drive enters as a function of time (sensitivity_dae)
     U_aug = np.vstack([Uv, dU_all.reshape(nu * len(free), N, order="F")])
-    dae = sensitivity_dae(model, free, (pe.t, pe.w))
+    # relative sensitivities (see sensitivity_dae), at the values the function is built for
+    c = np.array([abs(values[n]) if values.get(n) else 1.0 for n in free])
+    dae = sensitivity_dae(model, free, (pe.t, pe.w), c)
     F = ca.integrator("sens", "idas", dae, float(t_grid[0]), t_grid[1:], solver.casadi())
     p = model.params({k: v for k, v in values.items() if k in model.p_names})
     x0, _ = model.rest_state(w0=float(pe.w[0]))
@@ -322,7 +331,7 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
         ix = model.index["x_c"]
         scale = model.x_scale[ix] * 1e6
         y = X[ix, rows] * scale
-        J = np.stack([X[model.nx + j * model.nx + ix, rows] * scale
+        J = np.stack([X[model.nx + j * model.nx + ix, rows] * scale / c[j]
                       for j in range(len(free))], axis=1)
         return y, J
 
@@ -330,6 +339,87 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
 
 
 # ------------------------------------------------------------------------------ fitting
+
+
+def _load_experiments(spec: FitSpec) -> tuple[list[PreparedExperiment], dict[str, UnitModel]]:
+    """The prepared experiments of ``spec`` and one model per kind of test (same air-law
+    rule as pzh simulate and pzh synth: fluid.air_law = "auto" is linear for oscillation,
+    polytropic for pumping)."""
+    rig = load_rig(spec.rig)
+    exps = []
+    for e in spec.experiments:
+        exps.append(prepare(load_experiment(e.path), e))
+    kinds = {pe.exp.kind for pe in exps}
+    models = {k: build_model(rig, ModelOptions(pumping=k == "pumping")) for k in kinds}
+    return exps, models
+
+
+def _evaluate_experiment(exps, models, i: int, names: list[str], vals: dict[str, float],
+                         solver: SolverOptions) -> tuple[np.ndarray, np.ndarray]:
+    pe = exps[i]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        f = experiment_function(models[pe.exp.kind], pe, names, vals, solver)
+        y, J = f(np.array([vals[n] for n in names]))
+    return np.asarray(y).ravel(), np.asarray(J)
+
+
+_WORKER: dict[str, Any] = {}
+"""In a worker process of a parallel fit: its own prepared experiments and models."""
+
+
+def _worker_init(spec: FitSpec) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the coordinator's to handle
+    _WORKER["exps"], _WORKER["models"] = _load_experiments(spec)
+
+
+def _worker_evaluate(i: int, names: list[str], vals: dict[str, float],
+                     solver: SolverOptions) -> tuple[np.ndarray, np.ndarray]:
+    return _evaluate_experiment(_WORKER["exps"], _WORKER["models"], i, names, vals, solver)
+
+
+class _Evaluator:
+    """Simulates every experiment with sensitivities, in this process or in ``jobs`` worker
+    processes (each builds its models once; experiments are independent, so they run in
+    parallel and come back in order)."""
+
+    def __init__(self, spec: FitSpec, exps, models, jobs: int) -> None:
+        self.exps, self.models = exps, models
+        self.pool = None
+        if jobs > 1 and len(exps) > 1:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(max_workers=min(jobs, len(exps)),
+                                            mp_context=mp.get_context("spawn"),
+                                            initializer=_worker_init, initargs=(spec,))
+
+    def __call__(self, names, vals, solver) -> list[tuple[np.ndarray, np.ndarray] | Exception]:
+        """``(y, J)`` per experiment, or the exception its integration raised."""
+        out: list = []
+        if self.pool is None:
+            for i in range(len(self.exps)):
+                try:
+                    out.append(_evaluate_experiment(self.exps, self.models, i, names, vals,
+                                                    solver))
+                except RuntimeError as exc:
+                    out.append(exc)
+            return out
+        futs = [self.pool.submit(_worker_evaluate, i, names, vals, solver)
+                for i in range(len(self.exps))]
+        for f in futs:
+            try:
+                out.append(f.result())
+            except RuntimeError as exc:
+                out.append(exc)
+        return out
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+
 
 
 @dataclass
@@ -368,16 +458,9 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     """Run the fit of ``spec``; interruptible with Ctrl-C (keeps the best point so far)."""
     solver = solver or SolverOptions()
     t_start = time.perf_counter()
-    rig = load_rig(spec.rig)
-    kinds = set()
-    exps = []
-    for e in spec.experiments:
-        ex = load_experiment(e.path)
-        kinds.add(ex.kind)
-        exps.append(prepare(ex, e))
-    # one model per kind of test, with the same air-law rule as pzh simulate and pzh synth
-    # (fluid.air_law = "auto": linear for oscillation, polytropic for pumping)
-    models = {k: build_model(rig, ModelOptions(pumping=k == "pumping")) for k in kinds}
+    exps, models = _load_experiments(spec)
+    jobs = jobs if jobs > 0 else (os.cpu_count() or 1)
+    simulate_all = _Evaluator(spec, exps, models, jobs)
     names = [p.name for p in spec.free]
     lo = np.array([p.to_phi(p.lower) for p in spec.free])
     hi = np.array([p.to_phi(p.upper) for p in spec.free])
@@ -400,20 +483,14 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         theta = np.array([vals[n] for n in names])
         dtheta = np.array([p.from_phi(x) if p.transform == "log" else 1.0
                            for p, x in zip(spec.free, phi, strict=True)])
-        res, jac = [], []
+        res, jac, ys = [], [], []
         failed = None
-        for pe in exps:
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    k = pe.exp.kind
-                    f = experiment_function(models[k], pe, names, vals, solver)
-                    y, J = f(theta)
-                y = np.asarray(y).ravel()
-                J = np.asarray(J)
-            except RuntimeError as exc:
-                failed = f"{pe.exp.name}: {str(exc).splitlines()[-1][:200]}"
+        for pe, out in zip(exps, simulate_all(names, vals, solver), strict=True):
+            if isinstance(out, Exception):
+                failed = f"{pe.exp.name}: {str(out).splitlines()[-1][:200]}"
                 break
+            y, J = out
+            ys.append(y)
             r = (y - pe.y)[pe.sel]
             Jr = (J * dtheta)[pe.sel]
             r = r - r.mean()  # displacement offset eliminated (variable projection)
@@ -423,7 +500,7 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
             jac.append(Jr * s)
         if failed is not None:  # reject the step, not the fit
             n = sum(int(pe.sel.sum()) for pe in exps)
-            out = (np.full(n, 1e3), np.zeros((n, len(names))))
+            out = (np.full(n, 1e3), np.zeros((n, len(names))), None)
             if progress:
                 print(f"  integrator failed at a trial point ({failed}); step rejected")
             cache[key] = out
@@ -443,8 +520,8 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         if progress:
             print(f"  eval {nfev[0]:3d}  cost {cost:12.6g}  worst |r| {np.abs(r).max():9.3g}  "
                   + "  ".join(f"{n}={vals[n]:.4g}" for n in names), flush=True)
-        cache[key] = (r, J)
-        return r, J
+        cache[key] = (r, J, ys)
+        return r, J, ys
 
     starts = [np.array([p.to_phi(p.guess) for p in spec.free])]
     if spec.multistart > 0:
@@ -452,8 +529,10 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
 
         lhs = qmc.LatinHypercube(d=len(names), seed=spec.seed).random(spec.multistart)
         starts += [lo + (hi - lo) * (0.05 + 0.9 * u) for u in lhs]
-    # tolerances match the integrator's (rtol 1e-5): below ~1e-6 the cost only moves by the
-    # integration error and the solver would keep stepping in place
+    # stopping tolerances match the integration error: the cost carries ~1e-3 relative noise
+    # from IDAS's adaptive steps (rtol 1e-5), so with ftol/xtol 1e-6 the solver kept stepping
+    # in place for 9 more evaluations; xtol 3e-4 in the log space is far below every relative
+    # standard error of the default fit (1-8 %)
     status = "converged"
     for k, x0 in enumerate(starts):
         if progress and len(starts) > 1:
@@ -461,7 +540,7 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         try:
             sol = least_squares(lambda p: evaluate(p)[0], x0, jac=lambda p: evaluate(p)[1],
                                 bounds=(lo, hi), method="trf", x_scale="jac",
-                                max_nfev=spec.max_nfev, xtol=1e-6, ftol=1e-6, gtol=1e-8)
+                                max_nfev=spec.max_nfev, xtol=3e-4, ftol=1e-4, gtol=1e-8)
             if sol.status == 0:
                 status = "stopped at max_nfev"
         except _BudgetError:
@@ -470,13 +549,18 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         except KeyboardInterrupt:
             status = "interrupted (best point kept)"
             break
-    phi = best["phi"]
-    r, J = evaluate(phi)
-    return _summarise(spec, exps, models, names, phi, r, J, best["cost"], nfev[0],
-                      time.perf_counter() - t_start, status, solver)
+    try:
+        phi = best["phi"]
+        if phi is None:
+            raise RuntimeError("no trial point could be simulated; see the messages above")
+        r, J, ys = evaluate(phi)
+    finally:
+        simulate_all.close()
+    return _summarise(spec, exps, names, phi, r, J, ys, best["cost"], nfev[0],
+                      time.perf_counter() - t_start, status)
 
 
-def _summarise(spec, exps, models, names, phi, r, J, cost, nfev, wall, status, solver):
+def _summarise(spec, exps, names, phi, r, J, ys, cost, nfev, wall, status):
     n, p = J.shape
     dof = max(n - p, 1)
     s2 = 2 * cost / dof
@@ -520,12 +604,7 @@ def _summarise(spec, exps, models, names, phi, r, J, cost, nfev, wall, status, s
     vals = dict(spec.fixed)
     vals.update(est)
     exp_rows, traces = [], []
-    for pe in exps:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            k = pe.exp.kind
-            f = experiment_function(models[k], pe, names, vals, solver)
-            y = np.asarray(f(np.array([vals[n] for n in names]))[0]).ravel()
+    for pe, y in zip(exps, ys, strict=True):
         off = float(np.mean((pe.y - y)[pe.sel]))
         ysim = y + off
         resid = (ysim - pe.y)[pe.sel]
