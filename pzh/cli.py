@@ -410,14 +410,18 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _freqs(text: str, flag: str = "--freqs"):
+def _linear_range(text: str, flag: str = "--freqs"):
+    """FROM:TO:COUNT, linearly spaced (frequencies in Hz, forces in N)."""
     import numpy as np
 
     try:
         lo, hi, n = text.split(":")
-        return np.linspace(float(lo), float(hi), int(n))
+        lo, hi, n = float(lo), float(hi), int(n)
     except ValueError:
         raise RigError(f"{flag} {text!r}: write FROM:TO:COUNT, e.g. 1:10:19") from None
+    if not (0 <= lo <= hi) or n < 1:
+        raise RigError(f"{flag} {text!r}: need 0 <= FROM <= TO and COUNT >= 1")
+    return np.linspace(lo, hi, n)
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
@@ -430,7 +434,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     from pzh.simulate import write_atomic_csv
 
     rig = load_rig(args.rig, parse_set(args.overrides))
-    freqs = _freqs(args.freqs)
+    freqs = _linear_range(args.freqs)
     patterns = args.pattern or ["offset25", "onset50"]
     cols = ["pattern", "freq_hz", "speed_mm_s", "dx_per_cycle_um", "return_um", "overlap",
             "overlap_free_limit_hz", "max_voltage_V", "max_current_A", "limits_exceeded"]
@@ -481,7 +485,7 @@ def cmd_force(args: argparse.Namespace) -> int:
     lim = blocked_force(rig, args.pattern, args.freq, params, cycles=args.cycles)
     print(f"largest load at {args.freq:g} Hz, {args.pattern}: {lim.force:.1f} N "
           f"(limited by {lim.limited_by}; {lim.dx_free_um:.3g} um per cycle unloaded)")
-    df = force_curve(rig, args.pattern, args.freq, _freqs(args.forces, "--forces"), params,
+    df = force_curve(rig, args.pattern, args.freq, _linear_range(args.forces, "--forces"), params,
                      cycles=args.cycles)
     cols = ["load_force_N", "speed_mm_s", "dx_per_cycle_um", "load_power_mW",
             "hydraulic_work_mJ", "electrical_energy_mJ", "efficiency"]

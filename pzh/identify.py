@@ -234,7 +234,7 @@ def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]
                                                               times[v].opening))
         c = timing.get(f"valves.{v}.closing_time", timing.get("valves.transition_time",
                                                               times[v].closing))
-        times[v] = ValveTimes(o, c)
+        times[v] = ValveTimes(o, c, times[v].motion)
     return recorded_schedule(times, pe.exp.valve_windows, float(pe.exp.t[0]),
                              pe.exp.fixed_openings)
 
@@ -407,13 +407,23 @@ class _Evaluator:
                 except RuntimeError as exc:
                     out.append(exc)
             return out
-        futs = [self.pool.submit(_worker_evaluate, i, names, vals, solver)
-                for i in range(len(self.exps))]
-        for f in futs:
-            try:
-                out.append(f.result())
-            except RuntimeError as exc:
-                out.append(exc)
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            futs = [self.pool.submit(_worker_evaluate, i, names, vals, solver)
+                    for i in range(len(self.exps))]
+            for f in futs:
+                try:
+                    out.append(f.result())
+                except BrokenProcessPool:
+                    raise
+                except RuntimeError as exc:
+                    out.append(exc)
+        except BrokenProcessPool:
+            raise RuntimeError(
+                "a worker process of the parallel fit died before answering (out of memory, "
+                "or a script without an `if __name__ == \"__main__\":` guard, which spawned "
+                "workers need); rerun with jobs=1 (--jobs 1) to see the cause") from None
         return out
 
     def close(self) -> None:
@@ -665,10 +675,7 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
 
 def write_report(result_json: str | Path) -> Path:
     """Markdown report with figures (measured vs fitted, residuals, parameters)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from pzh.plots import subplots
 
     path = Path(result_json)
     doc = json.loads(path.read_text())
@@ -676,7 +683,7 @@ def write_report(result_json: str | Path) -> Path:
     figs = []
     for k, tr in enumerate(doc["traces"]):
         t, m, f = (np.array(tr[x]) for x in ("t", "measured", "fitted"))
-        fig, (a, b) = plt.subplots(2, 1, sharex=True, figsize=(8, 5),
+        fig, (a, b) = subplots(2, 1, sharex=True, figsize=(8, 5),
                                    gridspec_kw={"height_ratios": [3, 1]})
         a.plot(t, m, ".", ms=2, color="0.5", label="measured")
         a.plot(t, f, "-", color="C0", lw=1.2, label="fitted")
@@ -691,7 +698,6 @@ def write_report(result_json: str | Path) -> Path:
         fig.tight_layout()
         name = f"trace_{k}.png"
         fig.savefig(out / name, dpi=110)
-        plt.close(fig)
         figs.append((tr["name"], name))
     lines = [f"# Fit report: {doc['spec'].get('fit', {}).get('name', '')}", "",
              f"pzh {doc['pzh_version']}, rig `{doc['rig']}`, status: {doc['status']}, "

@@ -7,15 +7,19 @@ import os
 import numpy as np
 
 
+def subplots(nrows: int = 1, ncols: int = 1, **kw):
+    """A figure and its axes without pyplot: library plots never switch the user's backend
+    (a notebook keeps showing its inline figures) and need no display."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=kw.pop("figsize", None))
+    return fig, fig.subplots(nrows, ncols, **kw)
+
+
 def bode_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: str | os.PathLike,
               unit: str = "um/mC", title: str = ""):
     """Magnitude and phase of one or more frequency responses on shared log axes."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (am, ap) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
+    fig, (am, ap) = subplots(2, 1, sharex=True, figsize=(8, 6))
     for label, (f, H) in curves.items():
         am.loglog(f, np.abs(H), label=label)
         ap.semilogx(f, np.degrees(np.unwrap(np.angle(H))), label=label)
@@ -29,17 +33,11 @@ def bode_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: str | os.P
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
 def experiment_plot(e, path: str | os.PathLike):
     """Raw and conditioned signals of an experiment on a shared time axis."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     panels = []
     if "current" in e.raw:
         panels.append(("raw current [mA]", e.raw["current"] * 1e3, None))
@@ -50,7 +48,7 @@ def experiment_plot(e, path: str | os.PathLike):
     panels.append(("displacement [um]", e.raw["displacement"] * 1e6, e.xc_um))
     if "valve_A" in e.raw:
         panels.append(("valve commands [V]", e.raw["valve_A"], e.raw["valve_B"]))
-    fig, ax = plt.subplots(len(panels), 1, sharex=True, figsize=(8, 1.9 * len(panels) + 1))
+    fig, ax = subplots(len(panels), 1, sharex=True, figsize=(8, 1.9 * len(panels) + 1))
     ax = np.atleast_1d(ax)
     for a, (label, y1, y2) in zip(ax, panels, strict=True):
         if label.startswith("valve"):
@@ -69,5 +67,4 @@ def experiment_plot(e, path: str | os.PathLike):
     fig.suptitle(f"{e.name}: {e.kind}, {e.freq} Hz", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

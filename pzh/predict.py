@@ -392,12 +392,9 @@ def blocked_force(
 
 def plot_performance(df: pd.DataFrame, path: str | Path) -> Path:
     """Speed and displacement per cycle against frequency, one curve per pattern."""
-    import matplotlib
+    from pzh.plots import subplots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
+    fig, (a, b) = subplots(2, 1, sharex=True, figsize=(8, 6))
     for pat, g in df.groupby("pattern"):
         a.plot(g.freq_hz, g.speed_mm_s, "o-", label=pat)
         b.plot(g.freq_hz, g.dx_per_cycle_um, "o-", label=pat)
@@ -413,5 +410,4 @@ def plot_performance(df: pd.DataFrame, path: str | Path) -> Path:
     a.set_title("performance (dotted: overlap-free limit, table 5.3)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return Path(path)

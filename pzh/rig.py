@@ -158,6 +158,9 @@ class Valves(_Model):
     """Active valves (sec. 2.7): transition time of the opening ramp, leakage when closed."""
 
     transition_time: TimeNN = 0.05
+    motion: Literal["stroke", "rate"] = "stroke"
+    """How a partly open valve closes: "stroke" = every transition lasts the transition time
+    (thesis fig. 5.59, table 5.3); "rate" = at the full-stroke rate (pzh.valves)."""
     leakage: Annotated[float, Field(ge=0.0, lt=1.0)] = 1e-6
     law: Literal["laminar", "orifice"] = "laminar"
     discharge_coefficient: Annotated[float, Field(gt=0.0, le=1.0)] = 0.61

@@ -138,17 +138,14 @@ class SimResult:
 
     def plot(self, path: str | os.PathLike | None = None, title: str | None = None):
         """Displacement, valve openings and stack stroke on a shared time axis (fig. 5.47)."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        from pzh.plots import subplots
 
         panels = [("xc_um", "piston x_c [um]")]
         panels.append(("valves", "valve opening s [-]"))
         if "xr_um" in self.output_names:
             panels.append(("xr_um", "stack stroke x_r [um]"))
         panels.append(("charge_mC", "stack charge [mC]"))
-        fig, ax = plt.subplots(len(panels), 1, sharex=True, figsize=(8, 2.0 * len(panels) + 1))
+        fig, ax = subplots(len(panels), 1, sharex=True, figsize=(8, 2.0 * len(panels) + 1))
         for a, (name, ylabel) in zip(ax, panels, strict=True):
             if name == "valves":
                 a.plot(self.t, self["s_A"], label="valve A")
@@ -164,7 +161,6 @@ class SimResult:
         fig.tight_layout()
         if path is not None:
             fig.savefig(path, dpi=120)
-            plt.close(fig)
         return fig
 
 
@@ -206,7 +202,7 @@ class ValveSchedule:
 def valve_times(rig, transition_time: float | None = None) -> dict[str, ValveTimes]:
     """Opening and closing times of both valves from the rig (or one value for all)."""
     t = rig.valves.transition_time if transition_time is None else transition_time
-    return {v: ValveTimes(opening=t, closing=t) for v in ("A", "B")}
+    return {v: ValveTimes(opening=t, closing=t, motion=rig.valves.motion) for v in ("A", "B")}
 
 
 def make_schedule(
@@ -252,7 +248,7 @@ def valve_pieces(schedule: ValveSchedule, t_end: float, timing: dict | None = No
         tv = schedule.times[v]
         to, tc = timing[v] if timing and v in timing else (tv.opening, tv.closing)
         out[v] = opening_pieces(schedule.windows.get(v, []), t_end, to, tc,
-                                tv.opening, tv.closing)
+                                tv.opening, tv.closing, tv.motion)
     return out
 
 

@@ -1,10 +1,17 @@
 """Active valves: command windows, timing patterns and the opening ``s(t)`` (thesis sec. 2.7, 4.3).
 
 A valve has a *command* (open or closed) and an *opening* ``s in [0, 1]`` that ramps linearly
-after each command edge: up at ``1/t_open`` after an open command, down at ``1/t_close`` after
-a close command (MODEL.md sec. 4). A window shorter than the opening time leaves the valve
-partly open when the close command comes; it then closes from there (eq. 2.65: above
-``1/(2 t_tr)`` a valve never opens fully).
+after each command edge (MODEL.md sec. 4). A window shorter than the opening time leaves the
+valve partly open when the close command comes (eq. 2.65: above ``1/(2 t_tr)`` a valve never
+opens fully). How it closes from there is the valve's ``motion``:
+
+- ``"stroke"`` (default, the thesis's convention of fig. 5.59-5.61): every command edge starts
+  a transition that lasts the full transition time, from wherever the valve is. A valve closed
+  after a short window is still closing ``t_close`` after the command, so offset25 overlaps
+  above ``1/(4 t_tr)`` (table 5.3) and pumping drops there, as measured (fig. 5.46);
+- ``"rate"``: the valve moves at a fixed rate (``1/t_open`` up, ``1/t_close`` down), so a
+  partial opening closes in proportionally less time (a rate-limited spool); offset25 then
+  never overlaps with equal opening and closing times.
 
 ``s(t)`` is piecewise linear. :func:`opening_pieces` returns it as pieces ``s = a + b t`` on
 intervals whose ends are the command edges and the ramp ends. The *structure* (which ramp
@@ -131,10 +138,13 @@ class ValveTimes:
 
     opening: float
     closing: float
+    motion: str = "stroke"  # "stroke": every transition lasts its time; "rate": fixed speed
 
     def __post_init__(self) -> None:
         if self.opening < 0 or self.closing < 0:
             raise PatternError("valve transition times must be >= 0 s")
+        if self.motion not in ("stroke", "rate"):
+            raise PatternError(f"valve motion {self.motion!r}: use 'stroke' or 'rate'")
 
 
 def check_timing(pattern: Pattern, freq: float, times: dict[str, ValveTimes]) -> None:
@@ -168,25 +178,35 @@ def opening_pieces(
     t_close: Num,
     t_open_num: float | None = None,
     t_close_num: float | None = None,
+    motion: str = "stroke",
 ) -> list[Piece]:
     """The opening of one valve on ``[0, t_end]`` as linear pieces (see the module docstring).
 
     ``windows`` are absolute command windows (``(-inf, inf)`` for always open). ``t_open``,
     ``t_close`` are the ramp times (numbers or symbols); ``*_num`` their numeric values, which
-    decide the structure (default: the same numbers).
+    decide the structure (default: the same numbers). ``motion`` is ``"stroke"`` (every
+    transition lasts its full time) or ``"rate"`` (fixed speed).
 
     >>> [(round(p.t1, 9), p.kind) for p in opening_pieces([(0.1, 0.3)], 0.5, 0.05, 0.05)]
     [(0.1, 'closed'), (0.15, 'opening'), (0.3, 'open'), (0.35, 'closing'), (0.5, 'closed')]
-    >>> p = opening_pieces([(0.1, 0.12)], 0.5, 0.05, 0.05)[2]  # closes at 40 % open
-    >>> p.kind, round(p.a + p.b * p.t0, 9), round(p.t1, 9)
-    ('closing', 0.4, 0.14)
+    >>> p = opening_pieces([(0.1, 0.12)], 0.5, 0.05, 0.05)[2]  # closes from 40 % open ...
+    >>> p.kind, round(p.a + p.b * p.t0, 9), round(p.t1, 9)  # ... over the full 50 ms
+    ('closing', 0.4, 0.17)
+    >>> p = opening_pieces([(0.1, 0.12)], 0.5, 0.05, 0.05, motion="rate")[2]
+    >>> round(p.a + p.b * p.t0, 9), round(p.t1, 9)  # at the full-stroke rate: 20 ms
+    (0.4, 0.14)
     """
+    stroke = motion == "stroke"
     to_n = float(t_open) if t_open_num is None else t_open_num
     tc_n = float(t_close) if t_close_num is None else t_close_num
     pieces: list[Piece] = []
     t = 0.0
     level: Num = 0.0  # symbolic level at time t
     level_n = 0.0
+    # closing in progress: its slope (symbolic, numeric) and the time it reaches 0
+    close_b: Num = 0.0
+    close_b_n = 0.0
+    t_zero = 0.0
     if windows and windows[0][0] == -np.inf:
         return [Piece(0.0, t_end, 1.0, 0.0, "open")]
 
@@ -194,19 +214,27 @@ def opening_pieces(
         if t1 > t0 + 1e-15 and t0 < t_end:
             pieces.append(Piece(t0, min(t1, t_end), a, b, kind))
 
+    def start_closing(t0):
+        nonlocal close_b, close_b_n, t_zero
+        if stroke:  # from level L to 0 in t_close
+            close_b, close_b_n = -level / t_close, -level_n / tc_n
+            t_zero = t0 + tc_n
+        else:
+            close_b, close_b_n = -1.0 / t_close, -1.0 / tc_n
+            t_zero = t0 + level_n * tc_n
+
     for w_open, w_close in windows:
         w_open = max(w_open, 0.0)
         # closing (or closed) from t to w_open
         if level_n > 0.0:
-            t_zero = t + level_n * tc_n
             if t_zero <= w_open:
-                add(t, t_zero, level + t / t_close, -1.0 / t_close, "closing")
+                add(t, t_zero, level - close_b * t, close_b, "closing")
                 add(t_zero, w_open, 0.0, 0.0, "closed")
                 level, level_n = 0.0, 0.0
             else:
-                add(t, w_open, level + t / t_close, -1.0 / t_close, "closing")
-                level = level - (w_open - t) / t_close
-                level_n = level_n - (w_open - t) / tc_n
+                add(t, w_open, level - close_b * t, close_b, "closing")
+                level = level + close_b * (w_open - t)
+                level_n = level_n + close_b_n * (w_open - t)
         else:
             add(t, w_open, 0.0, 0.0, "closed")
             level, level_n = 0.0, 0.0
@@ -214,26 +242,32 @@ def opening_pieces(
         t = w_open
         if to_n == 0.0:
             level, level_n = 1.0, 1.0
-        t_full = t + (1.0 - level_n) * to_n
+        if to_n == 0.0:
+            ob, ob_n, t_full = 0.0, 0.0, t
+        elif stroke:  # from level L to 1 in t_open
+            ob, ob_n, t_full = (1.0 - level) / t_open, (1.0 - level_n) / to_n, t + to_n
+        else:
+            ob, ob_n, t_full = 1.0 / t_open, 1.0 / to_n, t + (1.0 - level_n) * to_n
         if t_full <= w_close:
             if t_full > t:
-                add(t, t_full, level - t / t_open, 1.0 / t_open, "opening")
+                add(t, t_full, level - ob * t, ob, "opening")
             add(t_full, w_close, 1.0, 0.0, "open")
             level, level_n = 1.0, 1.0
         else:
-            add(t, w_close, level - t / t_open, 1.0 / t_open, "opening")
-            level = level + (w_close - t) / t_open
-            level_n = level_n + (w_close - t) / to_n
+            add(t, w_close, level - ob * t, ob, "opening")
+            level = level + ob * (w_close - t)
+            level_n = level_n + ob_n * (w_close - t)
         t = w_close
         if tc_n == 0.0:
             level, level_n = 0.0, 0.0
+        elif level_n > 0.0:
+            start_closing(t)
         if t >= t_end:
             break
     # after the last window
     if t < t_end:
         if level_n > 0.0:
-            t_zero = t + level_n * tc_n
-            add(t, t_zero, level + t / t_close, -1.0 / t_close, "closing")
+            add(t, t_zero, level - close_b * t, close_b, "closing")
             add(t_zero, t_end, 0.0, 0.0, "closed")
         else:
             add(t, t_end, 0.0, 0.0, "closed")

@@ -21,7 +21,19 @@ def test_curve_limits_and_the_turn_down_of_onset50(tmp_path):
     assert on.dx_per_cycle_um.iloc[0] > on.dx_per_cycle_um.iloc[1] > on.dx_per_cycle_um.iloc[2]
     # 11 Hz: the 50 ms valves cannot follow (t_tr > T/2): listed, not simulated
     assert np.isnan(on.speed_mm_s.iloc[3])
-    assert (df.dropna().speed_mm_s > 0).all()  # BA: towards side A
+    assert (on.speed_mm_s.iloc[:3] > 0).all()  # BA: towards side A
+    # offset25 overlaps only above 1/(4 t_tr) = 5 Hz, and its speed turns down there
+    assert list(off.overlap.iloc[:3]) == [False, False, True]
+    assert off.speed_mm_s.iloc[1] > 0 and off.speed_mm_s.iloc[2] < 0.5 * off.speed_mm_s.iloc[1]
+
+
+@pytest.mark.parametrize("t_tr, limit", [(0.03, 8.3), (0.07, 3.6)])
+def test_offset25_overlap_starts_at_the_table_5_3_frequency(t_tr, limit):
+    """Table 5.3 rounds 1/(4 t_tr): 8.3 Hz for 30 ms, 3.6 Hz for 70 ms."""
+    df = performance_curve(load_rig(), ["offset25"], np.array([0.97 * limit, 1.03 * limit]),
+                           cycles=2, transition_time=t_tr)
+    assert df.overlap_free_limit_hz.iloc[0] == pytest.approx(limit, rel=0.01)
+    assert list(df.overlap) == [False, True]
 
 
 def test_predict_cli_with_a_fit_result(tmp_path, capsys):

@@ -36,10 +36,32 @@ def test_short_window_leaves_valve_partly_open():
     """Sec. 2.7, eq. 2.65: above 1/(2 t_tr) a valve never opens fully."""
     t_tr, f = 0.05, 15.0
     T = 1 / f
-    ps = opening_pieces([(0.0, T / 2), (T, 1.5 * T)], 2 * T, t_tr, t_tr)
-    peak = max(max(p.a + p.b * p.t0, p.a + p.b * p.t1) for p in ps)
-    assert peak == pytest.approx((T / 2) / t_tr)
-    assert peak < 1.0
+    first = (T / 2) / t_tr  # reached at the first close command, from closed
+    rate = opening_pieces([(0.0, T / 2), (T, 1.5 * T)], 2 * T, t_tr, t_tr, motion="rate")
+    peak = max(max(p.a + p.b * p.t0, p.a + p.b * p.t1) for p in rate)
+    assert peak == pytest.approx(first) and peak < 1.0
+    assert _s(rate, T) == 0.0  # closed again at the full-stroke rate before the next window
+    stroke = opening_pieces([(0.0, T / 2), (T, 1.5 * T)], 2 * T, t_tr, t_tr)
+    assert _s(stroke, T / 2) == pytest.approx(first)
+    # every transition lasts t_tr: closing from 2/3 open is interrupted at T by the next
+    # open command, 1/3 of the way down; the next opening starts from there
+    left = first * (1 - (T / 2) / t_tr)
+    assert _s(stroke, T) == pytest.approx(left)
+    assert _s(stroke, 1.5 * T) == pytest.approx(left + (1 - left) * (T / 2) / t_tr)
+    assert max(max(p.a + p.b * p.t0, p.a + p.b * p.t1) for p in stroke) < 1.0
+
+
+def test_stroke_motion_makes_offset25_overlap_above_table_5_3():
+    """Table 5.3: with 25 % offset windows, the closing valve is still moving when the other
+    opens once 0.25 T < t_tr (stroke motion); with rate motion it never is."""
+    from pzh.simulate import valve_modes
+    t_tr = 0.05
+    for f, motion, overlaps in [(4.5, "stroke", False), (5.5, "stroke", True),
+                                (5.5, "rate", False), (9.0, "rate", False)]:
+        wins = parse_pattern("offset25").command_windows(f, 3 / f)
+        pieces = {v: opening_pieces(wins[v], 3 / f, t_tr, t_tr, motion=motion) for v in "AB"}
+        modes = {m for _, _, m in valve_modes(pieces, 3 / f)}
+        assert ("overlap" in modes) == overlaps, (f, motion)
 
 
 def test_zero_transition_time_switches_instantly():
