@@ -10,10 +10,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("script", ["simulate.py", "linear.py", "io.py", "sweep.py"])
+@pytest.mark.parametrize("script", ["simulate.py", "linear.py", "io.py", "sweep.py",
+                                    "identify.py"])
 def test_benchmark_short_form_prints_its_table(script):
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), "--quick"],
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
     print(r.stdout)
-    assert "states" in r.stdout or "reader" in r.stdout or "sims/s" in r.stdout
+    assert "states" in r.stdout or "reader" in r.stdout or "sims/s" in r.stdout \
+        or "speed-up" in r.stdout
