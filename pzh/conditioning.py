@@ -99,3 +99,48 @@ def zero_phase_lowpass(x: np.ndarray, rate: float, cutoff: float, fundamental: f
                          f"{rate / 2:g} Hz")
     sos = signal.butter(order, cutoff, fs=rate, output="sos")
     return signal.sosfiltfilt(sos, x)
+
+
+def triangle(phase: np.ndarray) -> np.ndarray:
+    """Unit triangular wave: 0 at phase 0, 1 at phase 0.5, 0 at phase 1 (fig. 2.5)."""
+    ph = np.mod(phase, 1.0)
+    return np.where(ph <= 0.5, 2.0 * ph, 2.0 * (1.0 - ph))
+
+
+def square_current_charge(t: np.ndarray, charge: np.ndarray, freq: float):
+    """The ideal charge of a square-wave current source fitted to a recorded charge.
+
+    A current amplifier driven by a square command gives a triangular charge (fig. 2.5); the
+    charge rebuilt from a noisy shunt current wanders like a random walk (about 1-2 % of the
+    stroke over a few cycles at 10 mA rms noise) and that error enters the model as a wrong
+    drive. This fits ``q = A tri(f (t - t0)) + B`` to the recorded charge by least squares
+    (``A, B`` linear, the delay ``t0`` by a scan of 400 values over a period and a bounded
+    refinement) and returns the fitted waveform and ``(A, t0, B, rms misfit)``. Use it only
+    when the amplifier really is a current source with a square command: the misfit says.
+
+    >>> t = np.linspace(0, 0.6, 6001); q = 6.5e-3 * triangle(5 * (t - 0.01)) + 1e-4
+    >>> q_fit, (A, t0, B, rms) = square_current_charge(t, q, 5.0)
+    >>> round(A * 1e3, 6), round(t0 * 1e3, 4), round(B * 1e3, 6), rms < 1e-9 * A
+    (6.5, 10.0, 0.1, True)
+    """
+    from scipy.optimize import minimize_scalar
+
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(charge, dtype=float)
+    T = 1.0 / freq
+
+    def solve(t0: float):
+        X = np.column_stack([triangle(freq * (t - t0)), np.ones_like(t)])
+        coef, *_ = np.linalg.lstsq(X, q, rcond=None)
+        r = q - X @ coef
+        return float(r @ r), coef
+
+    grid = np.linspace(-0.5 * T, 0.5 * T, 401)
+    best = grid[int(np.argmin([solve(g)[0] for g in grid]))]
+    step = grid[1] - grid[0]
+    res = minimize_scalar(lambda g: solve(g)[0], bounds=(best - step, best + step),
+                          method="bounded", options={"xatol": 1e-9 * T})
+    t0 = float(res.x)
+    sse, (A, B) = solve(t0)
+    fitted = A * triangle(freq * (t - t0)) + B
+    return fitted, (float(A), t0, float(B), float(np.sqrt(sse / q.size)))

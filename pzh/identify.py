@@ -29,6 +29,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from pzh import __version__
+from pzh.conditioning import square_current_charge
 from pzh.drives import Drive
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.metrics import comparison_table, noise_level
@@ -63,12 +64,30 @@ class FreeParameter:
         return math.exp(p) if self.transform == "log" else p
 
 
+DRIVES = ("recorded", "square-current")
+
+
+def drive_gain_name(path: Path) -> str:
+    """Name of the drive-gain nuisance parameter of the experiment described in ``path``."""
+    return f"drive.gain[{Path(path).stem}]"
+
+
 @dataclass
 class ExperimentSpec:
     path: Path
     weight: float = 1.0
     window: tuple[float, float] | None = None
     points_per_cycle: int = 100
+    drive: str = "recorded"
+    """``"recorded"``: the conditioned charge as the DAQ gives it; ``"square-current"``: the
+    triangular charge of an ideal square-wave current fitted to it
+    (:func:`pzh.conditioning.square_current_charge`), which keeps the shunt's noise out of
+    the drive when the amplifier is a current source."""
+    drive_gain_sd: float = 0.0
+    """Standard deviation of the drive's gain (1 +- sd): above 0 the fit estimates a gain on
+    this experiment's charge (``drive.gain[NAME]``) with that Gaussian prior, so the error of
+    a charge rebuilt from a noisy current is in the intervals instead of in the physical
+    parameters."""
 
 
 @dataclass
@@ -121,7 +140,8 @@ def load_spec(path: str | Path) -> FitSpec:
     for i, e in enumerate(exps):
         if "file" not in e:
             raise SpecError(f"{src}: experiments[{i}].file is required")
-        extra = set(e) - {"file", "weight", "window", "points_per_cycle"}
+        extra = set(e) - {"file", "weight", "window", "points_per_cycle", "drive",
+                          "drive_gain_sd"}
         if extra:
             raise SpecError(f"{src}: experiments[{i}]: unknown key(s) {sorted(extra)}")
         w = float(e.get("weight", 1.0))
@@ -133,8 +153,16 @@ def load_spec(path: str | Path) -> FitSpec:
             if not b > a:
                 raise SpecError(f"{src}: experiments[{i}].window must be [start, end], start < end")
             win = (a, b)
+        drive = str(e.get("drive", "recorded"))
+        if drive not in DRIVES:
+            raise SpecError(f"{src}: experiments[{i}].drive = {drive!r}; use one of "
+                            f"{', '.join(DRIVES)}")
+        gain_sd = float(e.get("drive_gain_sd", 0.0))
+        if not 0.0 <= gain_sd < 0.2:
+            raise SpecError(f"{src}: experiments[{i}].drive_gain_sd = {gain_sd:g}: give the "
+                            "drive's relative uncertainty in [0, 0.2), e.g. 0.01")
         especs.append(ExperimentSpec((src.parent / e["file"]).resolve(), w, win,
-                                     int(e.get("points_per_cycle", 100))))
+                                     int(e.get("points_per_cycle", 100)), drive, gain_sd))
     model = build_model(load_rig(rig))
     allowed = set(model.p_names) | set(TIMING_PARAMS)
     params = raw.get("parameters", {})
@@ -161,6 +189,16 @@ def load_spec(path: str | Path) -> FitSpec:
         if name.startswith("air.") and not (0 <= lo and hi < 1):
             raise SpecError(f"{src}: parameters.{name}: air fractions lie in [0, 1)")
         free.append(FreeParameter(name, g, lo, hi, tr))
+    gains: dict[str, tuple[float, float]] = {}
+    for e in especs:
+        if e.drive_gain_sd > 0:
+            name = drive_gain_name(e.path)
+            if name in gains:
+                raise SpecError(f"{src}: two experiments named {e.path.stem}; a drive gain "
+                                "needs unique file names")
+            free.append(FreeParameter(name, 1.0, max(0.5, 1 - 10 * e.drive_gain_sd),
+                                      1 + 10 * e.drive_gain_sd, "log"))
+            gains[name] = (1.0, e.drive_gain_sd)
     fixed = {}
     for name, v in raw.get("fixed", {}).items():
         if name not in allowed:
@@ -173,6 +211,7 @@ def load_spec(path: str | Path) -> FitSpec:
         if name not in params:
             raise SpecError(f"{src}: priors.{name}: a prior needs a free parameter of that name")
         priors[name] = (float(p["mean"]), float(p["sd"]))
+    priors.update(gains)
     sol = raw.get("solver", {})
     budget = _q(sol["time_budget"], "time", "solver.time_budget", src) \
         if "time_budget" in sol else 600.0
@@ -217,7 +256,16 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
     idx = np.arange(0, exp.t.size, step)
     t = exp.t[idx] - exp.t[0]
     y = exp.xc_um[idx]
-    w = exp.charge[idx] if exp.charge is not None else exp.voltage[idx]
+    w_full = exp.charge if exp.charge is not None else exp.voltage
+    if spec.drive == "square-current":
+        if exp.charge is None or not exp.freq:
+            raise SpecError(f"{spec.path}: drive = \"square-current\" needs a current or "
+                            "charge column and the drive frequency")
+        w_full, (A, t0, _, rms) = square_current_charge(exp.t - exp.t[0], exp.charge,
+                                                          exp.freq)
+        exp.report.append(f"drive: ideal square-current charge fitted ({A * 1e3:.4g} mC p-p, "
+                          f"delay {t0 * 1e3:.3f} ms, rms misfit {rms / A * 100:.2f} % of p-p)")
+    w = w_full[idx]
     sel = np.ones(t.size, dtype=bool)
     if spec.window:
         sel = (t >= spec.window[0]) & (t <= spec.window[1])
@@ -241,7 +289,7 @@ def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]
 
 def sensitivity_dae(model: UnitModel, free: list[str],
                     drive: tuple[np.ndarray, np.ndarray] | None = None,
-                    scale: np.ndarray | None = None) -> dict:
+                    scale: np.ndarray | None = None, gain: str | None = None) -> dict:
     """The DAE augmented with its forward variational equations for the ``free`` parameters.
 
     ``S' = (df/dx) S + (df/dp_free + (df/du) dU/dtheta) c``: one IDAS run gives the trajectory
@@ -253,14 +301,19 @@ def sensitivity_dae(model: UnitModel, free: list[str],
     so that IDAS's absolute tolerance means the same for both. Unscaled, the sensitivity to a
     1 % air fraction is 100 times the states and its error test forced 35x more steps on the
     pumping tests (docs/identification.md).
+
+    With a recorded ``drive``, the charge is ``g Q(t)``: ``g`` (the drive gain, 1 unless
+    fitted) is one more parameter after the model's, and the free name ``gain`` is its
+    sensitivity; other experiments' gains (``drive.gain[...]``) get zero columns.
     """
     f = ca.substitute(model.ode, model.z, model.z_explicit)
+    g = ca.SX.sym("drive_gain")
     if drive is not None:
         # the recorded drive as a function of time (linear between samples) instead of a
         # rate input that changes at every sample: IDAS then restarts only at valve events
         iw = model.index["w"]
-        Q = ca.interpolant("drive", "linear", [np.asarray(drive[0], float)],
-                           np.asarray(drive[1], float))(model.t) / model.x_scale[iw]
+        Q = g * ca.interpolant("drive", "linear", [np.asarray(drive[0], float)],
+                               np.asarray(drive[1], float))(model.t) / model.x_scale[iw]
         f = ca.substitute(f, model.x[iw], Q)
         f = ca.vertcat(f[:iw], ca.jacobian(Q, model.t), f[iw + 1:])
     n = len(free)
@@ -269,7 +322,9 @@ def sensitivity_dae(model: UnitModel, free: list[str],
     cols = []
     fp = ca.jacobian(f, model.p)
     for name in free:
-        if name in TIMING_PARAMS:
+        if name == gain:
+            cols.append(ca.jacobian(f, g))
+        elif name in TIMING_PARAMS or name.startswith("drive.gain["):
             cols.append(ca.SX.zeros(model.nx, 1))
         else:
             cols.append(fp[:, model.p_names.index(name)])
@@ -278,7 +333,7 @@ def sensitivity_dae(model: UnitModel, free: list[str],
         forcing = ca.mtimes(forcing, ca.diag(ca.DM(np.asarray(scale, dtype=float))))
     rhs = ca.mtimes(ca.jacobian(f, model.x), S) + forcing
     return {"t": model.t, "x": ca.vertcat(model.x, ca.vec(S)),
-            "u": ca.vertcat(model.u, ca.vec(dU)), "p": model.p,
+            "u": ca.vertcat(model.u, ca.vec(dU)), "p": ca.vertcat(model.p, g),
             "ode": ca.vertcat(f, ca.vec(rhs))}
 
 
@@ -314,17 +369,20 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
     U_aug = np.vstack([Uv, dU_all.reshape(nu * len(free), N, order="F")])
     # relative sensitivities (see sensitivity_dae), at the values the function is built for
     c = np.array([abs(values[n]) if values.get(n) else 1.0 for n in free])
-    dae = sensitivity_dae(model, free, (pe.t, pe.w), c)
+    gain = drive_gain_name(pe.spec.path)
+    dae = sensitivity_dae(model, free, (pe.t, pe.w), c, gain)
     F = ca.integrator("sens", "idas", dae, float(t_grid[0]), t_grid[1:], solver.casadi())
     p = model.params({k: v for k, v in values.items() if k in model.p_names})
     x0, _ = model.rest_state(w0=float(pe.w[0]))
     rows = np.searchsorted(t_grid, pe.t - 1e-12)  # column of X at each sample
 
     def evaluate(theta):
-        pv = p.copy()
+        pv = np.append(p, values.get(gain, 1.0))
         for j, n in enumerate(free):
             if n in model.p_names:
                 pv[model.p_names.index(n)] = theta[j]
+            elif n == gain:
+                pv[-1] = theta[j]
         X = np.asarray(F(x0=np.concatenate([x0, np.zeros(model.nx * len(free))]), p=pv,
                          u=U_aug)["xf"])
         X = np.hstack([np.concatenate([x0, np.zeros(model.nx * len(free))])[:, None], X])

@@ -41,7 +41,8 @@ def params_from_result(path: str | Path) -> dict[str, float]:
     """Estimates and fixed values of a ``result.json`` written by ``pzh fit``."""
     doc = json.loads(Path(path).read_text())
     out = {k: float(v) for k, v in doc.get("fixed", {}).items()}
-    out.update({k: float(v["estimate"]) for k, v in doc["parameters"].items()})
+    out.update({k: float(v["estimate"]) for k, v in doc["parameters"].items()
+                if not k.startswith("drive.")})  # drive gains belong to their experiments
     return out
 
 
@@ -80,7 +81,8 @@ def parameter_samples(path: str | Path, n: int, seed: int = 0) -> list[dict[str,
     draws = rng.multivariate_normal(np.array(mean), cov, size=n, method="eigh")
     fixed = {k: float(v) for k, v in doc.get("fixed", {}).items()}
     return [{**fixed, **{nme: float(math.exp(x) if lg else x)
-                         for nme, x, lg in zip(names, row, logs, strict=True)}}
+                         for nme, x, lg in zip(names, row, logs, strict=True)
+                         if not nme.startswith("drive.")}}
             for row in draws]
 
 

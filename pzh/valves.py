@@ -314,29 +314,45 @@ def schedule_from_commands(
 ) -> list[tuple[float, float]]:
     """Command windows from a sampled command voltage (thesis: +6 V open, -1.5 V closed).
 
-    Thresholds with hysteresis at 1/3 and 2/3 between the two levels; an edge is taken at the
-    first sample past the threshold, and windows (or gaps) shorter than ``debounce`` [s] are
-    dropped as chatter. A valve commanded open at the first sample opens at that sample (the
-    caller decides whether it was open before: :func:`pzh.io.load_experiment` does so for
-    oscillation tests); one still open at the last sample stays open (+inf).
+    Thresholds with hysteresis at 1/3 and 2/3 between the two levels decide that an edge
+    happened; its time is where the signal crosses the middle level, interpolated linearly
+    between the two samples around the crossing (a step between samples is thus placed half a
+    sample after the last sample before it, not at the first one after it, which would make
+    every edge late by half a sample on average). Windows (or gaps) shorter than
+    ``debounce`` [s] are dropped as chatter. A valve commanded open at the first sample
+    opens at that sample (the caller decides whether it was open before:
+    :func:`pzh.io.load_experiment` does so for oscillation tests); one still open at the last
+    sample stays open (+inf).
 
     >>> t = np.linspace(0, 1, 101); c = np.where((t > 0.2) & (t < 0.6), 6.0, -1.5)
-    >>> [(round(float(a), 2), round(float(b), 2)) for a, b in schedule_from_commands(t, c)]
-    [(0.21, 0.6)]
+    >>> [(round(float(a), 3), round(float(b), 3)) for a, b in schedule_from_commands(t, c)]
+    [(0.205, 0.595)]
     """
     t = np.asarray(t, dtype=float)
     c = np.asarray(command, dtype=float)
     hi = closed_level + 2.0 * (open_level - closed_level) / 3.0
     lo = closed_level + (open_level - closed_level) / 3.0
+    mid = 0.5 * (open_level + closed_level)
+
+    def crossing(i: int) -> float:
+        """Time where the signal passes ``mid`` at or before sample i (after sample i - 1)."""
+        j = i
+        while j > 0 and (c[j - 1] - mid) * (c[i] - mid) > 0:
+            j -= 1  # a slow edge: walk back to the samples around the mid level
+        if j == 0:
+            return float(t[0])
+        a, b = c[j - 1], c[j]
+        return float(t[j - 1] + (t[j] - t[j - 1]) * (mid - a) / (b - a)) if b != a else float(t[j])
+
     state = c[0] > hi
     start = t[0] if state else None
     wins: list[list[float]] = []
-    for ti, ci in zip(t, c, strict=True):
+    for i, ci in enumerate(c):
         if not state and ci > hi:
-            state, start = True, ti
+            state, start = True, crossing(i)
         elif state and ci < lo:
             state = False
-            wins.append([start, ti])
+            wins.append([start, crossing(i)])
     if state:
         wins.append([start, np.inf])
     merged: list[list[float]] = []

@@ -64,13 +64,14 @@ def test_covariance_samples_reproduce_the_fit_uncertainty():
         "caseII-default.result.json"
     doc = json.loads(res.read_text())
     draws = parameter_samples(res, 4000, seed=3)
-    names = doc["correlation"]["names"]
+    names = [n for n in doc["correlation"]["names"] if not n.startswith("drive.")]
     logs = {n: np.log([d[n] for d in draws]) for n in names}
     for n in names:
         est, se = doc["parameters"][n]["estimate"], doc["parameters"][n]["std_error"]
         assert np.mean(logs[n]) == pytest.approx(np.log(est), abs=4 * se / est / np.sqrt(4000))
         assert np.std(logs[n]) == pytest.approx(se / est, rel=0.06)
-    C = np.array(doc["correlation"]["matrix"])
+    keep = [doc["correlation"]["names"].index(n) for n in names]
+    C = np.array(doc["correlation"]["matrix"])[np.ix_(keep, keep)]
     emp = np.corrcoef(np.vstack([logs[n] for n in names]))
     assert np.abs(emp - C).max() < 0.06
     assert all(d["air.pump"] == doc["fixed"]["air.pump"] for d in draws[:5])
