@@ -646,8 +646,9 @@ def _summarise(spec, exps, names, phi, r, J, ys, cost, nfev, wall, status):
         est[fp.name] = v
         if fp.transform == "log":
             se[fp.name] = v * se_phi[i]
-            ci[fp.name] = (math.exp(phi[i] - 1.96 * se_phi[i]),
-                           math.exp(phi[i] + 1.96 * se_phi[i]))
+            # an unidentified parameter has a huge log-space error: its interval is [0, inf)
+            ci[fp.name] = (math.exp(max(phi[i] - 1.96 * se_phi[i], -700.0)),
+                           math.exp(min(phi[i] + 1.96 * se_phi[i], 700.0)))
         else:
             se[fp.name] = se_phi[i]
             ci[fp.name] = (v - 1.96 * se_phi[i], v + 1.96 * se_phi[i])

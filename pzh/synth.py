@@ -79,8 +79,13 @@ def synthesize(
     t = drive.t  # the DAQ samples on the drive grid (a subset of the simulation's grid)
     rng = np.random.default_rng(s.seed)
 
-    # current: the drive's rate on the interval that starts at each sample
-    i_true = np.append(drive.rate, drive.rate[-1])
+    # current at each sample instant: the drive's rate, and at a step (the drive's corners
+    # fall on samples) the mean of the rates before and after it, as a sampled step is.
+    # Taking the rate of the interval after the sample instead would make the trapezoidal
+    # integration of the DAQ's current lose I dt of charge at every corner, a drive error of
+    # 0.3-0.5 % of the stroke that the fit would absorb into the air fractions.
+    r = np.asarray(drive.rate, dtype=float)
+    i_true = np.concatenate([[r[0]], 0.5 * (r[:-1] + r[1:]), [r[-1]]])
     lsb_i = 10.0 / 2**s.adc_bits
     i_meas = i_true + s.current_offset + rng.normal(0.0, s.current_noise, t.size)
     i_meas = np.round(i_meas / lsb_i) * lsb_i

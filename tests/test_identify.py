@@ -83,3 +83,91 @@ def test_default_spec_loads():
     spec = load_spec(Path(__file__).resolve().parents[1] / "identification" / "caseII.toml")
     assert len(spec.experiments) == 4 and len(spec.free) == 6
     assert {p.transform for p in spec.free} == {"log"}
+
+
+TRUTH_AIR = {"air.pump": 0.009, "air.valves": 0.009, "air.connectors": 0.009,
+             "air.pipe_B": 0.009, "air.cylinder": 0.009, "air.pipe_A": 0.0225}
+RECOVERY_SPEC = """
+[fit]
+rig = "nasser2000-double-ended"
+[[experiments]]
+file = "p3.toml"
+points_per_cycle = 60
+[[experiments]]
+file = "p5.toml"
+points_per_cycle = 60
+[[experiments]]
+file = "o30.toml"
+points_per_cycle = 40
+[parameters]                 # every guess a factor of 3 off the truth
+"air.pipe_A" = { guess = 0.0075, min = 1e-6, max = 0.2 }
+"air.pipe_B" = { guess = 0.027, min = 1e-6, max = 0.2 }
+"air.cylinder" = { guess = 0.003, min = 1e-6, max = 0.2 }
+"valves.transition_time" = { guess = 0.0167, min = 0.002, max = 0.09 }
+"loss.valves" = { guess = 3.0, min = 0.05, max = 20.0 }
+"loss.pipe_B" = { guess = 0.333, min = 0.05, max = 20.0 }
+[fixed]
+"air.pump" = 0.009
+"air.valves" = 0.009
+"air.connectors" = 0.009
+[solver]
+max_nfev = 30
+"""
+
+
+def test_synthetic_recovery_from_a_factor_3_start(tmp_path):
+    """Air over three groups, the transition time and two loss multipliers from offset25 at
+    3 Hz, onset50 at 5 Hz and a one-sided test at 30 Hz, 1 % displacement noise (the current
+    recorded without noise: the drive's own error is studied in docs/identification.md).
+    Every truth lies in its 95 % interval; the well-determined ones (interval within +-5 %)
+    are within 5 % of the truth, and the transition time is one of them."""
+    from pzh.identify import fit
+
+    for name, pat, f, cyc, rate in [("p3", "offset25", 3.0, 3, 5e3), ("p5", "onset50", 5.0, 3, 5e3),
+                                    ("o30", "one-sided-B", 30.0, 6, 6e3)]:
+        synthesize(tmp_path, name, pattern=pat, freq=f, cycles=cyc, transition_time=0.05,
+                   params=TRUTH_AIR, settings=SynthSettings(rate=rate, current_noise=0.0,
+                                                            seed=11))
+    (tmp_path / "spec.toml").write_text(RECOVERY_SPEC)
+    r = fit(load_spec(tmp_path / "spec.toml"), progress=False, jobs=2)
+    truth = {**TRUTH_AIR, "valves.transition_time": 0.05, "loss.valves": 1.0,
+             "loss.pipe_B": 1.0}
+    assert r.status == "converged"
+    sharp = []
+    for n in r.names:
+        lo, hi = r.interval95[n]
+        assert lo <= truth[n] <= hi, (n, r.estimate[n], lo, hi)
+        if 1.96 * r.std_error[n] <= 0.05 * r.estimate[n]:
+            sharp.append(n)
+            assert abs(r.estimate[n] / truth[n] - 1) < 0.05, n
+    assert "valves.transition_time" in sharp
+
+
+def test_parameters_the_data_cannot_separate_are_named(tmp_path):
+    """Every resistance is proportional to viscosity times its group's loss multiplier, so
+    one test cannot tell the viscosity from a common scale of all multipliers: the report
+    must say so rather than print confident numbers."""
+    from pzh.identify import fit
+
+    synthesize(tmp_path, "o30", pattern="one-sided-B", freq=30.0, cycles=4,
+               settings=SynthSettings(rate=6e3, current_noise=0.0, seed=3))
+    groups = ["pump", "valves", "connectors", "pipe_B", "cylinder", "pipe_A"]
+    lines = "\n".join(f'"loss.{g}" = {{ guess = 1.5, min = 0.05, max = 20.0 }}'
+                      for g in groups)
+    (tmp_path / "spec.toml").write_text(f"""
+[fit]
+rig = "nasser2000-double-ended"
+[[experiments]]
+file = "o30.toml"
+points_per_cycle = 30
+[parameters]
+"fluid.viscosity" = {{ guess = 0.2, min = 0.01, max = 2.0 }}
+{lines}
+[solver]
+max_nfev = 4
+""")
+    r = fit(load_spec(tmp_path / "spec.toml"), progress=False, jobs=1)
+    assert r.singular_values[-1] < 1e-4
+    assert any("cannot separate" in w for w in r.warnings)
+    assert any(w.startswith("fluid.viscosity is poorly determined") for w in r.warnings)
+    assert r.interval95["fluid.viscosity"][1] / r.interval95["fluid.viscosity"][0] > 100
