@@ -223,18 +223,24 @@ def opening_pieces(
             close_b, close_b_n = -1.0 / t_close, -1.0 / tc_n
             t_zero = t0 + level_n * tc_n
 
+    def ramp(t0, t_reach, t_stop, b, b_n, kind, end, hold):
+        """From the current level at slope ``b`` from ``t0``: it reaches ``end`` at
+        ``t_reach`` and holds there (``hold``) until ``t_stop``, or stops part way."""
+        nonlocal level, level_n
+        if t_reach <= t_stop:
+            add(t0, t_reach, level - b * t0, b, kind)
+            add(t_reach, t_stop, end, 0.0, hold)
+            level, level_n = end, end
+        else:
+            add(t0, t_stop, level - b * t0, b, kind)
+            level = level + b * (t_stop - t0)
+            level_n = level_n + b_n * (t_stop - t0)
+
     for w_open, w_close in windows:
         w_open = max(w_open, 0.0)
         # closing (or closed) from t to w_open
         if level_n > 0.0:
-            if t_zero <= w_open:
-                add(t, t_zero, level - close_b * t, close_b, "closing")
-                add(t_zero, w_open, 0.0, 0.0, "closed")
-                level, level_n = 0.0, 0.0
-            else:
-                add(t, w_open, level - close_b * t, close_b, "closing")
-                level = level + close_b * (w_open - t)
-                level_n = level_n + close_b_n * (w_open - t)
+            ramp(t, t_zero, w_open, close_b, close_b_n, "closing", 0.0, "closed")
         else:
             add(t, w_open, 0.0, 0.0, "closed")
             level, level_n = 0.0, 0.0
@@ -242,21 +248,12 @@ def opening_pieces(
         t = w_open
         if to_n == 0.0:
             level, level_n = 1.0, 1.0
-        if to_n == 0.0:
             ob, ob_n, t_full = 0.0, 0.0, t
         elif stroke:  # from level L to 1 in t_open
             ob, ob_n, t_full = (1.0 - level) / t_open, (1.0 - level_n) / to_n, t + to_n
         else:
             ob, ob_n, t_full = 1.0 / t_open, 1.0 / to_n, t + (1.0 - level_n) * to_n
-        if t_full <= w_close:
-            if t_full > t:
-                add(t, t_full, level - ob * t, ob, "opening")
-            add(t_full, w_close, 1.0, 0.0, "open")
-            level, level_n = 1.0, 1.0
-        else:
-            add(t, w_close, level - ob * t, ob, "opening")
-            level = level + ob * (w_close - t)
-            level_n = level_n + ob_n * (w_close - t)
+        ramp(t, t_full, w_close, ob, ob_n, "opening", 1.0, "open")
         t = w_close
         if tc_n == 0.0:
             level, level_n = 0.0, 0.0
@@ -267,8 +264,7 @@ def opening_pieces(
     # after the last window
     if t < t_end:
         if level_n > 0.0:
-            add(t, t_zero, level - close_b * t, close_b, "closing")
-            add(t_zero, t_end, 0.0, 0.0, "closed")
+            ramp(t, t_zero, t_end, close_b, close_b_n, "closing", 0.0, "closed")
         else:
             add(t, t_end, 0.0, 0.0, "closed")
     return pieces
