@@ -382,6 +382,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         raise RigError(str(exc)) from None
     if args.multistart is not None:
         spec.multistart = args.multistart
+    if args.profile is not None:
+        spec.profile = args.profile
     print(f"fit {spec.name}: {len(spec.experiments)} experiment(s) on {spec.rig}, "
           f"{len(spec.free)} free parameter(s): {', '.join(p.name for p in spec.free)}")
     result = fit(spec, progress=not args.quiet, jobs=args.jobs)
@@ -623,6 +625,8 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--out", default=None, help="result folder (out/fit-NAME)")
     ft.add_argument("--multistart", type=int, default=None,
                     help="extra starts from a seeded Latin hypercube")
+    ft.add_argument("--profile", type=int, default=None, metavar="K",
+                    help="profile likelihood for the K worst-determined parameters")
     ft.add_argument("--jobs", type=int, default=0,
                     help="worker processes simulating experiments in parallel (default 0: "
                          "all cores; 1: serial, in this process)")

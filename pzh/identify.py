@@ -101,6 +101,7 @@ class FitSpec:
     priors: dict[str, tuple[float, float]] = field(default_factory=dict)
     max_nfev: int = 40
     multistart: int = 0
+    profile: int = 0  # profile likelihood for this many of the worst-determined parameters
     seed: int = 0
     time_budget: float = 600.0
     raw: dict = field(default_factory=dict)
@@ -219,6 +220,7 @@ def load_spec(path: str | Path) -> FitSpec:
                    free=free, fixed=fixed, priors=priors,
                    max_nfev=int(sol.get("max_nfev", 40)),
                    multistart=int(sol.get("multistart", 0)), seed=int(sol.get("seed", 0)),
+                   profile=int(sol.get("profile", 0)),
                    time_budget=budget, raw=raw)
     # every experiment must load and be on this rig
     for i, e in enumerate(spec.experiments):
@@ -506,6 +508,7 @@ class FitResult:
     status: str
     experiments: list[dict]
     traces: list[dict]
+    profile: dict[str, dict] = field(default_factory=dict)
 
     def table(self) -> str:
         lines = [f"{'parameter':28s} {'estimate':>12s} {'std error':>11s} "
@@ -514,6 +517,9 @@ class FitResult:
             lo, hi = self.interval95[n]
             lines.append(f"{n:28s} {self.estimate[n]:12.5g} {self.std_error[n]:11.3g} "
                          f"[{lo:11.5g}, {hi:11.5g}]")
+        for n, pr in self.profile.items():
+            lo, hi = pr["interval95"]
+            lines.append(f"{n:28s} profile likelihood 95 %:  [{lo:11.5g}, {hi:11.5g}]")
         return "\n".join(lines)
 
 
@@ -622,10 +628,90 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         if phi is None:
             raise RuntimeError("no trial point could be simulated; see the messages above")
         r, J, ys = evaluate(phi)
+        result = _summarise(spec, exps, names, phi, r, J, ys, best["cost"], nfev[0],
+                            time.perf_counter() - t_start, status)
+        if spec.profile > 0 and not status.startswith(("interrupted", "stopped at the time")):
+            saved = dict(best)
+            try:
+                result.profile = _profiles(spec, result, phi, r.size, evaluate, lo, hi,
+                                           progress)
+            except (_BudgetError, KeyboardInterrupt):
+                result.warnings.append("profile likelihood stopped (time budget or Ctrl-C)")
+            best.update(saved)
+            result.wall_s = time.perf_counter() - t_start
     finally:
         simulate_all.close()
-    return _summarise(spec, exps, names, phi, r, J, ys, best["cost"], nfev[0],
-                      time.perf_counter() - t_start, status)
+    return result
+
+
+def _profiles(spec, result, phi, n_res, evaluate, lo, hi, progress) -> dict[str, dict]:
+    """Profile likelihood of the ``spec.profile`` worst-determined parameters.
+
+    Each is fixed at 0.8 and 1.6 times its Gauss-Newton 95 % half-width either side of the
+    estimate (in the fitted, transformed space) while the others are re-fitted from the
+    neighbouring point; the interval is where the cost has risen by ``1.92 s^2`` (the 95 %
+    point of chi-square with one degree of freedom, on the fit's scale ``s^2``), from a
+    quadratic through the estimate and the two points on each side. Where the two intervals
+    differ the problem is not linear over the Gauss-Newton interval and the profile is the
+    one to trust.
+    """
+    p = len(phi)
+    s2 = 2 * result.cost / max(n_res - p, 1)
+    se_phi = np.array([result.std_error[f.name] / result.estimate[f.name]
+                       if f.transform == "log" else result.std_error[f.name]
+                       for f in spec.free])
+    order = [int(i) for i in np.argsort(-se_phi)[:spec.profile]]
+    out = {}
+    for k in order:
+        fp = spec.free[k]
+        others = [j for j in range(p) if j != k]
+        half = 1.96 * se_phi[k]
+        rows = [(0.0, 0.0)]
+        bounds_hit = False
+        for sgn in (-1.0, 1.0):
+            q = phi[others].copy()
+            for m in (0.8, 1.6):
+                x_k = float(np.clip(phi[k] + sgn * m * half, lo[k], hi[k]))
+                bounds_hit |= x_k in (lo[k], hi[k])
+
+                def full(qq, x_k=x_k, k=k, others=others):
+                    v = np.empty(p)
+                    v[k], v[others] = x_k, qq
+                    return v
+
+                if others:
+                    sol = least_squares(lambda qq: evaluate(full(qq))[0], q,
+                                        jac=lambda qq, o=others: evaluate(full(qq))[1][:, o],
+                                        bounds=(lo[others], hi[others]), method="trf",
+                                        x_scale="jac", max_nfev=6, xtol=3e-4, ftol=1e-4)
+                    q = sol.x
+                rr = evaluate(full(q))[0]
+                rows.append((x_k - phi[k], 0.5 * float(rr @ rr) - result.cost))
+                if progress:
+                    print(f"  profile {fp.name}: {fp.from_phi(x_k):.5g} -> cost "
+                          f"+{rows[-1][1]:.4g} (95 % at +{1.92 * s2:.4g})", flush=True)
+        rows.sort()
+        d = np.array([r_[0] for r_ in rows])
+        c = np.array([r_[1] for r_ in rows])
+        target = 1.92 * s2
+        ends = []
+        for side in (d < 0, d > 0):
+            dd, cc = np.append(d[side], 0.0), np.append(c[side], 0.0)
+            a, b, c0 = np.polyfit(dd, cc, 2)
+            roots = np.roots([a, b, c0 - target])
+            roots = roots[np.isreal(roots)].real
+            roots = roots[np.sign(roots) == np.sign(dd[0])] if roots.size else roots
+            ends.append(float(roots[np.argmin(np.abs(roots))]) if roots.size
+                        else float(np.sign(dd[0]) * np.inf))
+        lo_v, hi_v = (fp.from_phi(min(max(phi[k] + e, -700.0), 700.0)) if np.isfinite(e)
+                      else (0.0 if e < 0 and fp.transform == "log" else
+                            float(np.sign(e) * np.inf)) for e in ends)
+        out[fp.name] = {"interval95": [lo_v, hi_v],
+                        "gauss_newton95": list(result.interval95[fp.name]),
+                        "values": [fp.from_phi(phi[k] + x) for x in d],
+                        "delta_cost": c.tolist(), "threshold": target,
+                        "at_bound": bool(bounds_hit)}
+    return out
 
 
 def _summarise(spec, exps, names, phi, r, J, ys, cost, nfev, wall, status):
@@ -716,6 +802,7 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
         "fixed": spec.fixed,
         "correlation": {"names": result.names, "matrix": result.correlation.tolist()},
         "singular_values_scaled": result.singular_values.tolist(),
+        "profile": result.profile,
         "warnings": result.warnings,
         "experiments": result.experiments,
         "traces": result.traces,
@@ -770,6 +857,13 @@ def write_report(result_json: str | Path) -> Path:
     if doc["fixed"]:
         lines += ["", "Held fixed: " + ", ".join(f"`{k}` = {v:g}"
                                                   for k, v in doc["fixed"].items())]
+    if doc.get("profile"):
+        lines += ["", "Profile likelihood (the others re-fitted at each fixed value; trust it "
+                  "over the Gauss-Newton interval where they differ):", "",
+                  "| parameter | profile 95 % | Gauss-Newton 95 % |", "|---|---|---|"]
+        for n, pr in doc["profile"].items():
+            (a, b), (c, d) = pr["interval95"], pr["gauss_newton95"]
+            lines.append(f"| `{n}` | [{a:.5g}, {b:.5g}] | [{c:.5g}, {d:.5g}] |")
     lines += ["", "## Identifiability", "",
               "Singular values of the scaled sensitivity matrix (relative to the largest): "
               + ", ".join(f"{s:.3g}" for s in doc["singular_values_scaled"])]

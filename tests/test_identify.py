@@ -171,3 +171,40 @@ max_nfev = 4
     assert any("cannot separate" in w for w in r.warnings)
     assert any(w.startswith("fluid.viscosity is poorly determined") for w in r.warnings)
     assert r.interval95["fluid.viscosity"][1] / r.interval95["fluid.viscosity"][0] > 100
+
+
+def test_profile_likelihood_agrees_with_gauss_newton_where_the_problem_is_linear(tmp_path):
+    """Two air fractions from one 10 Hz one-sided test: nearly linear, so the profile
+    intervals match the Gauss-Newton ones, the profile never falls below the optimum, and
+    the cost rises about quadratically (0.64 of the 95 % threshold at 0.8 of the
+    Gauss-Newton half-width, past it at 1.6)."""
+    from pzh.identify import fit
+
+    synthesize(tmp_path, "o10", pattern="one-sided-B", freq=10.0, cycles=4,
+               params={"air.pipe_B": 0.009, "air.cylinder": 0.009},
+               settings=SynthSettings(rate=4e3, current_noise=0.0, seed=3))
+    (tmp_path / "spec.toml").write_text("""
+[fit]
+rig = "nasser2000-double-ended"
+[[experiments]]
+file = "o10.toml"
+points_per_cycle = 40
+[parameters]
+"air.pipe_B" = { guess = 0.003, min = 1e-6, max = 0.2 }
+"air.cylinder" = { guess = 0.027, min = 1e-6, max = 0.2 }
+[solver]
+max_nfev = 15
+profile = 2
+""")
+    r = fit(load_spec(tmp_path / "spec.toml"), progress=False, jobs=1)
+    assert set(r.profile) == {"air.pipe_B", "air.cylinder"}
+    for n, pr in r.profile.items():
+        (a, b), (c, d) = pr["interval95"], pr["gauss_newton95"]
+        assert a < r.estimate[n] < b
+        width = d - c
+        assert abs(a - c) < 0.15 * width and abs(b - d) < 0.15 * width, n
+        dc = np.array(pr["delta_cost"])
+        assert dc.min() > -1e-3 * pr["threshold"]
+        inner, outer = dc[[1, 3]] / pr["threshold"], dc[[0, 4]] / pr["threshold"]
+        assert np.all((0.3 < inner) & (inner < 1.3)), inner
+        assert np.all(outer > 1.0), outer
