@@ -154,17 +154,25 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _freqs(spec: str):
+def _range(text: str, flag: str = "--freqs", log: bool = False):
+    """FROM:TO:COUNT, log-spaced (frequency responses, 0 < FROM < TO, COUNT >= 2) or linearly
+    spaced (frequencies in Hz, forces in N; 0 <= FROM <= TO, COUNT >= 1)."""
     import numpy as np
 
+    example = "1:1000:200" if log else "1:10:19"
     try:
-        lo, hi, n = spec.split(":")
+        lo, hi, n = text.split(":")
         lo, hi, n = float(lo), float(hi), int(n)
     except ValueError:
-        raise RigError(f"--freqs {spec!r}: write FROM:TO:COUNT in Hz, e.g. 1:1000:200") from None
-    if not (0 < lo < hi) or n < 2:
-        raise RigError(f"--freqs {spec!r}: need 0 < FROM < TO and COUNT >= 2")
-    return np.logspace(np.log10(lo), np.log10(hi), n)
+        unit = " in Hz" if log else ""
+        raise RigError(f"{flag} {text!r}: write FROM:TO:COUNT{unit}, e.g. {example}") from None
+    if log:
+        if not (0 < lo < hi) or n < 2:
+            raise RigError(f"{flag} {text!r}: need 0 < FROM < TO and COUNT >= 2")
+        return np.logspace(np.log10(lo), np.log10(hi), n)
+    if not (0 <= lo <= hi) or n < 1:
+        raise RigError(f"{flag} {text!r}: need 0 <= FROM <= TO and COUNT >= 1")
+    return np.linspace(lo, hi, n)
 
 
 def cmd_bode(args: argparse.Namespace) -> int:
@@ -175,7 +183,7 @@ def cmd_bode(args: argparse.Namespace) -> int:
     from pzh.simulate import write_atomic_csv
 
     rig = load_rig(args.rig, parse_set(args.overrides))
-    freqs = _freqs(args.freqs)
+    freqs = _range(args.freqs, log=True)
     lm = linear_model(rig, args.valves, args.input)
     H = lm.freqresp(freqs)
     unit = f"um_per_{lm.input_unit}"
@@ -412,20 +420,6 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _linear_range(text: str, flag: str = "--freqs"):
-    """FROM:TO:COUNT, linearly spaced (frequencies in Hz, forces in N)."""
-    import numpy as np
-
-    try:
-        lo, hi, n = text.split(":")
-        lo, hi, n = float(lo), float(hi), int(n)
-    except ValueError:
-        raise RigError(f"{flag} {text!r}: write FROM:TO:COUNT, e.g. 1:10:19") from None
-    if not (0 <= lo <= hi) or n < 1:
-        raise RigError(f"{flag} {text!r}: need 0 <= FROM <= TO and COUNT >= 1")
-    return np.linspace(lo, hi, n)
-
-
 def cmd_predict(args: argparse.Namespace) -> int:
     from pzh.predict import (
         params_from_result,
@@ -436,7 +430,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     from pzh.simulate import write_atomic_csv
 
     rig = load_rig(args.rig, parse_set(args.overrides))
-    freqs = _linear_range(args.freqs)
+    freqs = _range(args.freqs)
     patterns = args.pattern or ["offset25", "onset50"]
     cols = ["pattern", "freq_hz", "speed_mm_s", "dx_per_cycle_um", "return_um", "overlap",
             "overlap_free_limit_hz", "max_voltage_V", "max_current_A", "limits_exceeded"]
@@ -487,7 +481,7 @@ def cmd_force(args: argparse.Namespace) -> int:
     lim = blocked_force(rig, args.pattern, args.freq, params, cycles=args.cycles)
     print(f"largest load at {args.freq:g} Hz, {args.pattern}: {lim.force:.1f} N "
           f"(limited by {lim.limited_by}; {lim.dx_free_um:.3g} um per cycle unloaded)")
-    df = force_curve(rig, args.pattern, args.freq, _linear_range(args.forces, "--forces"), params,
+    df = force_curve(rig, args.pattern, args.freq, _range(args.forces, "--forces"), params,
                      cycles=args.cycles)
     cols = ["load_force_N", "speed_mm_s", "dx_per_cycle_um", "load_power_mW",
             "hydraulic_work_mJ", "electrical_energy_mJ", "efficiency"]

@@ -401,17 +401,18 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
 # ------------------------------------------------------------------------------ fitting
 
 
-def _load_experiments(spec: FitSpec) -> tuple[list[PreparedExperiment], dict[str, UnitModel]]:
-    """The prepared experiments of ``spec`` and one model per kind of test (same air-law
-    rule as pzh simulate and pzh synth: fluid.air_law = "auto" is linear for oscillation,
-    polytropic for pumping)."""
+def _models(spec: FitSpec, exps: list[PreparedExperiment]) -> dict[str, UnitModel]:
+    """One model per kind of test (same air-law rule as pzh simulate and pzh synth:
+    fluid.air_law = "auto" is linear for oscillation, polytropic for pumping)."""
     rig = load_rig(spec.rig)
-    exps = []
-    for e in spec.experiments:
-        exps.append(prepare(load_experiment(e.path), e))
-    kinds = {pe.exp.kind for pe in exps}
-    models = {k: build_model(rig, ModelOptions(pumping=k == "pumping")) for k in kinds}
-    return exps, models
+    return {k: build_model(rig, ModelOptions(pumping=k == "pumping"))
+            for k in {pe.exp.kind for pe in exps}}
+
+
+def _load_experiments(spec: FitSpec) -> tuple[list[PreparedExperiment], dict[str, UnitModel]]:
+    """The prepared experiments of ``spec`` and their models (:func:`_models`)."""
+    exps = [prepare(load_experiment(e.path), e) for e in spec.experiments]
+    return exps, _models(spec, exps)
 
 
 def _evaluate_experiment(exps, models, i: int, names: list[str], vals: dict[str, float],
@@ -445,10 +446,12 @@ class _Evaluator:
     processes (each builds its models once; experiments are independent, so they run in
     parallel and come back in order)."""
 
-    def __init__(self, spec: FitSpec, exps, models, jobs: int) -> None:
-        self.exps, self.models = exps, models
+    def __init__(self, spec: FitSpec, exps, jobs: int) -> None:
+        self.exps, self.models = exps, {}
         self.pool = None
-        if jobs > 1 and len(exps) > 1:
+        if not (jobs > 1 and len(exps) > 1):
+            self.models = _models(spec, exps)  # workers build their own otherwise
+        else:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
@@ -532,9 +535,9 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     """Run the fit of ``spec``; interruptible with Ctrl-C (keeps the best point so far)."""
     solver = solver or SolverOptions()
     t_start = time.perf_counter()
-    exps, models = _load_experiments(spec)
+    exps = [prepare(load_experiment(e.path), e) for e in spec.experiments]
     jobs = jobs if jobs > 0 else (os.cpu_count() or 1)
-    simulate_all = _Evaluator(spec, exps, models, jobs)
+    simulate_all = _Evaluator(spec, exps, jobs)
     names = [p.name for p in spec.free]
     lo = np.array([p.to_phi(p.lower) for p in spec.free])
     hi = np.array([p.to_phi(p.upper) for p in spec.free])
@@ -756,8 +759,6 @@ def _summarise(spec, exps, names, phi, r, J, ys, cost, nfev, wall, status):
                 abs(phi[i] - spec.free[i].to_phi(spec.free[i].upper)) < 1e-6:
             warn.append(f"{nme} is at a bound ({est[nme]:.4g}); its interval is not valid")
     # per-experiment metrics and traces at the estimate
-    vals = dict(spec.fixed)
-    vals.update(est)
     exp_rows, traces = [], []
     for pe, y in zip(exps, ys, strict=True):
         off = float(np.mean((pe.y - y)[pe.sel]))

@@ -30,11 +30,8 @@ from pzh.drives import triangular_charge
 from pzh.metrics import displacement_per_cycle, return_per_cycle
 from pzh.model import ModelOptions, UnitModel, build_model
 from pzh.rig import Rig
-from pzh.simulate import SimulationError, make_schedule, simulate
+from pzh.simulate import TIMING_PARAMS, SimulationError, make_schedule, simulate
 from pzh.valves import Pattern, PatternError, overlap_free_limit, parse_pattern
-
-TIMING_KEYS = ("valves.transition_time",)
-"""Parameters that set the valve schedule rather than the DAE."""
 
 
 def params_from_result(path: str | Path) -> dict[str, float]:
@@ -102,10 +99,11 @@ def pumping_model(rig: Rig) -> UnitModel:
 
 
 def _split_params(params: dict[str, float] | None, t_tr: float | None):
+    """Model parameters, and the transition time (the other timing keys are not used here)."""
     model_params = dict(params or {})
     t = model_params.pop("valves.transition_time", t_tr)
-    for k in [k for k in model_params if k.startswith("valves.") and k.endswith("_time")]:
-        model_params.pop(k)
+    for k in TIMING_PARAMS:
+        model_params.pop(k, None)
     return model_params, t
 
 

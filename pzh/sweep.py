@@ -273,26 +273,25 @@ def cases(spec: SweepSpec) -> list[dict[str, Any]]:
 # ------------------------------------------------------------------------------ one case
 
 
-_RIGS: dict[str, Any] = {}
-"""Per-process memo of loaded rigs, keyed by name and overrides (at most 8)."""
+@functools.lru_cache(maxsize=8)
+def _rig(name: str, overrides: tuple[tuple[str, str], ...]):
+    """The rig with ``--set``-style overrides, loaded once per process and combination."""
+    from pzh.rig import load_rig
+
+    return load_rig(name, dict(overrides) or None)
 
 
 def run_case(spec: SweepSpec, case: dict[str, Any]) -> dict[str, Any]:
     """Simulate one case (in whatever process runs it) and return its row."""
     from pzh.predict import pumping_point
-    from pzh.rig import load_rig
 
     t0 = time.perf_counter()
     values = {n: case[n] for n in spec.parameters}
-    overrides = {k: v for k, v in values.items() if k in _rig_keys(spec.rig)}
+    rig_keys = _rig_keys(spec.rig)
+    overrides = {k: v for k, v in values.items() if k in rig_keys}
     params = {k: v for k, v in values.items() if k not in overrides and k != "amplitude"}
-    key = json.dumps([spec.rig, sorted(overrides.items())])
-    if key not in _RIGS:
-        if len(_RIGS) >= 8:
-            _RIGS.pop(next(iter(_RIGS)))
-        _RIGS[key] = load_rig(spec.rig, {k: f"{v!r} {spec.units.get(k, '')}".strip()
-                                         for k, v in overrides.items()} or None)
-    rig = _RIGS[key]
+    rig = _rig(spec.rig, tuple(sorted((k, f"{v!r} {spec.units.get(k, '')}".strip())
+                                      for k, v in overrides.items())))
     res = pumping_point(rig, case["pattern"], case["freq_hz"], params, spec.cycles,
                         values.get("amplitude", spec.amplitude))
     row = {**case, **{o: res[o] for o in spec.outputs}, "overlap": res["overlap"],
