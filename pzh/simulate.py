@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from pzh.drives import Drive
+from pzh.fastcall import call
 from pzh.model import UnitModel
 from pzh.valves import (
     Pattern,
@@ -360,23 +361,27 @@ def simulate(
         x0, _ = model.rest_state(w0=float(drive.w[0]))
     z0 = np.asarray(model.algebraic_function()(t[0], x0, U[:, 0], p)).ravel()
     F = integrator(model, t, solver)
+    args = {"x0": x0, "p": p, "u": U}
+    if solver.keep_algebraic:
+        args["z0"] = z0
     try:
-        res = F(x0=x0, z0=z0, p=p, u=U) if solver.keep_algebraic else F(x0=x0, p=p, u=U)
+        res = call(F, args, ["xf", "zf"] if solver.keep_algebraic else ["xf"])
     except RuntimeError as exc:
         raise SimulationError(
             f"IDAS failed on {drive.label or 'the drive'} with valves {schedule.label}: {exc}. "
             "Try a tighter tolerance, fewer points per cycle, or check the parameters."
         ) from None
-    X = np.hstack([np.asarray(x0).reshape(-1, 1), res["xf"].full()])
+    X = np.hstack([np.asarray(x0).reshape(-1, 1), res["xf"]])
     Uo = np.hstack([U[:, :1], U])
     n = X.shape[1]
+    P = p.reshape(-1, 1)
     if solver.keep_algebraic:
-        Zs = np.hstack([z0.reshape(-1, 1), res["zf"].full()])
+        Zs = np.hstack([z0.reshape(-1, 1), res["zf"]])
     else:  # consistent with the inputs of the interval ending at each output time
-        Zs = model.mapped("algebraic", n)(t.reshape(1, -1), X, Uo,
-                                          np.tile(p.reshape(-1, 1), (1, n))).full()
-    Y = model.mapped("outputs", n)(t.reshape(1, -1), X, Zs, Uo,
-                                   np.tile(p.reshape(-1, 1), (1, n))).full()
+        Zs = call(model.mapped("algebraic", n), {"i0": t, "i1": X, "i2": Uo, "i3": P},
+                  ["o0"])["o0"]
+    Y = call(model.mapped("outputs", n), {"t": t, "x": X, "z": Zs, "u": Uo, "p": P},
+             ["y"])["y"]
     result = SimResult(
         t=t.copy(), y=Y, x=X, z=Zs,
         output_names=model.output_names, output_units=model.output_units,
