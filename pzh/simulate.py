@@ -12,11 +12,13 @@ import tempfile
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Literal
 
 import casadi as ca
 import numpy as np
 import pandas as pd
 
+from pzh import modal
 from pzh.drives import Drive
 from pzh.fastcall import call
 from pzh.model import UnitModel
@@ -47,14 +49,22 @@ class SimulationError(RuntimeError):
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """IDAS settings (one dict near the call, as in CasADi's own examples).
+    """Integrator settings; the IDAS ones in one dict near the call, as in CasADi's examples.
 
     BDF order is capped at 2 by default: the lumped network has many lightly damped modes at
     5-250 kHz (short wide lumps have little resistance), which lie outside the stability
     wedge of BDF orders 3-5 and force IDAS into steps of a microsecond. BDF2 is A-stable;
     with it a 50 Hz run needs 5x fewer steps at the same accuracy (docs/numerics.md).
+
+    ``method``: ``"idas"``; ``"modal"`` (:mod:`pzh.modal`: the linear network integrated
+    exactly in its eigenbasis, the nonlinear rows iterated; fixed valve states only); or
+    ``"auto"`` (the default): modal for runs at a fixed valve state when ``atol >= 1e-4``,
+    IDAS for every switching run, for tighter tolerances (the modal method's own error, from
+    its interpolation of the nonlinear terms, does not shrink with the tolerance) and
+    whenever the modal iteration does not converge.
     """
 
+    method: Literal["auto", "idas", "modal"] = "auto"
     rtol: float = 1e-5
     atol: float = 1e-3  # on scaled states: MPa, cm^3/s, um, mm/s, mC
     max_order: int = 2
@@ -76,7 +86,7 @@ class SolverOptions:
         }
 
 
-TIGHT = SolverOptions(rtol=1e-8, atol=1e-8, max_order=5)
+TIGHT = SolverOptions(method="idas", rtol=1e-8, atol=1e-8, max_order=5)
 """Tolerances for references and conservation checks."""
 
 
@@ -96,6 +106,7 @@ class SimResult:
     label: str = ""
     warnings: list[str] = field(default_factory=list)
     modes: list[tuple[float, float, str]] = field(default_factory=list)
+    solver: str = ""  # which integrator ran, e.g. "IDAS (BDF <= 2)" or "modal, 4 passes"
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
@@ -271,20 +282,16 @@ def input_grid(drive: Drive, schedule: ValveSchedule, timing: dict | None = None
     mids = 0.5 * (t[1:] + t[:-1])
     k = np.clip(np.searchsorted(drive.t, mids) - 1, 0, drive.rate.size - 1)
     rate = drive.rate[k]
-    rows = {"A": [], "B": []}
-    for v in ("A", "B"):
-        ps = pieces[v]
-        j = 0
-        for m in mids:
-            while j < len(ps) - 1 and m > ps[j].t1:
-                j += 1
-            rows[v].append((ps[j].a, ps[j].b))
+    # the piece of every interval: the first whose end is not before the interval's middle
+    which = {v: np.minimum(np.searchsorted([p.t1 for p in pieces[v]], mids),
+                           len(pieces[v]) - 1) for v in ("A", "B")}
     symbolic = timing is not None and any(
-        isinstance(x, (ca.MX, ca.SX)) for v in rows for ab in rows[v] for x in ab)
+        isinstance(x, (ca.MX, ca.SX)) for v in pieces for p in pieces[v] for x in (p.a, p.b))
     if not symbolic:
-        U = np.vstack([rate, [a for a, _ in rows["A"]], [b for _, b in rows["A"]],
-                       [a for a, _ in rows["B"]], [b for _, b in rows["B"]]]).astype(float)
+        U = np.vstack([rate] + [np.array([getattr(p, c) for p in pieces[v]], float)[which[v]]
+                                for v in ("A", "B") for c in ("a", "b")])
         return t, U, pieces
+    rows = {v: [(pieces[v][j].a, pieces[v][j].b) for j in which[v]] for v in ("A", "B")}
     cols = [ca.vertcat(float(rate[i]), rows["A"][i][0], rows["A"][i][1], rows["B"][i][0],
                        rows["B"][i][1]) for i in range(mids.size)]
     return t, ca.horzcat(*cols), pieces
@@ -360,26 +367,30 @@ def simulate(
     if x0 is None:
         x0, _ = model.rest_state(w0=float(drive.w[0]))
     z0 = np.asarray(model.algebraic_function()(t[0], x0, U[:, 0], p)).ravel()
-    F = integrator(model, t, solver)
-    args = {"x0": x0, "p": p, "u": U}
-    if solver.keep_algebraic:
-        args["z0"] = z0
-    try:
-        res = call(F, args, ["xf", "zf"] if solver.keep_algebraic else ["xf"])
-    except RuntimeError as exc:
-        raise SimulationError(
-            f"IDAS failed on {drive.label or 'the drive'} with valves {schedule.label}: {exc}. "
-            "Try a tighter tolerance, fewer points per cycle, or check the parameters."
-        ) from None
-    X = np.hstack([np.asarray(x0).reshape(-1, 1), res["xf"]])
+    X, used = None, ""
+    fixed = not schedule.windows and not solver.keep_algebraic
+    if solver.method == "modal" or (solver.method == "auto" and fixed and solver.atol >= 1e-4):
+        if not fixed:
+            raise ValueError("method='modal' needs a fixed valve state (no switching) and "
+                             "keep_algebraic=False; use method='idas' or 'auto'")
+        try:
+            run = modal.integrate(model, t, U, np.asarray(x0, float), p, tol=solver.atol)
+            X, used = run.X, f"modal, {run.passes} passes"
+        except modal.ModalError as exc:
+            if solver.method == "modal":
+                raise SimulationError(f"modal integration failed on {drive.label or 'the drive'}"
+                                      f" with valves {schedule.label}: {exc}; use method='idas'"
+                                      ) from None
+            used = f"IDAS (modal did not converge: {exc})"
+    if X is None:
+        X = _integrate_idas(model, t, U, x0, z0, p, solver, drive, schedule)
+        used = used or f"IDAS (BDF <= {solver.max_order})"
     Uo = np.hstack([U[:, :1], U])
     n = X.shape[1]
     P = p.reshape(-1, 1)
-    if solver.keep_algebraic:
-        Zs = np.hstack([z0.reshape(-1, 1), res["zf"]])
-    else:  # consistent with the inputs of the interval ending at each output time
-        Zs = call(model.mapped("algebraic", n), {"i0": t, "i1": X, "i2": Uo, "i3": P},
-                  ["o0"])["o0"]
+    # algebraic states consistent with the inputs of the interval ending at each output time
+    # (with keep_algebraic IDAS's own are the same up to its tolerance)
+    Zs = call(model.mapped("algebraic", n), {"i0": t, "i1": X, "i2": Uo, "i3": P}, ["o0"])["o0"]
     Y = call(model.mapped("outputs", n), {"t": t, "x": X, "z": Zs, "u": Uo, "p": P},
              ["y"])["y"]
     result = SimResult(
@@ -388,10 +399,28 @@ def simulate(
         params=dict(zip(model.p_names, map(float, p), strict=True)),
         x_names=model.x_names, x_scale=model.x_scale,
         label=f"{model.rig.name}: {drive.label}, valves {schedule.label}",
-        modes=valve_modes(pieces, float(t[-1])),
+        modes=valve_modes(pieces, float(t[-1])), solver=used,
     )
     _pressure_warnings(model, result)
     return result
+
+
+def _integrate_idas(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray,
+                    z0: np.ndarray, p: np.ndarray, solver: SolverOptions, drive: Drive,
+                    schedule: ValveSchedule) -> np.ndarray:
+    """Scaled states on ``t`` (the start included) from one IDAS run."""
+    F = integrator(model, t, solver)
+    args = {"x0": x0, "p": p, "u": U}
+    if solver.keep_algebraic:
+        args["z0"] = z0
+    try:
+        res = call(F, args, ["xf"])
+    except RuntimeError as exc:
+        raise SimulationError(
+            f"IDAS failed on {drive.label or 'the drive'} with valves {schedule.label}: {exc}. "
+            "Try a tighter tolerance, fewer points per cycle, or check the parameters."
+        ) from None
+    return np.hstack([np.asarray(x0, float).reshape(-1, 1), res["xf"]])
 
 
 def _pressure_warnings(model: UnitModel, result: SimResult) -> None:
