@@ -34,13 +34,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
+import numba
 import numpy as np
-from scipy.signal import lfilter
 
 from pzh.fastcall import call
 from pzh.model import UnitModel
-
-_ONE = np.ones(1)
 
 
 class ModalError(RuntimeError):
@@ -52,6 +50,7 @@ class ModalOptions:
     h_max: float = 1e-4
     """Longest step for the remainder's linear interpolation [s] (the grid is subdivided)."""
     max_passes: int = 30
+    max_refinements: int = 4
 
 
 @dataclass(frozen=True)
@@ -66,6 +65,7 @@ class ModalForm:
     W: np.ndarray  # modes x keep, rows of V^-1
     beta: np.ndarray  # modes x 3: W a_w, W b_I, W c (drive state, drive rate, constant)
     x_ref: np.ndarray
+    nl: np.ndarray  # the nonlinear rows (full-x indices)
     W_nl: np.ndarray  # modes x nonlinear rows
     need: np.ndarray  # states the remainder depends on (full-x indices)
     remainder: ca.Function | None  # (x_need, rate) -> the nonlinear rows of the ODE
@@ -142,7 +142,8 @@ def modal_form(model: UnitModel, x_ref: np.ndarray, u_ref: np.ndarray,
     keep_pos = {int(k): i for i, k in enumerate(keep)}
     form = ModalForm(
         keep=keep, iw=iw, lam=lam_p, V=V_p, W=W_p, beta=beta, x_ref=x_ref.copy(),
-        W_nl=W_p[:, [keep_pos[int(i)] for i in nl]], need=need, remainder=remainder, lin_nl=lin_nl,
+        nl=nl, W_nl=W_p[:, [keep_pos[int(i)] for i in nl]], need=need, remainder=remainder,
+        lin_nl=lin_nl,
         condition=condition, mapped={},
     )
     old = [k for k in cache if isinstance(k, tuple) and k[0] == "modal_form"]
@@ -162,58 +163,82 @@ def _phis(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return e, phi1, phi2
 
 
-def _solve(runs: list, n_steps: int, coef: np.ndarray, forcing: np.ndarray,
-           z0: np.ndarray) -> np.ndarray:
+@dataclass(frozen=True)
+class _Steps:
+    """The fine grid: its steps fall into a few classes of equal length, each with its
+    exponentials (modes x classes)."""
+
+    h: np.ndarray  # every step [s]
+    cls: np.ndarray  # class of every step
+    e: np.ndarray  # e^(lam h)
+    p1: np.ndarray  # h phi1(lam h)
+    p2: np.ndarray  # h phi2(lam h)
+    members: list  # steps of every class
+
+    @classmethod
+    def of(cls, h: np.ndarray, lam: np.ndarray, half: bool = False) -> _Steps:
+        # lengths equal to 1e-9 count as equal (float grids differ in the last bits)
+        key = np.round(np.log(h) / 1e-9).astype(np.int64)
+        uniq, which = np.unique(key, return_inverse=True)
+        first = np.array([np.flatnonzero(which == c)[0] for c in range(uniq.size)])
+        hc = h[first] / (2 if half else 1)
+        e, p1, p2 = _phis(lam[:, None] * hc[None, :])
+        return cls(h=h, cls=which.astype(np.int64), e=e, p1=p1 * hc, p2=p2 * hc,
+                   members=[np.flatnonzero(which == c) for c in range(uniq.size)])
+
+
+def _forcing(steps: _Steps, coef: np.ndarray, forcing: np.ndarray, a: int, b: int,
+             half_slope: bool = False) -> np.ndarray:
+    """``g`` of the steps ``a..b-1``: ``h phi1 (coef[:, :k] @ start) + h phi2 (coef[:, k:] @
+    slope)`` (the slope halved for a half step)."""
+    M, k = coef.shape[0], coef.shape[1] // 2
+    g = np.empty((M, b - a), complex)
+    if len(steps.members) == 1:
+        c = np.hstack([steps.p1[:, :1] * coef[:, :k],
+                       steps.p2[:, :1] * coef[:, k:] * (0.5 if half_slope else 1.0)])
+        f = np.ascontiguousarray(forcing[:, a:b])
+        g.real, g.imag = c.real @ f, c.imag @ f
+        return g
+    for i in range(len(steps.members)):
+        idx = np.flatnonzero(steps.cls[a:b] == i)
+        if idx.size:
+            c = np.hstack([steps.p1[:, i:i + 1] * coef[:, :k],
+                           steps.p2[:, i:i + 1] * coef[:, k:] * (0.5 if half_slope else 1.0)])
+            f = forcing[:, a + idx]
+            g[:, idx] = (c.real @ f) + 1j * (c.imag @ f)
+    return g
+
+
+def _solve(steps: _Steps, coef: np.ndarray, forcing: np.ndarray, z0: np.ndarray) -> np.ndarray:
     """Modal coordinates on the fine grid, stacked real over imaginary (2M x steps+1), for a
     forcing linear on every step: ``coef[:, :k] @ forcing[:k]`` at its start, changing by
-    ``coef[:, k:] @ forcing[k:]`` over it. ``runs`` are ``(a, b, e, h phi1, h phi2)`` of the
-    steps ``a..b-1`` of equal length."""
-    M = z0.size
-    k = coef.shape[1] // 2
-    S = np.empty((2 * M, n_steps + 1))
+    ``coef[:, k:] @ forcing[k:]`` over it."""
+    M, n = z0.size, steps.h.size
+    S = np.empty((2 * M, n + 1))
     S[:M, 0], S[M:, 0] = z0.real, z0.imag
-    for a0, b0, e, ph1h, ph2h in runs:
-        c = np.hstack([ph1h[:, None] * coef[:, :k], ph2h[:, None] * coef[:, k:]])
-        for a in range(a0, b0, _CHUNK):  # in chunks that stay in the cache
-            b = min(a + _CHUNK, b0)
-            g = np.empty((M, b - a), complex)
-            f = np.ascontiguousarray(forcing[:, a:b])
-            g.real, g.imag = c.real @ f, c.imag @ f
-            _recurrence(e, g, S, a)
+    for a in range(0, n, _CHUNK):  # in chunks that stay in the cache
+        b = min(a + _CHUNK, n)
+        _recurrence(steps.e, steps.cls[a:b], _forcing(steps, coef, forcing, a, b), S, a)
     return S
 
 
 _CHUNK = 2048
 
 
-def _recurrence_lfilter(e: np.ndarray, g: np.ndarray, S: np.ndarray, a: int) -> None:
+def _recurrence_loop(e: np.ndarray, cls: np.ndarray, g: np.ndarray, S: np.ndarray,
+                     a: int) -> None:
     """``z[k+1] = e z[k] + g[k]`` for every mode from ``z[a]``, into ``S`` (real over
-    imaginary); scipy's IIR filter, one call per mode."""
-    M, n = g.shape
-    for m in range(M):
-        y = lfilter(_ONE, [1.0, -e[m]], g[m], zi=[e[m] * (S[m, a] + 1j * S[M + m, a])])[0]
-        S[m, a + 1:a + n + 1] = y.real
-        S[M + m, a + 1:a + n + 1] = y.imag
-
-
-def _recurrence_loop(e: np.ndarray, g: np.ndarray, S: np.ndarray, a: int) -> None:
-    """The same recurrence as one compiled loop (numba): 10-30x faster than the filter."""
+    imaginary); ``e[:, cls[k]]`` is the exponential of step k."""
     M, n = g.shape
     for m in range(M):
         z = complex(S[m, a], S[M + m, a])
-        em = e[m]
         for j in range(n):
-            z = em * z + g[m, j]
+            z = e[m, cls[j]] * z + g[m, j]
             S[m, a + j + 1] = z.real
             S[M + m, a + j + 1] = z.imag
 
 
-try:
-    import numba
-
-    _recurrence = numba.njit(cache=True, nogil=True)(_recurrence_loop)
-except ImportError:  # pragma: no cover - numba is a declared dependency
-    _recurrence = _recurrence_lfilter
+_recurrence = numba.njit(cache=True, nogil=True)(_recurrence_loop)
 
 
 @dataclass
@@ -222,15 +247,29 @@ class ModalRun:
     passes: int  # solves of the modal system (1 = linear, no remainder)
     change: float  # largest state change in the last pass (scaled units)
     condition: float
+    local: float = 0.0  # largest weighted RMS local error of the interpolation (test: <= 1)
+    steps: int = 0  # fine steps taken
+    refinements: int = 0
+    sub: np.ndarray | None = None  # steps per grid interval
+
+
+def _stacked(V: np.ndarray) -> np.ndarray:
+    """``V_s`` with ``Re(V z) = V_s @ S`` for ``S`` stacked real over imaginary."""
+    return np.hstack([V.real, -V.imag])
 
 
 def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p: np.ndarray,
-              tol: float, options: ModalOptions | None = None) -> ModalRun:
+              tol: float, rtol: float = 0.0, options: ModalOptions | None = None) -> ModalRun:
     """Scaled states on the grid ``t`` from ``x0`` for inputs ``U`` constant on each interval
     (drive rate, valve openings ``a + b t``); the openings must be fixed (``b = 0``).
 
-    ``tol`` bounds the estimated fixed-point error of the states the remainder depends on
-    (scaled units, as IDAS's ``atol``)."""
+    ``tol`` (scaled units, IDAS's ``atol``) bounds the estimated fixed-point error of the
+    states the remainder depends on. The remainder's interpolation passes IDAS's local error
+    test (weighted RMS over all states of ``|error| / (rtol |x| + tol)`` at most 1 on every
+    step); if a step fails, every step is shortened (local error ~ h^3) and the run repeated,
+    up to ``options.max_refinements`` times; the accepted steps are reused for the next run
+    on the same grid. Raises :class:`ModalError` if that is not enough or the
+    iteration does not converge."""
     opts = options or ModalOptions()
     if U.shape[0] > 1 and (np.ptp(U[1:], axis=1).max() > 0 or np.abs(U[[2, 4]]).max() > 0):
         raise ValueError("modal integration needs fixed valve openings (no valve switching)")
@@ -238,82 +277,131 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     u_ref = U[:, 0].copy()
     u_ref[0] = 0.0
     form = modal_form(model, x0, u_ref, p)
-    iw, lam = form.iw, form.lam
-    # fine grid: every interval split into equal steps of at most h_max
     h = np.diff(t)
-    sub = np.maximum(1, np.ceil(h / opts.h_max - 1e-9).astype(int))
-    steps = np.repeat(h / sub, sub)
+    key = ("sub", t.tobytes(), U[0].tobytes(), x0.tobytes(), tol, rtol)
+    sub = form.mapped.get(key)
+    if sub is None:
+        sub = np.maximum(1, np.ceil(h / opts.h_max - 1e-9).astype(int))
+    for k in range(opts.max_refinements + 1):
+        run, _ = _integrate(model, form, t, U, x0, sub, tol, rtol, opts.max_passes)
+        if run.local <= 1.0:
+            run.refinements = k
+            form.mapped[key] = sub
+            return run
+        # shorter steps everywhere (local error ~ h^3). Splitting only the failing intervals
+        # was tried: the interpolation error is aliasing of the fast modes' ringing in the
+        # nonlinear terms, and a mixed grid made the global error larger, not smaller.
+        sub = sub * max(2, int(np.ceil((run.local / 0.8) ** (1 / 3))))
+    raise ModalError(f"the nonlinear terms change too fast for the interpolation (local error "
+                     f"test {run.local:.3g} > 1 after {opts.max_refinements} refinements)")
+
+
+def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
+               x0: np.ndarray, sub: np.ndarray, tol: float, rtol: float,
+               max_passes: int) -> tuple[ModalRun, np.ndarray]:
+    """One modal run with every grid interval split into ``sub`` equal steps; returns the
+    run and the local error test of every grid interval."""
+    iw, lam = form.iw, form.lam
+    h = np.diff(t)
+    steps_h = np.repeat(h / sub, sub)
     interval = np.repeat(np.arange(h.size), sub)
     ends = np.concatenate([[0], np.cumsum(sub)])  # fine index of every grid point
     rate = U[0, interval]
-    w = np.concatenate([[x0[iw]], x0[iw] + np.cumsum(rate * steps / model.x_scale[iw])])
-    # runs of equal steps share their exponentials (equal to 1e-9: float grids differ in
-    # the last bits)
-    brk = np.flatnonzero(np.abs(np.diff(steps)) > 1e-9 * steps[1:]) + 1
-    bounds = np.concatenate([[0], brk, [steps.size]])
-    runs = []
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        e, ph1, ph2 = _phis(lam * steps[a])
-        runs.append((a, b, e, ph1 * steps[a], ph2 * steps[a]))
-
+    w = np.concatenate([[x0[iw]], x0[iw] + np.cumsum(rate * steps_h / model.x_scale[iw])])
+    steps = _Steps.of(steps_h, lam)
     M = lam.size
-
-    def stacked(V: np.ndarray) -> np.ndarray:
-        """``V_s`` with ``Re(V z) = V_s @ S``."""
-        return np.hstack([V.real, -V.imag])
-
     # the linear response once; every pass adds the response to the remainder
     z0 = form.W @ (x0[form.keep] - form.x_ref[form.keep])
     drive = np.vstack([w[:-1] - form.x_ref[iw], rate, np.ones_like(rate), np.diff(w),
                        np.zeros_like(rate), np.zeros_like(rate)])
     coef = np.hstack([form.beta, form.beta[:, :1], 0 * form.beta[:, 1:]])
-    S = _solve(runs, steps.size, coef, drive, z0)
-    passes, change = 1, 0.0
+    S = _solve(steps, coef, drive, z0)
+    passes, change, wrms = 1, 0.0, np.zeros(h.size)
     if form.remainder is not None:
         keep_pos = {int(k): i for i, k in enumerate(form.keep)}
         V_need = np.zeros((form.need.size, M), complex)
         rows = [j for j, i in enumerate(form.need) if int(i) != iw]
         V_need[rows] = form.V[[keep_pos[int(form.need[j])] for j in rows]]
-        V_need = stacked(V_need)
+        V_need = _stacked(V_need)
         X_lin = form.x_ref[form.need, None] + V_need @ S
         if iw in form.need:
             X_lin[list(form.need).index(iw)] = w
         X_need = X_lin
         rate_f = np.concatenate([rate, rate[-1:]])
-        n_f = steps.size + 1
-        if n_f not in form.mapped:
-            form.mapped.clear()
-            form.mapped[n_f] = form.remainder.map(n_f)
         coef_nl = np.hstack([form.W_nl, form.W_nl])
         zero = np.zeros(M, complex)
         last = None
         while True:
-            r = call(form.mapped[n_f], {"x": X_need, "rate": rate_f}, ["f"])["f"]
-            r -= form.lin_nl @ np.vstack([X_need - form.x_ref[form.need, None], rate_f,
-                                          np.ones_like(rate_f)])
+            r = _remainder(form, X_need, rate_f)
             forcing = np.vstack([r[:, :-1], np.diff(r, axis=1)])
-            S_rem = _solve(runs, steps.size, coef_nl, forcing, zero)
+            S_rem = _solve(steps, coef_nl, forcing, zero)
             passes += 1
             new = X_lin + V_need @ S_rem
             change = float(np.abs(new - X_need).max())
             X_need = new
             if not np.isfinite(change) or (last is not None and passes > 4 and change > last):
-                raise ModalError(f"the nonlinear remainder does not converge (pass "
-                                      f"{passes}: change {change:.3g})")
+                raise ModalError(f"the nonlinear remainder does not converge (pass {passes}: "
+                                 f"change {change:.3g})")
             # a contraction by q per pass leaves an error of about change * q / (1 - q)
             q = change / last if last else 1.0
             if change <= tol or (q < 0.5 and change * q / (1 - q) <= tol):
                 break
-            if passes >= opts.max_passes:
-                raise ModalError(f"no convergence in {passes} passes (change "
-                                      f"{change:.3g}, tolerance {tol:.3g})")
+            if passes >= max_passes:
+                raise ModalError(f"no convergence in {passes} passes (change {change:.3g}, "
+                                 f"tolerance {tol:.3g})")
             last = change
         S += S_rem
+        # local error of the interpolation: the defect at every step's middle
+        parts = [(coef, drive), (coef_nl, forcing)]
+        mid = _midpoints(form, steps, S, parts, V_need)
+        r_mid = _remainder(form, mid, rate)
+        le = (2.0 / 3.0) * np.abs(r_mid - 0.5 * (r[:, :-1] + r[:, 1:])) * steps.h
+        weights = rtol * np.abs(_states(form, S, form.nl)).max(axis=1) + tol
+        wrms_steps = np.sqrt(((le / weights[:, None]) ** 2).sum(axis=0) / model.nx)
+        wrms = np.maximum.reduceat(wrms_steps, ends[:-1])
     if not np.array_equal(ends, np.arange(t.size)):
         S, w = S[:, ends], w[ends]
     # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
     X = np.empty((model.nx, t.size), order="F")
-    X_keep = (S.T @ stacked(form.V).T).T + form.x_ref[form.keep, None]
+    X_keep = (S.T @ _stacked(form.V).T).T + form.x_ref[form.keep, None]
     X[:iw], X[iw + 1:] = X_keep[:iw], X_keep[iw:]
     X[iw] = w
-    return ModalRun(X=X, passes=passes, change=change, condition=form.condition)
+    run = ModalRun(X=X, passes=passes, change=change, condition=form.condition,
+                   local=float(wrms.max()) if wrms.size else 0.0, steps=int(steps.h.size),
+                   sub=sub)
+    return run, wrms
+
+
+def _states(form: ModalForm, S: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """States ``rows`` (full-x indices, not the drive state) from the modal coordinates."""
+    keep_pos = {int(k): i for i, k in enumerate(form.keep)}
+    V = _stacked(form.V[[keep_pos[int(i)] for i in rows]])
+    return form.x_ref[rows, None] + V @ S
+
+
+def _remainder(form: ModalForm, X_need: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """The nonlinear rows minus their linearisation, at every column of ``X_need``."""
+    n = X_need.shape[1]
+    if n not in form.mapped:
+        if len(form.mapped) > 16:
+            form.mapped.clear()
+        form.mapped[n] = form.remainder.map(n)
+    r = call(form.mapped[n], {"x": X_need, "rate": rate}, ["f"])["f"]
+    r -= form.lin_nl @ np.vstack([X_need - form.x_ref[form.need, None], rate, np.ones(n)])
+    return r
+
+
+def _midpoints(form: ModalForm, steps: _Steps, S: np.ndarray, parts: list,
+               V_need: np.ndarray) -> np.ndarray:
+    """The states the remainder needs at the middle of every step: a half step of the same
+    exponential integrator from the step's start (exact for the interpolated forcing)."""
+    M, n = form.lam.size, steps.h.size
+    half = _Steps.of(steps.h, form.lam, half=True)
+    mid = np.empty((V_need.shape[0], n))
+    for a in range(0, n, _CHUNK):
+        b = min(a + _CHUNK, n)
+        z = (S[:M, a:b] + 1j * S[M:, a:b]) * half.e[:, half.cls[a:b]]
+        for coef, forcing in parts:
+            z += _forcing(half, coef, forcing, a, b, half_slope=True)
+        mid[:, a:b] = V_need @ np.vstack([z.real, z.imag])
+    return mid + form.x_ref[form.need, None]

@@ -374,8 +374,10 @@ def simulate(
             raise ValueError("method='modal' needs a fixed valve state (no switching) and "
                              "keep_algebraic=False; use method='idas' or 'auto'")
         try:
-            run = modal.integrate(model, t, U, np.asarray(x0, float), p, tol=solver.atol)
-            X, used = run.X, f"modal, {run.passes} passes"
+            run = modal.integrate(model, t, U, np.asarray(x0, float), p, tol=solver.atol,
+                                 rtol=solver.rtol)
+            X, used = run.X, (f"modal, {run.passes} passes, {run.steps} steps"
+                              + (f" ({run.refinements} refinements)" if run.refinements else ""))
         except modal.ModalError as exc:
             if solver.method == "modal":
                 raise SimulationError(f"modal integration failed on {drive.label or 'the drive'}"

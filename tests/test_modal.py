@@ -1,0 +1,164 @@
+"""Modal integration at fixed valve states (pzh.modal) against tight IDAS references."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from pzh import modal
+from pzh.drives import Drive, triangular_charge
+from pzh.model import ModelOptions, build_model
+from pzh.rig import load_rig
+from pzh.simulate import TIGHT, SimulationError, SolverOptions, simulate
+
+MODAL = SolverOptions(method="modal")
+IDAS = SolverOptions(method="idas")
+
+
+def _errors(r, ref):
+    """Max error of x_c [um] and of every state relative to the largest state range."""
+    scale = np.ptp(ref.x, axis=1).max()
+    return np.abs(r.xc_um - ref.xc_um).max(), np.abs(r.x - ref.x).max() / scale
+
+
+def test_linear_unit_is_exact_on_a_coarse_grid(rig):
+    """Fixed chamber volumes and the linear air law make the unit linear: the modal solution
+    is exact at any step, here 20 points per cycle at 50 Hz (IDAS needs thousands of steps)."""
+    m = build_model(rig, ModelOptions(volumes="fixed"))
+    d = triangular_charge(50.0, 6.5e-3, cycles=3, points_per_cycle=20)
+    ref = simulate(m, d, "one-sided-B", solver=TIGHT)
+    r = simulate(m, d, "one-sided-B", solver=MODAL)
+    assert r.solver.startswith("modal")
+    e_xc, e_all = _errors(r, ref)
+    assert np.ptp(ref.xc_um) > 30  # a real stroke
+    assert e_xc < 1e-5 and e_all < 1e-6
+
+
+def test_linear_unit_conserves_volume(rig):
+    """sum C dp = swept volume (fixed volumes, linear law) to round-off under the modal method."""
+    m = build_model(rig, ModelOptions(volumes="fixed"))
+    r = simulate(m, triangular_charge(50.0, 6.5e-3, cycles=1.5), "none", solver=MODAL)
+    Cf = ca.Function("C", [m.x, m.p], [m.node_capacitance])
+    C = np.asarray(Cf(r.x[:, 0], m.params())).ravel()
+    nq = sum(1 for n in m.x_names if n.startswith("q:"))
+    compression = C @ (r.x[nq:nq + C.size] * 1e6)
+    net = m.network
+    A_p, A_A, A_B = (net.piston_area(k) for k in ("pump", "cylinder.A", "cylinder.B"))
+    swept = A_p * r.state("x_p") + (A_A - A_B) * r.state("x_c")
+    scale = np.abs(A_p * r.state("x_p")).max()
+    assert scale > 1e-9
+    assert np.abs(compression - swept).max() < 1e-9 * scale
+
+
+@pytest.mark.parametrize("valves", ["one-sided-B", "one-sided-A", "none", "both"])
+def test_default_rig_matches_tight_idas_better_than_idas_default(rig, valves):
+    """Moving chamber volumes make four rows nonlinear; iterated, with IDAS's local error test
+    on their interpolation, the modal result is closer to a tight reference than IDAS at the
+    same tolerances."""
+    m = build_model(rig)
+    d = triangular_charge(50.0, 6.5e-3, cycles=4)
+    ref = simulate(m, d, valves, solver=TIGHT)
+    r = simulate(m, d, valves)  # auto: modal at a fixed valve state
+    assert r.solver.startswith("modal")
+    idas = simulate(m, d, valves, solver=IDAS)
+    e_xc, e_all = _errors(r, ref)
+    i_xc, i_all = _errors(idas, ref)
+    assert e_xc < 0.01 and e_all < 0.01
+    assert e_xc <= i_xc + 1e-6 and e_all <= i_all
+
+
+def test_single_ended_rig_and_more_lumps():
+    for rig, opts in ((load_rig("nasser2000-single-ended"), ModelOptions()),
+                      (load_rig(), ModelOptions(lump_factor=2))):
+        m = build_model(rig, opts)
+        d = triangular_charge(30.0, 6.5e-3, cycles=3)
+        ref = simulate(m, d, "one-sided-B", solver=TIGHT)
+        e_xc, e_all = _errors(simulate(m, d, "one-sided-B", solver=MODAL), ref)
+        assert e_xc < 0.01 and e_all < 0.01, rig.name
+
+
+def test_voltage_control(rig):
+    m = build_model(rig, ModelOptions(control="voltage"))
+    t = np.linspace(0.0, 0.06, 601)
+    v = 400.0 * (1 - 2 * np.abs(((t * 50.0) % 1.0) - 0.5))  # triangular 0-400-0 V at 50 Hz
+    d = Drive(t=t, w=v, kind="voltage")
+    ref = simulate(m, d, "one-sided-B", solver=TIGHT)
+    e_xc, e_all = _errors(simulate(m, d, "one-sided-B", solver=MODAL), ref)
+    assert np.ptp(ref.xc_um) > 1
+    assert e_xc < 0.01 and e_all < 0.01
+
+
+def test_irregular_grid(rig):
+    """A recorded drive with uneven sample times: the grid splits into runs of equal steps."""
+    rng = np.random.default_rng(3)
+    t = np.cumsum(np.r_[0.0, rng.uniform(0.5e-4, 1.5e-4, 600)])
+    q = 3.25e-3 * (1 - np.cos(2 * np.pi * 40.0 * t))
+    m = build_model(rig)
+    d = Drive(t=t, w=q, kind="charge")
+    ref = simulate(m, d, "one-sided-B", solver=TIGHT)
+    e_xc, e_all = _errors(simulate(m, d, "one-sided-B", solver=MODAL), ref)
+    assert e_xc < 0.01 and e_all < 0.01
+
+
+def test_rest_stays_at_rest_exactly(rig):
+    m = build_model(rig)
+    t = np.linspace(0, 0.05, 101)
+    r = simulate(m, Drive(t=t, w=np.zeros_like(t), kind="charge"), "one-sided-B", solver=MODAL)
+    assert np.abs(r.x).max() < 1e-12
+
+
+def test_strong_nonlinearity_falls_back_to_idas(rig):
+    """The polytropic law near the pressure floor does not contract: auto hands the run to
+    IDAS (and says so); method='modal' refuses with a clear error. (So does a stack that
+    starts charged with the unit at rest: a force step.)"""
+    m = build_model(rig, ModelOptions(pumping=True))
+    d = triangular_charge(50.0, 6.5e-3, cycles=2)
+    r = simulate(m, d, "one-sided-B")
+    assert r.solver.startswith("IDAS (modal did not converge")
+    with pytest.raises(SimulationError, match="method='idas'"):
+        simulate(m, d, "one-sided-B", solver=MODAL)
+
+
+def test_modal_needs_a_fixed_valve_state(rig):
+    m = build_model(rig, ModelOptions(pumping=True))
+    with pytest.raises(ValueError, match="fixed valve state"):
+        simulate(m, triangular_charge(5.0, 6.5e-3, cycles=1), "offset25", solver=MODAL)
+
+
+def test_tight_tolerances_use_idas(rig):
+    m = build_model(rig)
+    r = simulate(m, triangular_charge(50.0, 6.5e-3, cycles=1), "one-sided-B",
+                 solver=SolverOptions(rtol=1e-8, atol=1e-8))
+    assert r.solver.startswith("IDAS")
+
+
+def test_compiled_recurrence_matches_the_plain_loop():
+    """The numba kernel against the same loop in Python, with two step classes."""
+    rng = np.random.default_rng(0)
+    M, n = 7, 300
+    e = 0.95 * np.exp(1j * rng.uniform(0, 3, (M, 2)))
+    cls = (rng.random(n) > 0.7).astype(np.int64)
+    g = rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))
+    S1 = np.zeros((2 * M, n + 11))
+    S1[:, 10] = rng.normal(size=2 * M)
+    S2 = S1.copy()
+    modal._recurrence(e, cls, g, S1, 10)
+    z = S2[:M, 10] + 1j * S2[M:, 10]
+    for k in range(n):  # by hand
+        z = e[np.arange(M), cls[k]] * z + g[:, k]
+    assert np.allclose(S1[:M, -1] + 1j * S1[M:, -1], z, rtol=1e-12, atol=1e-12)
+    modal._recurrence_loop(e, cls, g, S2, 10)
+    assert np.allclose(S1, S2, rtol=1e-12, atol=1e-12)
+
+
+def test_violent_drive_refines_the_steps(rig):
+    """A square charge with one-sample edges (65 A for 0.1 ms) rings the lumps hard: the local
+    error test shortens the steps, and the result is still closer to the reference than
+    IDAS's at the same tolerances."""
+    m = build_model(rig)
+    t = np.linspace(0.0, 0.2, 2001)
+    d = Drive(t=t, w=6.5e-3 * (((t * 10.0) % 1.0) > 0.5), kind="charge")
+    ref = simulate(m, d, "one-sided-B", solver=TIGHT)
+    r = simulate(m, d, "one-sided-B", solver=MODAL)
+    assert "refinements" in r.solver
+    idas = simulate(m, d, "one-sided-B", solver=IDAS)
+    assert _errors(r, ref)[0] < _errors(idas, ref)[0]
