@@ -37,6 +37,7 @@ import casadi as ca
 import numba
 import numpy as np
 
+from pzh.compiled import evaluate
 from pzh.fastcall import call
 from pzh.model import UnitModel
 
@@ -51,6 +52,12 @@ class ModalOptions:
     """Longest step for the remainder's linear interpolation [s] (the grid is subdivided)."""
     max_passes: int = 30
     max_refinements: int = 4
+    relinearise: bool = True
+    error_factor: float = 10.0
+    """The interpolation's estimated global error is held to this times the tolerances (IDAS's
+    weighted RMS norm): the global error IDAS itself reaches at the same tolerances on these
+    runs (x_c: 0.012-0.032 um at atol 1e-3; docs/numerics.md)."""
+    """Linearise at the mean state of the linear response rather than at the start."""
 
 
 @dataclass(frozen=True)
@@ -68,10 +75,12 @@ class ModalForm:
     nl: np.ndarray  # the nonlinear rows (full-x indices)
     W_nl: np.ndarray  # modes x nonlinear rows
     need: np.ndarray  # states the remainder depends on (full-x indices)
-    remainder: ca.Function | None  # (x_need, rate) -> the nonlinear rows of the ODE
+    remainder: ca.Function | None  # (x_need, u, p) -> the nonlinear rows of the ODE
+    p: np.ndarray
+    u_ref: np.ndarray
     lin_nl: np.ndarray  # their linearisation: rows x (need, rate, 1), in x - x_ref
     condition: float  # of V (about 400 on the default rig)
-    mapped: dict
+    memo: dict  # accepted step splittings by grid
 
 
 def _symbolic(model: UnitModel) -> dict:
@@ -92,10 +101,19 @@ def _symbolic(model: UnitModel) -> dict:
     out = {
         "jac": ca.Function("modal_jac", [t, x, u, p], [ca.densify(J), ca.densify(f)],
                            ["t", "x", "u", "p"], ["J", "f"]),
-        "f_nl": f[nl] if nl else None,
         "nl": np.array(nl, dtype=int),
         "iw": iw,
+        "remainder": None,
+        "need": np.zeros(0, dtype=int),
     }
+    if nl:
+        # the nonlinear rows as functions of the states they depend on (t = 0: time enters
+        # only through the openings' slopes, zero here)
+        f_nl = ca.substitute(f[nl], t, 0.0)
+        need = sorted({int(j) for j in ca.jacobian(f_nl, x).sparsity().get_col()})
+        out["need"] = np.array(need, dtype=int)
+        out["remainder"] = ca.Function("modal_nonlinear_rows", [x[need], u, p],
+                                       [ca.densify(f_nl)], ["x", "u", "p"], ["f"])
     model._cache["modal"] = out
     return out
 
@@ -125,26 +143,15 @@ def modal_form(model: UnitModel, x_ref: np.ndarray, u_ref: np.ndarray,
     V_p = V[:, pick] * np.where(upper, 2.0, 1.0)[pick]
     W_p, lam_p = W[pick], lam[pick]
     beta = W_p @ np.column_stack([J[keep, iw], J[keep, nx], f0[keep]])
-    remainder, need = None, np.zeros(0, dtype=int)
-    if nl.size:
-        # the nonlinear rows at these parameters and openings, minus their linearisation
-        # the nonlinear rows at these parameters and openings (their linearisation is
-        # subtracted in integrate)
-        x, u = model.x, model.u
-        f_nl = ca.substitute(sym["f_nl"], ca.vertcat(model.p, u[1:], model.t),
-                             ca.vertcat(ca.DM(p), ca.DM(u_ref[1:]), 0.0))
-        need = np.array(sorted({int(j) for j in ca.jacobian(f_nl, x).sparsity().get_col()}),
-                        dtype=int)
-        remainder = ca.Function("modal_nonlinear_rows", [x[need.tolist()], u[0]],
-                                [ca.densify(f_nl)], ["x", "rate"], ["f"])
+    need, remainder = sym["need"], sym["remainder"]
     lin_nl = (np.hstack([J[np.ix_(nl, need)], J[nl, nx:nx + 1], f0[nl, None]]) if nl.size
               else np.zeros((0, 0)))
     keep_pos = {int(k): i for i, k in enumerate(keep)}
     form = ModalForm(
         keep=keep, iw=iw, lam=lam_p, V=V_p, W=W_p, beta=beta, x_ref=x_ref.copy(),
         nl=nl, W_nl=W_p[:, [keep_pos[int(i)] for i in nl]], need=need, remainder=remainder,
-        lin_nl=lin_nl,
-        condition=condition, mapped={},
+        lin_nl=lin_nl, p=p.copy(), u_ref=u_ref.copy(),
+        condition=condition, memo={},
     )
     old = [k for k in cache if isinstance(k, tuple) and k[0] == "modal_form"]
     for k in old[: max(0, len(old) - 7)]:
@@ -247,7 +254,7 @@ class ModalRun:
     passes: int  # solves of the modal system (1 = linear, no remainder)
     change: float  # largest state change in the last pass (scaled units)
     condition: float
-    local: float = 0.0  # largest weighted RMS local error of the interpolation (test: <= 1)
+    error: float = 0.0  # estimated global error of the interpolation, weighted RMS
     steps: int = 0  # fine steps taken
     refinements: int = 0
     sub: np.ndarray | None = None  # steps per grid interval
@@ -264,12 +271,13 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     (drive rate, valve openings ``a + b t``); the openings must be fixed (``b = 0``).
 
     ``tol`` (scaled units, IDAS's ``atol``) bounds the estimated fixed-point error of the
-    states the remainder depends on. The remainder's interpolation passes IDAS's local error
-    test (weighted RMS over all states of ``|error| / (rtol |x| + tol)`` at most 1 on every
-    step); if a step fails, every step is shortened (local error ~ h^3) and the run repeated,
-    up to ``options.max_refinements`` times; the accepted steps are reused for the next run
-    on the same grid. Raises :class:`ModalError` if that is not enough or the
-    iteration does not converge."""
+    states the remainder depends on. The error of the remainder's interpolation is estimated
+    over the whole run (the defect at every step's middle propagated through the unit) and
+    held to ``options.error_factor`` in IDAS's norm (weighted RMS over all states of
+    ``|error| / (rtol max|x| + tol)``): if it is larger, every step is shortened (error ~
+    h^2) and the run repeated, up to ``options.max_refinements`` times; the accepted steps are
+    reused for the next run on the same grid. Raises :class:`ModalError` if that is not
+    enough or the iteration does not converge."""
     opts = options or ModalOptions()
     if U.shape[0] > 1 and (np.ptp(U[1:], axis=1).max() > 0 or np.abs(U[[2, 4]]).max() > 0):
         raise ValueError("modal integration needs fixed valve openings (no valve switching)")
@@ -278,29 +286,53 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     u_ref[0] = 0.0
     form = modal_form(model, x0, u_ref, p)
     h = np.diff(t)
-    key = ("sub", t.tobytes(), U[0].tobytes(), x0.tobytes(), tol, rtol)
-    sub = form.mapped.get(key)
+    key = ("sub", t.tobytes(), U[0].tobytes(), x0.tobytes(), tol, rtol, opts.h_max)
+    sub = form.memo.get(key)
     if sub is None:
         sub = np.maximum(1, np.ceil(h / opts.h_max - 1e-9).astype(int))
+    start = form
+    if form.remainder is not None and opts.relinearise:
+        # linearise at the run's mean state (from the linear response): the remainder, and
+        # with it the interpolation error and the passes, is about halved on the default rig
+        form = modal_form(model, _mean_state(model, form, t, U, x0), u_ref, p)
     for k in range(opts.max_refinements + 1):
-        run, _ = _integrate(model, form, t, U, x0, sub, tol, rtol, opts.max_passes)
-        if run.local <= 1.0:
+        run = _integrate(model, form, t, U, x0, sub, tol, rtol, opts.max_passes)
+        if run.error <= opts.error_factor:
             run.refinements = k
-            form.mapped[key] = sub
+            start.memo[key] = sub
             return run
-        # shorter steps everywhere (local error ~ h^3). Splitting only the failing intervals
-        # was tried: the interpolation error is aliasing of the fast modes' ringing in the
-        # nonlinear terms, and a mixed grid made the global error larger, not smaller.
-        sub = sub * max(2, int(np.ceil((run.local / 0.8) ** (1 / 3))))
-    raise ModalError(f"the nonlinear terms change too fast for the interpolation (local error "
-                     f"test {run.local:.3g} > 1 after {opts.max_refinements} refinements)")
+        # shorter steps everywhere (error ~ h^2). Splitting only some intervals was tried: a
+        # mixed grid aliased the lumps' ringing differently and made the error larger.
+        sub = sub * max(2, int(np.ceil((run.error / (0.8 * opts.error_factor)) ** 0.5)))
+    raise ModalError(f"the nonlinear terms change too fast for their interpolation "
+                     f"(estimated error {run.error:.3g} x tolerance after "
+                     f"{opts.max_refinements} refinements)")
+
+
+def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
+                x0: np.ndarray) -> np.ndarray:
+    """Time average of the linear response on the grid (its exact modal solution), rounded
+    to 1e-9 so that repeated runs share one linearisation."""
+    iw = form.iw
+    h = np.diff(t)
+    rate = U[0]
+    w = np.concatenate([[x0[iw]], x0[iw] + np.cumsum(rate * h / model.x_scale[iw])])
+    steps = _Steps.of(h, form.lam)
+    drive = np.vstack([w[:-1] - form.x_ref[iw], rate, np.ones_like(rate), np.diff(w),
+                       np.zeros_like(rate), np.zeros_like(rate)])
+    coef = np.hstack([form.beta, form.beta[:, :1], 0 * form.beta[:, 1:]])
+    S = _solve(steps, coef, drive, form.W @ (x0[form.keep] - form.x_ref[form.keep]))
+    mid = 0.5 * (S[:, 1:] + S[:, :-1]) @ h / h.sum()
+    x = np.empty(model.nx)
+    x[form.keep] = form.x_ref[form.keep] + _stacked(form.V) @ mid
+    x[iw] = float(0.5 * (w[1:] + w[:-1]) @ h / h.sum())
+    return np.round(x, 9)
 
 
 def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                x0: np.ndarray, sub: np.ndarray, tol: float, rtol: float,
-               max_passes: int) -> tuple[ModalRun, np.ndarray]:
-    """One modal run with every grid interval split into ``sub`` equal steps; returns the
-    run and the local error test of every grid interval."""
+               max_passes: int) -> ModalRun:
+    """One modal run with every grid interval split into ``sub`` equal steps."""
     iw, lam = form.iw, form.lam
     h = np.diff(t)
     steps_h = np.repeat(h / sub, sub)
@@ -316,7 +348,7 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                        np.zeros_like(rate), np.zeros_like(rate)])
     coef = np.hstack([form.beta, form.beta[:, :1], 0 * form.beta[:, 1:]])
     S = _solve(steps, coef, drive, z0)
-    passes, change, wrms = 1, 0.0, np.zeros(h.size)
+    passes, change = 1, 0.0
     if form.remainder is not None:
         keep_pos = {int(k): i for i, k in enumerate(form.keep)}
         V_need = np.zeros((form.need.size, M), complex)
@@ -332,7 +364,7 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
         zero = np.zeros(M, complex)
         last = None
         while True:
-            r = _remainder(form, X_need, rate_f)
+            r = _remainder(form, X_need, rate_f, model._cache)
             forcing = np.vstack([r[:, :-1], np.diff(r, axis=1)])
             S_rem = _solve(steps, coef_nl, forcing, zero)
             passes += 1
@@ -351,25 +383,31 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                                  f"tolerance {tol:.3g})")
             last = change
         S += S_rem
-        # local error of the interpolation: the defect at every step's middle
+        # error of the interpolation: the defect at every step's middle (the remainder
+        # there minus the mean of its ends; the parabola through the three differs from the
+        # line by 2/3 of it on average), propagated through the unit like any forcing. A
+        # local test is not enough: a lump mode near a multiple of the sampling rate aliases
+        # to a slow forcing whose small local errors add up (30 Hz, 83 us steps, the 12 kHz
+        # mode: 0.37 um in x_c with every local error below IDAS's test).
         parts = [(coef, drive), (coef_nl, forcing)]
         mid = _midpoints(form, steps, S, parts, V_need)
-        r_mid = _remainder(form, mid, rate)
-        le = (2.0 / 3.0) * np.abs(r_mid - 0.5 * (r[:, :-1] + r[:, 1:])) * steps.h
-        weights = rtol * np.abs(_states(form, S, form.nl)).max(axis=1) + tol
-        wrms_steps = np.sqrt(((le / weights[:, None]) ** 2).sum(axis=0) / model.nx)
-        wrms = np.maximum.reduceat(wrms_steps, ends[:-1])
+        defect = _remainder(form, mid, rate, model._cache) - 0.5 * (r[:, :-1] + r[:, 1:])
+        S_err = _solve(steps, coef_nl, np.vstack([(2.0 / 3.0) * defect, 0 * defect]), zero)
     if not np.array_equal(ends, np.arange(t.size)):
         S, w = S[:, ends], w[ends]
     # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
     X = np.empty((model.nx, t.size), order="F")
-    X_keep = (S.T @ _stacked(form.V).T).T + form.x_ref[form.keep, None]
+    Vs = _stacked(form.V)
+    X_keep = (S.T @ Vs.T).T + form.x_ref[form.keep, None]
     X[:iw], X[iw + 1:] = X_keep[:iw], X_keep[iw:]
     X[iw] = w
-    run = ModalRun(X=X, passes=passes, change=change, condition=form.condition,
-                   local=float(wrms.max()) if wrms.size else 0.0, steps=int(steps.h.size),
-                   sub=sub)
-    return run, wrms
+    error = 0.0
+    if form.remainder is not None:  # weighted RMS over all states, as IDAS's norm
+        E = Vs @ S_err[:, ends]
+        weights = rtol * np.abs(X_keep).max(axis=1) + tol
+        error = float(np.sqrt(((E / weights[:, None]) ** 2).sum(axis=0) / model.nx).max())
+    return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
+                    error=error, steps=int(steps.h.size), sub=sub)
 
 
 def _states(form: ModalForm, S: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -379,16 +417,15 @@ def _states(form: ModalForm, S: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return form.x_ref[rows, None] + V @ S
 
 
-def _remainder(form: ModalForm, X_need: np.ndarray, rate: np.ndarray) -> np.ndarray:
+def _remainder(form: ModalForm, X_need: np.ndarray, rate: np.ndarray,
+               cache: dict) -> np.ndarray:
     """The nonlinear rows minus their linearisation, at every column of ``X_need``."""
     n = X_need.shape[1]
-    if n not in form.mapped:
-        if len(form.mapped) > 16:
-            form.mapped.clear()
-        form.mapped[n] = form.remainder.map(n)
-    r = call(form.mapped[n], {"x": X_need, "rate": rate}, ["f"])["f"]
-    r -= form.lin_nl @ np.vstack([X_need - form.x_ref[form.need, None], rate, np.ones(n)])
-    return r
+    u = np.empty((form.u_ref.size, n))
+    u[0], u[1:] = rate, form.u_ref[1:, None]
+    r = evaluate(form.remainder, {"x": X_need, "u": u, "p": form.p}, n, cache)["f"]
+    return r - form.lin_nl @ np.vstack([X_need - form.x_ref[form.need, None], rate,
+                                        np.ones(n)])
 
 
 def _midpoints(form: ModalForm, steps: _Steps, S: np.ndarray, parts: list,

@@ -166,16 +166,9 @@ class UnitModel:
         """``g(t, x, u, p) -> z``, the consistent valve flows (scaled)."""
         if "zc" not in self._cache:
             self._cache["zc"] = ca.Function("zc", [self.t, self.x, self.u, self.p],
-                                            [self.z_explicit])
+                                            [self.z_explicit], ["t", "x", "u", "p"], ["z"])
         return self._cache["zc"]
 
-    def mapped(self, name: str, n: int) -> ca.Function:
-        """``outputs`` or ``algebraic`` mapped over ``n`` time points (cached)."""
-        key = (name, n)
-        if key not in self._cache:
-            base = self.outputs if name == "outputs" else self.algebraic_function()
-            self._cache[key] = base.map(n)
-        return self._cache[key]
 
 
 def _lump_frequency(rig: Rig, net: Network, li: int) -> float:

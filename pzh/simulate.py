@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from pzh import modal
+from pzh.compiled import evaluate
 from pzh.drives import Drive
 from pzh.fastcall import call
 from pzh.model import UnitModel
@@ -392,9 +393,10 @@ def simulate(
     P = p.reshape(-1, 1)
     # algebraic states consistent with the inputs of the interval ending at each output time
     # (with keep_algebraic IDAS's own are the same up to its tolerance)
-    Zs = call(model.mapped("algebraic", n), {"i0": t, "i1": X, "i2": Uo, "i3": P}, ["o0"])["o0"]
-    Y = call(model.mapped("outputs", n), {"t": t, "x": X, "z": Zs, "u": Uo, "p": P},
-             ["y"])["y"]
+    Zs = evaluate(model.algebraic_function(), {"t": t, "x": X, "u": Uo, "p": P}, n,
+                  model._cache)["z"]
+    Y = evaluate(model.outputs, {"t": t, "x": X, "z": Zs, "u": Uo, "p": P}, n,
+                 model._cache)["y"]
     result = SimResult(
         t=t.copy(), y=Y, x=X, z=Zs,
         output_names=model.output_names, output_units=model.output_units,
