@@ -2,9 +2,10 @@
 
 Usage: python benchmarks/simulate.py [--quick]
 
-Cases on the default rig: one-sided 50 Hz (oscillation), offset25 5 Hz and onset50 5 Hz
-(pumping through every valve mode). For each: wall time per simulated second of pzh's
-default solver, and of scipy's BDF on the same equations (valve flows eliminated, sparse
+Cases on the default rig: one-sided 50 Hz for 1 s (oscillation; pzh's default is then the
+modal integrator, IDAS is shown beside it), offset25 5 Hz and onset50 5 Hz (pumping through
+every valve mode, IDAS). For each: wall time per simulated second of pzh's default solver,
+and of scipy's BDF on the same equations (valve flows eliminated, sparse
 Jacobian from CasADi, restarted at every input change), each at the loosest tolerance that
 reaches pzh's accuracy against a tight IDAS reference (max error in x_c). Then the cost of
 the oscillation case versus lumps (every segment's lump count x1, x2, x4, x8). Ratios are
@@ -28,7 +29,8 @@ from pzh.rig import load_rig
 from pzh.simulate import SolverOptions, input_grid, make_schedule, simulate
 
 warnings.filterwarnings("ignore", message=".*vapour pressure.*")
-REF = SolverOptions(rtol=1e-10, atol=1e-10, max_order=5)
+REF = SolverOptions(method="idas", rtol=1e-10, atol=1e-10, max_order=5)
+IDAS = SolverOptions(method="idas")
 
 
 def scipy_bdf(model, drive, valves, rtol, atol, budget_s):
@@ -63,9 +65,19 @@ def scipy_bdf(model, drive, valves, rtol, atol, budget_s):
 def case(name, model, drive, valves, repeat, budget_s):
     T = drive.duration
     ref = simulate(model, drive, valves, solver=REF).xc_um
+    # the first call on these parameters: linearisation, eigenbasis and step choice (the
+    # numba kernels are compiled once per machine and loaded from disk afterwards)
+    model._cache.clear()
+    t0 = time.perf_counter()
+    simulate(model, drive, valves)
+    t_cold = time.perf_counter() - t0
     t_pzh, res = best_of(lambda: simulate(model, drive, valves), repeat)
     err_pzh = np.abs(res.xc_um - ref).max()
-    rows = [("pzh IDAS default (rtol 1e-5, BDF<=2)", t_pzh, err_pzh)]
+    rows = [(f"pzh default: {res.solver}"[:44], t_pzh, err_pzh)]
+    if res.solver.startswith("modal"):
+        rows.append(("  the same, first call on new parameters", t_cold, err_pzh))
+        t_idas, r_idas = best_of(lambda: simulate(model, drive, valves, solver=IDAS), 1)
+        rows.append(("pzh IDAS (rtol 1e-5, BDF<=2)", t_idas, np.abs(r_idas.xc_um - ref).max()))
     t_base = None
     for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
         t0 = time.perf_counter()
@@ -101,7 +113,7 @@ def main() -> None:
     osc = build_model(rig)
     pump = build_model(rig, ModelOptions(pumping=True))
     case("one-sided B, 50 Hz", osc,
-         triangular_charge(50.0, 6.5e-3, cycles=2 if args.quick else 10), "one-sided-B",
+         triangular_charge(50.0, 6.5e-3, cycles=2 if args.quick else 50), "one-sided-B",
          repeat, budget)
     for pat in ("offset25", "onset50"):
         case(f"{pat} BA, 5 Hz", pump,

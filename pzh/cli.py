@@ -91,7 +91,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     from pzh.metrics import displacement_per_cycle, return_per_cycle
     from pzh.model import ModelOptions, build_model
-    from pzh.simulate import make_schedule, simulate
+    from pzh.simulate import SolverOptions, make_schedule, simulate
     from pzh.twostage import simulate_two_stage
 
     rig = load_rig(args.rig, parse_set(args.overrides))
@@ -115,11 +115,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                                "(onset50, offset25, their -AB forms or duty:...)")
             res = simulate_two_stage(model, drive, args.pattern, args.freq, t_tr)
         else:
-            res = simulate(model, drive, valves=schedule)
+            res = simulate(model, drive, valves=schedule,
+                           solver=SolverOptions(method=args.solver))
     x = res.xc_um
     print(res.label)
     print(f"  {drive.duration:.4g} s simulated, {x.size} samples, air law {model.air_law}, "
-          f"method {args.method}")
+          f"method {args.method}" + (f", solver {res.solver}" if res.solver else ""))
     if schedule.is_pumping:
         direction = +1.0 if schedule.pattern.direction == "BA" else -1.0
         dx = displacement_per_cycle(res.t, x, args.freq)
@@ -549,6 +550,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="dae: the whole-unit model; two-stage: the thesis's ch. 4 baseline")
     sim.add_argument("--air-law", default="auto", choices=["auto", "linear", "polytropic"],
                      help="auto: polytropic for pumping, linear (the thesis) otherwise")
+    sim.add_argument("--solver", default="auto", choices=["auto", "idas", "modal"],
+                     help="auto: modal integration at a fixed valve state (IDAS if it does "
+                          "not converge), IDAS for pumping; see docs/numerics.md")
     sim.add_argument("--points-per-cycle", type=int, default=200)
     sim.add_argument("--out", default="out/simulate.csv",
                      help="CSV file (time_s, xc_um, ...); default out/simulate.csv")

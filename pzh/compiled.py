@@ -25,10 +25,11 @@ _BINARY = {
     "OP_POW": "{0} ** {1}", "OP_CONSTPOW": "{0} ** {1}", "OP_FMAX": "max({0}, {1})",
     "OP_FMIN": "min({0}, {1})", "OP_ATAN2": "math.atan2({0}, {1})",
     "OP_HYPOT": "math.hypot({0}, {1})", "OP_COPYSIGN": "math.copysign({0}, {1})",
-    "OP_LT": "float({0} < {1})", "OP_LE": "float({0} <= {1})", "OP_EQ": "float({0} == {1})",
-    "OP_NE": "float({0} != {1})", "OP_AND": "float({0} != 0 and {1} != 0)",
-    "OP_OR": "float({0} != 0 or {1} != 0)", "OP_IF_ELSE_ZERO": "({1} if {0} != 0 else 0.0)",
-    "OP_FMOD": "math.fmod({0}, {1})",
+    "OP_FMOD": "math.fmod({0}, {1})", "OP_IF_ELSE_ZERO": "({1} if {0} != 0 else 0.0)",
+    "OP_LT": "(1.0 if {0} < {1} else 0.0)", "OP_LE": "(1.0 if {0} <= {1} else 0.0)",
+    "OP_EQ": "(1.0 if {0} == {1} else 0.0)", "OP_NE": "(1.0 if {0} != {1} else 0.0)",
+    "OP_AND": "(1.0 if {0} != 0 and {1} != 0 else 0.0)",
+    "OP_OR": "(1.0 if {0} != 0 or {1} != 0 else 0.0)",
 }
 _UNARY = {
     "OP_ASSIGN": "{0}", "OP_NEG": "-{0}", "OP_SQ": "{0} * {0}", "OP_TWICE": "2.0 * {0}",
@@ -37,8 +38,9 @@ _UNARY = {
     "OP_TAN": "math.tan({0})", "OP_ASIN": "math.asin({0})", "OP_ACOS": "math.acos({0})",
     "OP_ATAN": "math.atan({0})", "OP_SINH": "math.sinh({0})", "OP_COSH": "math.cosh({0})",
     "OP_TANH": "math.tanh({0})", "OP_ASINH": "math.asinh({0})", "OP_ACOSH": "math.acosh({0})",
-    "OP_ATANH": "math.atanh({0})", "OP_FABS": "abs({0})", "OP_FLOOR": "math.floor({0})",
-    "OP_CEIL": "math.ceil({0})", "OP_ERF": "math.erf({0})", "OP_NOT": "float({0} == 0)",
+    "OP_ATANH": "math.atanh({0})", "OP_FABS": "abs({0})", "OP_ERF": "math.erf({0})",
+    "OP_FLOOR": "float(math.floor({0}))", "OP_CEIL": "float(math.ceil({0}))",
+    "OP_NOT": "(1.0 if {0} == 0 else 0.0)",
     "OP_SIGN": "(1.0 if {0} > 0 else (-1.0 if {0} < 0 else 0.0))",
     "OP_LOG1P": "math.log1p({0})", "OP_EXPM1": "math.expm1({0})",
 }
@@ -176,7 +178,10 @@ def evaluate(f: ca.Function, args: dict[str, object], n: int, cache: dict) -> di
     if key in cache or f.n_instructions() * n >= COMPILE_WORK or _on_disk(f, cache):
         cm = compiled_map(f, cache)
         if cm is not None:
-            return cm(args, n)
+            try:
+                return cm(args, n)
+            except Exception:  # numba could not type the kernel: CasADi's map from now on
+                cache[key] = None
     mkey = ("map", f.name(), f.n_instructions(), n)
     if mkey not in cache:
         if sum(1 for k in cache if isinstance(k, tuple) and k[0] == "map") > 16:
