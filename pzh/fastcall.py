@@ -46,6 +46,9 @@ def call(f: ca.Function, args: dict[str, object], outputs: list[str]) -> dict[st
         out[name] = (flat, shape)
     evaluate()
     if buf.ret() != 0:
-        raise RuntimeError(f"{f.name()} failed (return code {buf.ret()}); "
-                           f"{f.stats().get('return_status', '')}")
+        try:
+            status = f.stats().get("return_status", "")
+        except RuntimeError:  # the buffer's memory keeps no statistics
+            status = ""
+        raise RuntimeError(f"{f.name()} failed (return code {buf.ret()}) {status}".rstrip())
     return {n: flat.reshape(shape[1], shape[0]).T for n, (flat, shape) in out.items()}

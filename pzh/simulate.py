@@ -335,9 +335,20 @@ def _check_drive(model: UnitModel, drive: Drive) -> None:
 
 
 def integrator(model: UnitModel, t: np.ndarray, solver: SolverOptions) -> ca.Function:
-    """The IDAS integrator of ``model`` with outputs at ``t[1:]``."""
+    """The IDAS integrator of ``model`` with outputs at ``t[1:]``; the last four are kept on
+    the model, so runs on one grid (a sweep, a fit, repeated calls) build it once (3-5 ms)."""
+    t = np.asarray(t, dtype=float)
+    key = (t.tobytes(), solver)
+    store = model._cache.setdefault("integrators", {})
+    if key in store:
+        store[key] = store.pop(key)  # most recent last
+        return store[key]
     dae = model.dae() if solver.keep_algebraic else model.ode_dae()
-    return ca.integrator("sim", "idas", dae, float(t[0]), t[1:], solver.casadi())
+    F = ca.integrator("sim", "idas", dae, float(t[0]), t[1:], solver.casadi())
+    store[key] = F
+    while len(store) > 4:
+        del store[next(iter(store))]
+    return F
 
 
 def simulate(
