@@ -65,8 +65,8 @@ def scipy_bdf(model, drive, valves, rtol, atol, budget_s):
 def case(name, model, drive, valves, repeat, budget_s):
     T = drive.duration
     ref = simulate(model, drive, valves, solver=REF).xc_um
-    # the first call on these parameters: linearisation, eigenbasis and step choice (the
-    # numba kernels are compiled once per machine and loaded from disk afterwards)
+    # the first call on a new model: kernels loaded from disk (numba compiles them once per
+    # machine), linearisation and eigenbasis, the step choice and the IDAS integrator
     model._cache.clear()
     t0 = time.perf_counter()
     simulate(model, drive, valves)
@@ -75,7 +75,7 @@ def case(name, model, drive, valves, repeat, budget_s):
     err_pzh = np.abs(res.xc_um - ref).max()
     rows = [(f"pzh default: {res.solver}"[:44], t_pzh, err_pzh)]
     if res.solver.startswith("modal"):
-        rows.append(("  the same, first call on new parameters", t_cold, err_pzh))
+        rows.append(("  first call on a new model (see comment)", t_cold, err_pzh))
         t_idas, r_idas = best_of(lambda: simulate(model, drive, valves, solver=IDAS), 1)
         rows.append(("pzh IDAS (rtol 1e-5, BDF<=2)", t_idas, np.abs(r_idas.xc_um - ref).max()))
     t_base = None
