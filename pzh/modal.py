@@ -1,17 +1,18 @@
 """Modal integration of the unit at a fixed valve state (one-sided oscillation, both closed,
-both open): the linear network exact, the few nonlinear terms iterated.
+both open): the linear network exact, the few nonlinear terms iterated, the error estimated.
 
 At a fixed valve state every fluid row of the DAE is linear in the states except the chambers
 whose volume moves with a piston (``V0 + A x``) and the seal friction (and every pressure row
 under the polytropic air law). Write the ODE form (valve flows eliminated) as
 
-    x' = A (x - x_r) + a_w (w - w_r) + b_I I + c + r(t, x),
+    x' = A (x - x_r) + a_w (w - w_r) + b_I I + c + r(x),
 
-with ``A`` the exact Jacobian at the start state ``x_r`` (CasADi AD), ``w`` the drive state
-(stack charge, or voltage under voltage control), ``I = w'`` its rate and ``r`` the remainder,
-nonzero only in the nonlinear rows. The drive is known exactly, piecewise linear on the grid,
-so ``w`` is an input here and not a state; that also removes the zero eigenvalues that make
-``A``'s eigenvectors degenerate (the stack and rod can move together with the charge).
+with ``A`` the exact Jacobian at a reference state ``x_r`` (CasADi AD; the mean state of the
+linear response from the start), ``w`` the drive state (stack charge, or voltage under voltage
+control), ``I = w'`` its rate and ``r`` the remainder, nonzero only in the nonlinear rows. The
+drive is known exactly, piecewise linear on the grid, so ``w`` is an input here and not a
+state; that also removes the zero eigenvalues that make ``A``'s eigenvectors degenerate (the
+stack and rod can move together with the charge).
 
 In the eigenbasis ``x - x_r = V z`` every mode is a scalar ODE ``z' = lam z + g(t)``, and over a
 step ``h`` with ``g`` linear in time, exactly (the exponential integrator of a first-order hold)
@@ -20,13 +21,13 @@ step ``h`` with ``g`` linear in time, exactly (the exponential integrator of a f
     phi1(s) = (e^s - 1)/s,  phi2(s) = (e^s - 1 - s)/s^2.
 
 ``I`` is constant and ``w`` linear on every step, so the linear part is exact at any step
-size, however lightly damped the 3-250 kHz lump modes: this is what makes it fast where IDAS
-must resolve every ring. The remainder is taken linear between grid points (steps of at most
-``h_max``) and iterated to a fixed point: ``r`` from the last trajectory, solve, repeat until
-no state moves by more than the tolerance (the fixed-point error then shrinks by the
-contraction factor per pass, about 1/25 on the default rig). A remainder that does not
-contract (strong nonlinearity, e.g. the polytropic law near the pressure floor) raises
-:class:`ModalError`, and :func:`pzh.simulate.simulate` hands the run to IDAS.
+size, however lightly damped the 3-250 kHz lump modes. The remainder is taken linear between
+steps and iterated to a fixed point (``r`` from the last trajectory, solve, repeat). Its
+interpolation is the one approximation: the defect at every step's middle, propagated through
+the unit, estimates the error, and the steps are shortened until it is within bounds
+(:func:`integrate`). A remainder that does not contract (the polytropic law near the pressure
+floor) raises :class:`ModalError`, and :func:`pzh.simulate.simulate` hands the run to IDAS.
+docs/numerics.md has the measurements behind every choice.
 """
 
 from __future__ import annotations
@@ -408,13 +409,6 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
         error = float(np.sqrt(((E / weights[:, None]) ** 2).sum(axis=0) / model.nx).max())
     return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
                     error=error, steps=int(steps.h.size), sub=sub)
-
-
-def _states(form: ModalForm, S: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """States ``rows`` (full-x indices, not the drive state) from the modal coordinates."""
-    keep_pos = {int(k): i for i, k in enumerate(form.keep)}
-    V = _stacked(form.V[[keep_pos[int(i)] for i in rows]])
-    return form.x_ref[rows, None] + V @ S
 
 
 def _remainder(form: ModalForm, X_need: np.ndarray, rate: np.ndarray,

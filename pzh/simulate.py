@@ -377,8 +377,10 @@ def simulate(
     timing pattern (``"offset25"``, ``"onset50-AB"``, ``"duty:B=0.2-0.45,A=0.7-0.95"``; the
     period is ``1/freq``, by default the drive's) or a :class:`ValveSchedule`. Time is split at
     every drive corner, command edge and ramp end; one IDAS run carries the state through all
-    of them (the inputs are constant between splits). Pressures below the vapour pressure are
-    reported in ``result.warnings``.
+    of them (the inputs are constant between splits). At a fixed valve state the default
+    solver is the modal integrator (:mod:`pzh.modal`, IDAS where it does not converge);
+    ``result.solver`` says which ran. Pressures below the vapour pressure are reported in
+    ``result.warnings``.
     """
     _check_drive(model, drive)
     freq = freq if freq is not None else drive.freq
