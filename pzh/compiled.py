@@ -20,6 +20,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from pzh.fastcall import call
+from pzh.model import remember
+
 _BINARY = {
     "OP_ADD": "{0} + {1}", "OP_SUB": "{0} - {1}", "OP_MUL": "{0} * {1}", "OP_DIV": "{0} / {1}",
     "OP_POW": "{0} ** {1}", "OP_CONSTPOW": "{0} ** {1}", "OP_FMAX": "max({0}, {1})",
@@ -172,8 +175,6 @@ the first compilation of a function takes 0.2-2 s, later processes load it from 
 def evaluate(f: ca.Function, args: dict[str, object], n: int, cache: dict) -> dict:
     """``f`` at ``n`` points (inputs as for :class:`CompiledMap`): compiled when the work
     repays it or a kernel already exists, else CasADi's map through the buffer interface."""
-    from pzh.fastcall import call
-
     key = ("compiled", f.name(), f.n_instructions())
     if key in cache or f.n_instructions() * n >= COMPILE_WORK or _on_disk(f, cache):
         cm = compiled_map(f, cache)
@@ -182,18 +183,8 @@ def evaluate(f: ca.Function, args: dict[str, object], n: int, cache: dict) -> di
                 return cm(args, n)
             except Exception:  # numba could not type the kernel: CasADi's map from now on
                 cache[key] = None
-    mkey = ("map", f.name(), f.n_instructions(), n)
-    if mkey not in cache:
-        if sum(1 for k in cache if isinstance(k, tuple) and k[0] == "map") > 16:
-            for k in [k for k in cache if isinstance(k, tuple) and k[0] == "map"]:
-                del cache[k]
-        cache[mkey] = f.map(n)
-    F = cache[mkey]
-    ready = {}
-    for j in range(f.n_in()):
-        a = np.asarray(args.get(f.name_in(j), 0.0), dtype=float)
-        ready[f.name_in(j)] = a.reshape(-1, 1) if a.ndim == 1 and f.size1_in(j) > 1 else a
-    return call(F, ready, [f.name_out(j) for j in range(f.n_out())])
+    F = remember(cache, "maps", (f.name(), f.n_instructions(), n), lambda: f.map(n), keep=16)
+    return call(F, args, [f.name_out(j) for j in range(f.n_out())])
 
 
 def compiled_map(f: ca.Function, cache: dict | None = None) -> CompiledMap | None:

@@ -14,7 +14,8 @@ import numpy as np
 
 def call(f: ca.Function, args: dict[str, object], outputs: list[str]) -> dict[str, np.ndarray]:
     """``f`` evaluated on ``args`` (by input name; scalars and arrays broadcast to the input's
-    shape, missing inputs are zero); returns the named ``outputs`` as dense arrays.
+    shape, a 1-D array of the input's height as a column; missing inputs are zero); returns
+    the named ``outputs`` as dense arrays.
 
     Falls back to the ordinary call for sparse inputs or outputs. Raises ``RuntimeError`` if
     the Function reports a failure (as an ordinary call does).
@@ -31,7 +32,7 @@ def call(f: ca.Function, args: dict[str, object], outputs: list[str]) -> dict[st
         i = f.index_in(name)
         shape = (f.size1_in(i), f.size2_in(i))
         a = np.asarray(value, dtype=float)
-        if a.ndim == 1 and shape[1] == 1:
+        if a.ndim == 1 and a.size == shape[0]:  # a column, repeated along the input's width
             a = a.reshape(-1, 1)
         a = np.broadcast_to(a, shape)
         flat = np.ascontiguousarray(a.T).ravel()  # CasADi stores column by column

@@ -409,9 +409,14 @@ def _models(spec: FitSpec, exps: list[PreparedExperiment]) -> dict[str, UnitMode
             for k in {pe.exp.kind for pe in exps}}
 
 
+def _prepared(spec: FitSpec) -> list[PreparedExperiment]:
+    """Every experiment of ``spec``, loaded and prepared for the fit."""
+    return [prepare(load_experiment(e.path), e) for e in spec.experiments]
+
+
 def _load_experiments(spec: FitSpec) -> tuple[list[PreparedExperiment], dict[str, UnitModel]]:
     """The prepared experiments of ``spec`` and their models (:func:`_models`)."""
-    exps = [prepare(load_experiment(e.path), e) for e in spec.experiments]
+    exps = _prepared(spec)
     return exps, _models(spec, exps)
 
 
@@ -535,7 +540,7 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     """Run the fit of ``spec``; interruptible with Ctrl-C (keeps the best point so far)."""
     solver = solver or SolverOptions()
     t_start = time.perf_counter()
-    exps = [prepare(load_experiment(e.path), e) for e in spec.experiments]
+    exps = _prepared(spec)
     jobs = jobs if jobs > 0 else (os.cpu_count() or 1)
     simulate_all = _Evaluator(spec, exps, jobs)
     names = [p.name for p in spec.free]

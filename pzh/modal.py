@@ -40,7 +40,7 @@ import numpy as np
 
 from pzh.compiled import evaluate
 from pzh.fastcall import call
-from pzh.model import UnitModel
+from pzh.model import UnitModel, remember
 
 
 class ModalError(RuntimeError):
@@ -54,11 +54,11 @@ class ModalOptions:
     max_passes: int = 30
     max_refinements: int = 4
     relinearise: bool = True
-    error_factor: float = 10.0
-    """The interpolation's estimated global error is held to this times the tolerances (IDAS's
-    weighted RMS norm): the global error IDAS itself reaches at the same tolerances on these
-    runs (x_c: 0.012-0.032 um at atol 1e-3; docs/numerics.md)."""
     """Linearise at the mean state of the linear response rather than at the start."""
+    error_factor: float = 10.0
+    """The interpolation's estimated global error is held to this times the tolerances, in
+    IDAS's weighted RMS norm (IDAS's own global error at the same tolerances is 40-800 times
+    them in that norm on the default rig's runs; docs/numerics.md)."""
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,7 @@ class ModalForm:
     u_ref: np.ndarray
     lin_nl: np.ndarray  # their linearisation: rows x (need, rate, 1), in x - x_ref
     condition: float  # of V (about 400 on the default rig)
-    memo: dict  # accepted step splittings by grid
+    memo: dict  # accepted step splittings by grid (the last 16)
 
 
 def _symbolic(model: UnitModel) -> dict:
@@ -121,13 +121,16 @@ def _symbolic(model: UnitModel) -> dict:
 
 def modal_form(model: UnitModel, x_ref: np.ndarray, u_ref: np.ndarray,
                p: np.ndarray) -> ModalForm:
-    """Linearise at ``(x_ref, u_ref)`` (``u_ref[0]``, the rate, zero) and diagonalise; cached
-    per point and parameters (the last eight)."""
+    """Linearise at ``(x_ref, u_ref)`` (``u_ref[0]``, the rate, zero) and diagonalise; the
+    last eight points and parameter sets are kept on the model."""
     sym = _symbolic(model)
-    key = ("modal_form", x_ref.tobytes(), u_ref.tobytes(), p.tobytes())
-    cache = model._cache
-    if key in cache:
-        return cache[key]
+    key = (x_ref.tobytes(), u_ref.tobytes(), p.tobytes())
+    return remember(model._cache, "modal_form", key,
+                    lambda: _diagonalise(model, sym, x_ref, u_ref, p), keep=8)
+
+
+def _diagonalise(model: UnitModel, sym: dict, x_ref: np.ndarray, u_ref: np.ndarray,
+                 p: np.ndarray) -> ModalForm:
     nx, iw, nl = model.nx, sym["iw"], sym["nl"]
     res = call(sym["jac"], {"t": 0.0, "x": x_ref, "u": u_ref, "p": p}, ["J", "f"])
     J, f0 = res["J"], res["f"].ravel()
@@ -136,7 +139,7 @@ def modal_form(model: UnitModel, x_ref: np.ndarray, u_ref: np.ndarray,
     condition = float(np.linalg.cond(V))
     if not np.isfinite(condition) or condition > 1e10:
         raise ModalError(f"the linearised unit is not diagonalisable (cond(V) = "
-                              f"{condition:.2g})")
+                         f"{condition:.2g})")
     W = np.linalg.inv(V)
     # one representative per complex pair: x = Re(sum over reals + 2 * sum over imag > 0)
     upper = lam.imag > 0
@@ -148,17 +151,11 @@ def modal_form(model: UnitModel, x_ref: np.ndarray, u_ref: np.ndarray,
     lin_nl = (np.hstack([J[np.ix_(nl, need)], J[nl, nx:nx + 1], f0[nl, None]]) if nl.size
               else np.zeros((0, 0)))
     keep_pos = {int(k): i for i, k in enumerate(keep)}
-    form = ModalForm(
+    return ModalForm(
         keep=keep, iw=iw, lam=lam_p, V=V_p, W=W_p, beta=beta, x_ref=x_ref.copy(),
         nl=nl, W_nl=W_p[:, [keep_pos[int(i)] for i in nl]], need=need, remainder=remainder,
-        lin_nl=lin_nl, p=p.copy(), u_ref=u_ref.copy(),
-        condition=condition, memo={},
+        lin_nl=lin_nl, p=p.copy(), u_ref=u_ref.copy(), condition=condition, memo={},
     )
-    old = [k for k in cache if isinstance(k, tuple) and k[0] == "modal_form"]
-    for k in old[: max(0, len(old) - 7)]:
-        del cache[k]
-    cache[key] = form
-    return form
 
 
 def _phis(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -258,7 +255,6 @@ class ModalRun:
     error: float = 0.0  # estimated global error of the interpolation, weighted RMS
     steps: int = 0  # fine steps taken
     refinements: int = 0
-    sub: np.ndarray | None = None  # steps per grid interval
 
 
 def _stacked(V: np.ndarray) -> np.ndarray:
@@ -287,8 +283,8 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     u_ref[0] = 0.0
     form = modal_form(model, x0, u_ref, p)
     h = np.diff(t)
-    key = ("sub", t.tobytes(), U[0].tobytes(), x0.tobytes(), tol, rtol, opts.h_max)
-    sub = form.memo.get(key)
+    key = (t.tobytes(), U[0].tobytes(), x0.tobytes(), tol, rtol, opts.h_max)
+    sub = form.memo.get("sub", {}).get(key)
     if sub is None:
         sub = np.maximum(1, np.ceil(h / opts.h_max - 1e-9).astype(int))
     start = form
@@ -300,7 +296,7 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
         run = _integrate(model, form, t, U, x0, sub, tol, rtol, opts.max_passes)
         if run.error <= opts.error_factor:
             run.refinements = k
-            start.memo[key] = sub
+            remember(start.memo, "sub", key, lambda sub=sub: sub, keep=16)
             return run
         # shorter steps everywhere (error ~ h^2). Splitting only some intervals was tried: a
         # mixed grid aliased the lumps' ringing differently and made the error larger.
@@ -310,19 +306,33 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
                      f"{opts.max_refinements} refinements)")
 
 
+def _drive(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
+           x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The drive state on the steps ``h`` (integrated from its rate, as the DAE does) and the
+    linear forcing in :func:`_solve`'s form: ``beta @ (w - w_r, I, 1)`` at each step's start,
+    changing by ``beta_w dw`` over it."""
+    iw = form.iw
+    w = np.concatenate([[x0[iw]], x0[iw] + np.cumsum(rate * h / model.x_scale[iw])])
+    zero = np.zeros_like(rate)
+    drive = np.vstack([w[:-1] - form.x_ref[iw], rate, np.ones_like(rate), np.diff(w), zero,
+                       zero])
+    coef = np.hstack([form.beta, form.beta[:, :1], np.zeros_like(form.beta[:, 1:])])
+    return w, coef, drive
+
+
+def _start(form: ModalForm, x0: np.ndarray) -> np.ndarray:
+    """Modal coordinates of the start state."""
+    return form.W @ (x0[form.keep] - form.x_ref[form.keep])
+
+
 def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                 x0: np.ndarray) -> np.ndarray:
     """Time average of the linear response on the grid (its exact modal solution), rounded
     to 1e-9 so that repeated runs share one linearisation."""
     iw = form.iw
     h = np.diff(t)
-    rate = U[0]
-    w = np.concatenate([[x0[iw]], x0[iw] + np.cumsum(rate * h / model.x_scale[iw])])
-    steps = _Steps.of(h, form.lam)
-    drive = np.vstack([w[:-1] - form.x_ref[iw], rate, np.ones_like(rate), np.diff(w),
-                       np.zeros_like(rate), np.zeros_like(rate)])
-    coef = np.hstack([form.beta, form.beta[:, :1], 0 * form.beta[:, 1:]])
-    S = _solve(steps, coef, drive, form.W @ (x0[form.keep] - form.x_ref[form.keep]))
+    w, coef, drive = _drive(model, form, h, U[0], x0)
+    S = _solve(_Steps.of(h, form.lam), coef, drive, _start(form, x0))
     mid = 0.5 * (S[:, 1:] + S[:, :-1]) @ h / h.sum()
     x = np.empty(model.nx)
     x[form.keep] = form.x_ref[form.keep] + _stacked(form.V) @ mid
@@ -340,15 +350,11 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     interval = np.repeat(np.arange(h.size), sub)
     ends = np.concatenate([[0], np.cumsum(sub)])  # fine index of every grid point
     rate = U[0, interval]
-    w = np.concatenate([[x0[iw]], x0[iw] + np.cumsum(rate * steps_h / model.x_scale[iw])])
+    w, coef, drive = _drive(model, form, steps_h, rate, x0)
     steps = _Steps.of(steps_h, lam)
     M = lam.size
     # the linear response once; every pass adds the response to the remainder
-    z0 = form.W @ (x0[form.keep] - form.x_ref[form.keep])
-    drive = np.vstack([w[:-1] - form.x_ref[iw], rate, np.ones_like(rate), np.diff(w),
-                       np.zeros_like(rate), np.zeros_like(rate)])
-    coef = np.hstack([form.beta, form.beta[:, :1], 0 * form.beta[:, 1:]])
-    S = _solve(steps, coef, drive, z0)
+    S = _solve(steps, coef, drive, _start(form, x0))
     passes, change = 1, 0.0
     if form.remainder is not None:
         keep_pos = {int(k): i for i, k in enumerate(form.keep)}
@@ -408,7 +414,7 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
         weights = rtol * np.abs(X_keep).max(axis=1) + tol
         error = float(np.sqrt(((E / weights[:, None]) ** 2).sum(axis=0) / model.nx).max())
     return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
-                    error=error, steps=int(steps.h.size), sub=sub)
+                    error=error, steps=int(steps.h.size))
 
 
 def _remainder(form: ModalForm, X_need: np.ndarray, rate: np.ndarray,

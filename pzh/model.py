@@ -29,8 +29,9 @@ Equations (MODEL.md sec. 2-4; thesis eq. 2.35, 4.1-4.17, 3.74-3.76, 3.42):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -75,6 +76,19 @@ class ModelOptions:
     inertance and become algebraic (``q = dp/R``), as a short pipe with fluid inertia off in
     Simscape. Removes the lightly damped 10-250 kHz modes of short wide lumps that dominate
     the integrator's cost; None keeps every inertance (the thesis's model)."""
+
+
+def remember(cache: dict, kind: str, key: object, build: Callable[[], Any], keep: int) -> Any:
+    """``cache[kind][key]``, built by ``build()`` when missing; each kind keeps its ``keep``
+    most recently used entries (integrators per grid, linearisations, CasADi maps, ...)."""
+    store = cache.setdefault(kind, {})
+    if key in store:
+        store[key] = store.pop(key)  # most recent last
+        return store[key]
+    value = store[key] = build()
+    while len(store) > keep:
+        del store[next(iter(store))]
+    return value
 
 
 @dataclass

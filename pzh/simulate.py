@@ -22,7 +22,7 @@ from pzh import modal
 from pzh.compiled import evaluate
 from pzh.drives import Drive
 from pzh.fastcall import call
-from pzh.model import UnitModel
+from pzh.model import UnitModel, remember
 from pzh.valves import (
     Pattern,
     Piece,
@@ -343,22 +343,18 @@ def integrator(model: UnitModel, t: np.ndarray, solver: SolverOptions,
     a quarter fewer operations per residual (1452 -> 1087 on the default rig), 10 % faster
     integration; without, ``p`` stays an input (for sensitivities)."""
     t = np.asarray(t, dtype=float)
+
+    def build() -> ca.Function:
+        dae = dict(model.dae() if solver.keep_algebraic else model.ode_dae())
+        if params is not None:
+            for k in ("ode", "alg"):
+                if k in dae:
+                    dae[k] = ca.substitute(dae[k], model.p, ca.DM(np.asarray(params, float)))
+            del dae["p"]
+        return ca.integrator("sim", "idas", dae, float(t[0]), t[1:], solver.casadi())
+
     key = (t.tobytes(), solver, None if params is None else np.asarray(params).tobytes())
-    store = model._cache.setdefault("integrators", {})
-    if key in store:
-        store[key] = store.pop(key)  # most recent last
-        return store[key]
-    dae = dict(model.dae() if solver.keep_algebraic else model.ode_dae())
-    if params is not None:
-        for k in ("ode", "alg"):
-            if k in dae:
-                dae[k] = ca.substitute(dae[k], model.p, ca.DM(np.asarray(params, float)))
-        del dae["p"]
-    F = ca.integrator("sim", "idas", dae, float(t[0]), t[1:], solver.casadi())
-    store[key] = F
-    while len(store) > 4:
-        del store[next(iter(store))]
-    return F
+    return remember(model._cache, "integrators", key, build, keep=4)
 
 
 def simulate(
@@ -390,7 +386,6 @@ def simulate(
     t, U, pieces = input_grid(drive, schedule)
     if x0 is None:
         x0, _ = model.rest_state(w0=float(drive.w[0]))
-    z0 = np.asarray(model.algebraic_function()(t[0], x0, U[:, 0], p)).ravel()
     X, used = None, ""
     fixed = not schedule.windows and not solver.keep_algebraic
     if solver.method == "modal" or (solver.method == "auto" and fixed and solver.atol >= 1e-4):
@@ -409,7 +404,7 @@ def simulate(
                                       ) from None
             used = f"IDAS (modal did not converge: {exc})"
     if X is None:
-        X = _integrate_idas(model, t, U, x0, z0, p, solver, drive, schedule)
+        X = _integrate_idas(model, t, U, x0, p, solver, drive, schedule)
         used = used or f"IDAS (BDF <= {solver.max_order})"
     Uo = np.hstack([U[:, :1], U])
     n = X.shape[1]
@@ -433,13 +428,13 @@ def simulate(
 
 
 def _integrate_idas(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray,
-                    z0: np.ndarray, p: np.ndarray, solver: SolverOptions, drive: Drive,
+                    p: np.ndarray, solver: SolverOptions, drive: Drive,
                     schedule: ValveSchedule) -> np.ndarray:
     """Scaled states on ``t`` (the start included) from one IDAS run."""
     F = integrator(model, t, solver, params=p)
     args = {"x0": x0, "u": U}
-    if solver.keep_algebraic:
-        args["z0"] = z0
+    if solver.keep_algebraic:  # consistent valve flows to start from
+        args["z0"] = np.asarray(model.algebraic_function()(t[0], x0, U[:, 0], p)).ravel()
     try:
         res = call(F, args, ["xf"])
     except RuntimeError as exc:
