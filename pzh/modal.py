@@ -1,5 +1,6 @@
 """Modal integration of the unit at a fixed valve state (one-sided oscillation, both closed,
-both open): the linear network exact, the few nonlinear terms iterated, the error estimated.
+both open): the linear network exact, the few nonlinear terms by their step moments, the
+error estimated.
 
 At a fixed valve state every fluid row of the DAE is linear in the states except the chambers
 whose volume moves with a piston (``V0 + A x``) and the seal friction (and every pressure row
@@ -18,13 +19,31 @@ In the eigenbasis ``x - x_r = V z`` every mode is a scalar ODE ``z' = lam z + g(
 step ``h`` with ``g`` linear in time, exactly (the exponential integrator of a first-order hold)
 
     z(t+h) = e^(lam h) z(t) + h phi1(lam h) g(t) + h phi2(lam h) (g(t+h) - g(t)),
-    phi1(s) = (e^s - 1)/s,  phi2(s) = (e^s - 1 - s)/s^2.
+    phi_k(s) = sum_j s^j / (j + k)!.
 
 ``I`` is constant and ``w`` linear on every step, so the linear part is exact at any step
-size, however lightly damped the 3-250 kHz lump modes. The remainder is taken linear between
-steps and iterated to a fixed point (``r`` from the last trajectory, solve, repeat). Its
-interpolation is the one approximation: the defect at every step's middle, propagated through
-the unit, estimates the error, and the steps are shortened until it is within bounds
+size, however lightly damped the 3-250 kHz lump modes. The remainder is iterated to a fixed
+point (``r`` from the last trajectory, solve, repeat). How it enters each step decides the
+accuracy, because its fast part (a lump's ringing times a slowly moving chamber volume) is
+not resolved by the step:
+
+- every nonlinear row is affine in some of the states it reads (a chamber's pressure rate in
+  its flow and piston velocity; the piston's acceleration in the pressures), with
+  coefficients that depend on the others (the piston position: slow). The exact mean and
+  first moment of those states over every step follow from the modal solution (phi3..phi5),
+  so the remainder's mean and first moment over the step are exact up to the coefficients'
+  variation, and the step's forcing is the line with those two moments. Sampling the product
+  at the step ends instead aliases a lump mode near a multiple of the sampling rate to a slow
+  forcing (30 Hz on 83 us steps: 0.37 um in x_c).
+- the part of every mode's remainder proportional to the mode itself (the mode's frequency
+  and damping shifted by the moving volume, ``eps = W dr/dx V``, from the step's mean
+  state) is moved into the mode's exponent, ``e^((lam + eps) h)``, where it is exact: as a
+  forcing it would resonate with the mode it comes from (the 13 kHz mode, damping ratio
+  0.004, rings for 150 cycles after every drive corner).
+
+The error left is the remainder's curvature over a step: the defect at every step's middle
+(the remainder there minus the line), as a quadratic with zero mean and first moment,
+propagated through the unit, estimates it; the steps are shortened until it is within bounds
 (:func:`integrate`). A remainder that does not contract (the polytropic law near the pressure
 floor) raises :class:`ModalError`, and :func:`pzh.simulate.simulate` hands the run to IDAS.
 docs/numerics.md has the measurements behind every choice.
@@ -32,6 +51,7 @@ docs/numerics.md has the measurements behind every choice.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -50,15 +70,15 @@ class ModalError(RuntimeError):
 @dataclass(frozen=True)
 class ModalOptions:
     h_max: float = 1e-4
-    """Longest step for the remainder's linear interpolation [s] (the grid is subdivided)."""
+    """Longest step [s] (the grid is subdivided where its intervals are longer)."""
     max_passes: int = 30
     max_refinements: int = 4
     relinearise: bool = True
     """Linearise at the mean state of the linear response rather than at the start."""
     error_factor: float = 10.0
-    """The interpolation's estimated global error is held to this times the tolerances, in
-    IDAS's weighted RMS norm (IDAS's own global error at the same tolerances is 40-800 times
-    them in that norm on the default rig's runs; docs/numerics.md)."""
+    """The estimated global error of the remainder's interpolation is held to this times the
+    tolerances, in IDAS's weighted RMS norm (IDAS's own global error at the same tolerances
+    is 40-800 times them in that norm on the default rig's runs; docs/numerics.md)."""
 
 
 @dataclass(frozen=True)
@@ -76,16 +96,19 @@ class ModalForm:
     nl: np.ndarray  # the nonlinear rows (full-x indices)
     W_nl: np.ndarray  # modes x nonlinear rows
     need: np.ndarray  # states the remainder depends on (full-x indices)
+    V_need: np.ndarray  # need x modes (complex, weighted as V; zero in the drive state's row)
+    coupling: np.ndarray  # modes x varying entries of dr/dx: eps = coupling @ them
     remainder: ca.Function | None  # (x_need, u, p) -> the nonlinear rows of the ODE
     p: np.ndarray
     u_ref: np.ndarray
-    lin_nl: np.ndarray  # their linearisation: rows x (need, rate, 1), in x - x_ref
+    lin_nl: np.ndarray  # the rows' linearisation: rows x (need, rate, 1), in x - x_ref
     condition: float  # of V (about 400 on the default rig)
     memo: dict  # accepted step splittings by grid (the last 16)
 
 
 def _symbolic(model: UnitModel) -> dict:
-    """The model-level pieces, built once: Jacobians and the nonlinear rows."""
+    """The model-level pieces, built once: Jacobians, the nonlinear rows and their split into
+    a part affine in some states with coefficients of the others."""
     if "modal" in model._cache:
         return model._cache["modal"]
     dae = model.ode_dae()
@@ -112,11 +135,44 @@ def _symbolic(model: UnitModel) -> dict:
         # only through the openings' slopes, zero here)
         f_nl = ca.substitute(f[nl], t, 0.0)
         need = sorted({int(j) for j in ca.jacobian(f_nl, x).sparsity().get_col()})
+        xn = x[need]
+        B = ca.SX.zeros(len(nl), len(need))
+        entries = []
+        for r in range(len(nl)):
+            for j in _affine_in(f_nl[r], [x[k] for k in need]):
+                B[r, j] = ca.jacobian(f_nl[r], xn[j])
+                entries.append((r, j))
         out["need"] = np.array(need, dtype=int)
-        out["remainder"] = ca.Function("modal_nonlinear_rows", [x[need], u, p],
-                                       [ca.densify(f_nl)], ["x", "u", "p"], ["f"])
+        out["remainder"] = ca.Function("modal_nonlinear_rows", [xn, u, p], [ca.densify(f_nl)],
+                                       ["x", "u", "p"], ["f"])
+        # f = a(s) + B(s) y with y the states a row is affine in (B zero elsewhere); the
+        # Jacobian for the modes' own share of the remainder
+        out["split"] = ca.Function("modal_affine_split", [xn, u, p],
+                                   [ca.densify(f_nl - ca.mtimes(B, xn)),
+                                    ca.densify(ca.vertcat(*[B[r, j] for r, j in entries]))],
+                                   ["x", "u", "p"], ["a", "B"])
+        out["split_entries"] = entries
+        # only the entries of dr/dx that vary (row by row, as vec(J^T) orders them)
+        JT = ca.vec(ca.densify(ca.jacobian(f_nl, xn)).T)
+        vary = [k for k in range(JT.numel()) if ca.depends_on(JT[k], ca.vertcat(xn, u[0]))]
+        out["jac_entries"] = np.array(vary, dtype=int)
+        out["jac_nl"] = ca.Function("modal_nonlinear_jacobian", [xn, u, p],
+                                    [ca.densify(JT[vary])], ["x", "u", "p"], ["J"])
     model._cache["modal"] = out
     return out
+
+
+def _affine_in(f: ca.SX, xs: list) -> list[int]:
+    """Indices of the ``xs`` in which ``f`` is affine jointly (no square, no cross term)."""
+    y = [j for j, v in enumerate(xs) if ca.depends_on(f, v)
+         and not ca.depends_on(ca.jacobian(f, v), v)]
+    while y:
+        Jy = ca.jacobian(f, ca.vertcat(*[xs[j] for j in y]))
+        bad = [j for j in y if ca.depends_on(Jy, xs[j])]
+        if not bad:
+            break
+        y.remove(bad[0])
+    return y
 
 
 def modal_form(model: UnitModel, x_ref: np.ndarray, u_ref: np.ndarray,
@@ -131,7 +187,7 @@ def modal_form(model: UnitModel, x_ref: np.ndarray, u_ref: np.ndarray,
 
 def _diagonalise(model: UnitModel, sym: dict, x_ref: np.ndarray, u_ref: np.ndarray,
                  p: np.ndarray) -> ModalForm:
-    nx, iw, nl = model.nx, sym["iw"], sym["nl"]
+    nx, iw, nl, need = model.nx, sym["iw"], sym["nl"], sym["need"]
     res = call(sym["jac"], {"t": 0.0, "x": x_ref, "u": u_ref, "p": p}, ["J", "f"])
     J, f0 = res["J"], res["f"].ravel()
     keep = np.array([i for i in range(nx) if i != iw])
@@ -144,106 +200,222 @@ def _diagonalise(model: UnitModel, sym: dict, x_ref: np.ndarray, u_ref: np.ndarr
     # one representative per complex pair: x = Re(sum over reals + 2 * sum over imag > 0)
     upper = lam.imag > 0
     pick = (lam.imag == 0) | upper
-    V_p = V[:, pick] * np.where(upper, 2.0, 1.0)[pick]
+    weight = np.where(upper, 2.0, 1.0)[pick]
+    V_p = V[:, pick] * weight
     W_p, lam_p = W[pick], lam[pick]
     beta = W_p @ np.column_stack([J[keep, iw], J[keep, nx], f0[keep]])
-    need, remainder = sym["need"], sym["remainder"]
-    lin_nl = (np.hstack([J[np.ix_(nl, need)], J[nl, nx:nx + 1], f0[nl, None]]) if nl.size
-              else np.zeros((0, 0)))
     keep_pos = {int(k): i for i, k in enumerate(keep)}
+    V_need = np.zeros((need.size, lam_p.size), complex)
+    for j, i in enumerate(need):
+        if int(i) != iw:
+            V_need[j] = V_p[keep_pos[int(i)]]
+    W_nl = W_p[:, [keep_pos[int(i)] for i in nl]]
+    if nl.size:
+        lin_nl = np.hstack([J[np.ix_(nl, need)], J[nl, nx:nx + 1], f0[nl, None]])
+        # eps_k = W_k (dr/dx) V_k, with V_k the unweighted eigenvector
+        coupling = (W_nl[:, :, None] * (V_need / weight).T[:, None, :]).reshape(
+            lam_p.size, -1)[:, sym["jac_entries"]]
+    else:
+        lin_nl, coupling = np.zeros((0, 0)), np.zeros((lam_p.size, 0), complex)
     return ModalForm(
         keep=keep, iw=iw, lam=lam_p, V=V_p, W=W_p, beta=beta, x_ref=x_ref.copy(),
-        nl=nl, W_nl=W_p[:, [keep_pos[int(i)] for i in nl]], need=need, remainder=remainder,
-        lin_nl=lin_nl, p=p.copy(), u_ref=u_ref.copy(), condition=condition, memo={},
+        nl=nl, W_nl=W_nl, need=need, V_need=V_need, coupling=coupling,
+        remainder=sym["remainder"], p=p.copy(),
+        u_ref=u_ref.copy(), lin_nl=lin_nl, condition=condition, memo={},
     )
 
 
-def _phis(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """e^s, phi1(s) = (e^s - 1)/s and phi2(s) = (e^s - 1 - s)/s^2, with their series at 0."""
-    e = np.exp(s)
-    small = np.abs(s) < 1e-4
+def phi_functions(s: np.ndarray, kmax: int) -> np.ndarray:
+    """``phi_0 .. phi_kmax`` at ``s`` (stacked on a new first axis): ``phi_0 = e^s``,
+    ``phi_k(s) = sum_j s^j / (j + k)!``; the series below ``|s| = 1`` (then down by
+    ``phi_k = s phi_(k+1) + 1/k!``), else up by ``phi_(k+1) = (phi_k - 1/k!)/s``."""
+    s = np.asarray(s, complex)
+    out = np.empty((kmax + 1,) + s.shape, complex)
+    small = np.abs(s) < 1.0
     safe = np.where(small, 1.0, s)
-    phi1 = np.where(small, 1 + s / 2 + s * s / 6, (e - 1) / safe)
-    phi2 = np.where(small, 0.5 + s / 6 + s * s / 24, (e - 1 - s) / (safe * safe))
-    return e, phi1, phi2
+    out[0] = np.exp(s)
+    for k in range(1, kmax + 1):
+        out[k] = (out[k - 1] - 1.0 / math.factorial(k - 1)) / safe
+    top = sum(s ** j / math.factorial(j + kmax) for j in range(18))
+    series = [top]
+    for k in range(kmax - 1, -1, -1):
+        series.append(s * series[-1] + 1.0 / math.factorial(k))
+    series = series[::-1]
+    for k in range(kmax + 1):
+        out[k] = np.where(small, series[k], out[k])
+    return out
 
 
 @dataclass(frozen=True)
 class _Steps:
     """The fine grid: its steps fall into a few classes of equal length, each with its
-    exponentials (modes x classes)."""
+    phi functions (``phi[k, mode, class]``, k = 0..5, and k = 0..2 at half the step)."""
 
     h: np.ndarray  # every step [s]
     cls: np.ndarray  # class of every step
-    e: np.ndarray  # e^(lam h)
-    p1: np.ndarray  # h phi1(lam h)
-    p2: np.ndarray  # h phi2(lam h)
-    members: list  # steps of every class
+    lam: np.ndarray
+    phi: np.ndarray
+    half: np.ndarray
 
     @classmethod
-    def of(cls, h: np.ndarray, lam: np.ndarray, half: bool = False) -> _Steps:
+    def of(cls, h: np.ndarray, lam: np.ndarray) -> _Steps:
         # lengths equal to 1e-9 count as equal (float grids differ in the last bits)
         key = np.round(np.log(h) / 1e-9).astype(np.int64)
-        uniq, which = np.unique(key, return_inverse=True)
-        first = np.array([np.flatnonzero(which == c)[0] for c in range(uniq.size)])
-        hc = h[first] / (2 if half else 1)
-        e, p1, p2 = _phis(lam[:, None] * hc[None, :])
-        return cls(h=h, cls=which.astype(np.int64), e=e, p1=p1 * hc, p2=p2 * hc,
-                   members=[np.flatnonzero(which == c) for c in range(uniq.size)])
+        uniq, first, which = np.unique(key, return_index=True, return_inverse=True)
+        s = lam[:, None] * h[first][None, :]
+        return cls(h=h, cls=which.astype(np.int64), lam=lam, phi=phi_functions(s, 5),
+                   half=phi_functions(s / 2, 2))
 
 
-def _forcing(steps: _Steps, coef: np.ndarray, forcing: np.ndarray, a: int, b: int,
-             half_slope: bool = False) -> np.ndarray:
-    """``g`` of the steps ``a..b-1``: ``h phi1 (coef[:, :k] @ start) + h phi2 (coef[:, k:] @
-    slope)`` (the slope halved for a half step)."""
-    M, k = coef.shape[0], coef.shape[1] // 2
-    g = np.empty((M, b - a), complex)
-    if len(steps.members) == 1:
-        c = np.hstack([steps.p1[:, :1] * coef[:, :k],
-                       steps.p2[:, :1] * coef[:, k:] * (0.5 if half_slope else 1.0)])
-        f = np.ascontiguousarray(forcing[:, a:b])
-        g.real, g.imag = c.real @ f, c.imag @ f
-        return g
-    for i in range(len(steps.members)):
-        idx = np.flatnonzero(steps.cls[a:b] == i)
-        if idx.size:
-            c = np.hstack([steps.p1[:, i:i + 1] * coef[:, :k],
-                           steps.p2[:, i:i + 1] * coef[:, k:] * (0.5 if half_slope else 1.0)])
-            f = forcing[:, a + idx]
-            g[:, idx] = (c.real @ f) + 1j * (c.imag @ f)
-    return g
+# --- compiled loops over modes and steps (numba). ``eps[m, j]`` shifts mode m's exponent on
+# step j (for the modes ``shifted``; their phi functions are computed on every step, the
+# others' are their step class's). States and
+# moments are stacked real over imaginary (2M rows), as the projections onto states take them.
+
+_SERIES5 = tuple(1.0 / math.factorial(j + 5) for j in range(14))
 
 
-def _solve(steps: _Steps, coef: np.ndarray, forcing: np.ndarray, z0: np.ndarray) -> np.ndarray:
-    """Modal coordinates on the fine grid, stacked real over imaginary (2M x steps+1), for a
-    forcing linear on every step: ``coef[:, :k] @ forcing[:k]`` at its start, changing by
-    ``coef[:, k:] @ forcing[k:]`` over it."""
-    M, n = z0.size, steps.h.size
-    S = np.empty((2 * M, n + 1))
-    S[:M, 0], S[M:, 0] = z0.real, z0.imag
-    for a in range(0, n, _CHUNK):  # in chunks that stay in the cache
-        b = min(a + _CHUNK, n)
-        _recurrence(steps.e, steps.cls[a:b], _forcing(steps, coef, forcing, a, b), S, a)
-    return S
+@numba.njit(cache=True, inline="always")
+def _phi_at(s):
+    """phi_0 .. phi_5 at one point s (as :func:`phi_functions`)."""
+    if s.real * s.real + s.imag * s.imag < 1.0:
+        p5 = 0j
+        for j in range(13, -1, -1):  # Horner on sum_j s^j / (j + 5)!
+            p5 = p5 * s + _SERIES5[j]
+        p4 = s * p5 + 1.0 / 24.0
+        p3 = s * p4 + 1.0 / 6.0
+        p2 = s * p3 + 0.5
+        p1 = s * p2 + 1.0
+        return s * p1 + 1.0, p1, p2, p3, p4, p5
+    p0 = np.exp(s)
+    inv = 1.0 / s
+    p1 = (p0 - 1.0) * inv
+    p2 = (p1 - 1.0) * inv
+    p3 = (p2 - 0.5) * inv
+    p4 = (p3 - 1.0 / 6.0) * inv
+    return p0, p1, p2, p3, p4, (p4 - 1.0 / 24.0) * inv
 
 
-_CHUNK = 2048
-
-
-def _recurrence_loop(e: np.ndarray, cls: np.ndarray, g: np.ndarray, S: np.ndarray,
-                     a: int) -> None:
-    """``z[k+1] = e z[k] + g[k]`` for every mode from ``z[a]``, into ``S`` (real over
-    imaginary); ``e[:, cls[k]]`` is the exponential of step k."""
-    M, n = g.shape
-    for m in range(M):
-        z = complex(S[m, a], S[M + m, a])
+def _sweep_loop(phi, lam, cls, h, eps, shifted, g0, dg, z0, S, mom, moments):
+    """``z[j+1] = e^((lam + eps) h) z[j] + h (phi1 g0 + phi2 dg)`` for every mode from
+    ``z0``, into ``S`` (2M x steps+1) (``eps`` only where ``shifted``); with ``moments`` also
+    the means of ``u^q z`` over every step (``u`` the step's fraction, q = 0, 1, 2) into
+    ``mom`` (3 x 2M x steps), from the q-fold integrals over the step ``E_q = h^q (phi_q z +
+    h phi_(q+1) g0 + h phi_(q+2) dg)``: ``mean z = E_1/h``, ``mean u z = (E_1 - E_2/h)/h``,
+    ``mean u^2 z = (E_1 - 2 E_2/h + 2 E_3/h^2)/h``."""
+    M, n = g0.shape
+    for m in numba.prange(M):
+        ph = phi[:, m, :]
+        z = z0[m]
+        S[m, 0], S[M + m, 0] = z.real, z.imag
         for j in range(n):
-            z = e[m, cls[j]] * z + g[m, j]
-            S[m, a + j + 1] = z.real
-            S[M + m, a + j + 1] = z.imag
+            c, hj = cls[j], h[j]
+            if shifted[m]:
+                p0, p1, p2, p3, p4, p5 = _phi_at((lam[m] + eps[m, j]) * hj)
+            else:
+                p0, p1, p2 = ph[0, c], ph[1, c], ph[2, c]
+                p3, p4, p5 = ph[3, c], ph[4, c], ph[5, c]
+            a, b = hj * g0[m, j], hj * dg[m, j]
+            if moments:
+                e1 = p1 * z + p2 * a + p3 * b
+                e2 = p2 * z + p3 * a + p4 * b
+                e3 = p3 * z + p4 * a + p5 * b
+                v1, v2 = e1 - e2, e1 - 2.0 * e2 + 2.0 * e3
+                mom[0, m, j], mom[0, M + m, j] = e1.real, e1.imag
+                mom[1, m, j], mom[1, M + m, j] = v1.real, v1.imag
+                mom[2, m, j], mom[2, M + m, j] = v2.real, v2.imag
+            z = p0 * z + p1 * a + p2 * b
+            S[m, j + 1], S[M + m, j + 1] = z.real, z.imag
 
 
-_recurrence = numba.njit(cache=True, nogil=True)(_recurrence_loop)
+def _coupling_loop(C, dJ, eps, eps_max):
+    """Every mode's own share of the remainder on every step, ``eps = C @ dJ`` (``dJ`` steps x
+    the varying entries of dr/dx), and its largest magnitude per mode."""
+    M, n = eps.shape
+    Q = C.shape[1]
+    for m in numba.prange(M):
+        top = 0.0
+        for j in range(n):
+            e = 0j
+            for q in range(Q):
+                e += C[m, q] * dJ[j, q]
+            eps[m, j] = e
+            top = max(top, abs(e))
+        eps_max[m] = top
+
+
+def _lines_loop(W, D0, D1, eps, shifted, mom, g0_d, dg_d, g0, dg):
+    """Every mode's forcing on every step, the drive's plus the remainder's line: from the
+    rows' mean and first moment ``D0, D1`` less the mode's own share ``eps z`` (where it is
+    ``shifted`` into the exponent), the line ``c0 + c1 u`` with the same two moments (``c1 =
+    12 (R1 - R0/2)``, ``c0 = R0 - c1/2``)."""
+    M, n = g0.shape
+    R = W.shape[1]
+    for m in numba.prange(M):
+        for j in range(n):
+            r0, r1 = 0j, 0j
+            if shifted[m]:
+                r0 = -eps[m, j] * (mom[0, m, j] + 1j * mom[0, M + m, j])
+                r1 = -eps[m, j] * (mom[1, m, j] + 1j * mom[1, M + m, j])
+            for r in range(R):
+                r0 += W[m, r] * D0[j, r]
+                r1 += W[m, r] * D1[j, r]
+            c1 = 12.0 * (r1 - 0.5 * r0)
+            g0[m, j] = g0_d[m, j] + r0 - 0.5 * c1
+            dg[m, j] = dg_d[m, j] + c1
+
+
+def _midpoints_loop(half, lam, cls, h, eps, shifted, g0, dg, S, out):
+    """Every mode at the middle of every step (a half step of the same integrator) into
+    ``out`` (2M x steps)."""
+    M, n = g0.shape
+    for m in numba.prange(M):
+        ph = half[:, m, :]
+        for j in range(n):
+            c, hh = cls[j], 0.5 * h[j]
+            if shifted[m]:
+                p0, p1, p2, _, _, _ = _phi_at((lam[m] + eps[m, j]) * hh)
+            else:
+                p0, p1, p2 = ph[0, c], ph[1, c], ph[2, c]
+            z = S[m, j] + 1j * S[M + m, j]
+            v = p0 * z + hh * (p1 * g0[m, j] + 0.5 * p2 * dg[m, j])
+            out[m, j], out[M + m, j] = v.real, v.imag
+
+
+def _error_loop(phi, lam, cls, h, eps, shifted, W, r, mid, g0, dg, g0_d, dg_d, S):
+    """The estimated error of the lines: the remainder ``r`` (steps x rows) at every step's
+    middle less the mode's own share and less the line there is the defect; a quadratic
+    ``c2 (1 - 6u + 6u^2)`` with zero mean and first moment is ``-c2/2`` there. Its response,
+    from zero, into ``S`` (2M x steps+1)."""
+    M, n = g0.shape
+    R = W.shape[1]
+    for m in numba.prange(M):
+        ph = phi[:, m, :]
+        z = 0j
+        S[m, 0], S[M + m, 0] = 0.0, 0.0
+        for j in range(n):
+            c, hj = cls[j], h[j]
+            if shifted[m]:
+                p0, p1, p2, p3, _, _ = _phi_at((lam[m] + eps[m, j]) * hj)
+            else:
+                p0, p1, p2, p3 = ph[0, c], ph[1, c], ph[2, c], ph[3, c]
+            defect = 0j
+            if shifted[m]:
+                defect = -eps[m, j] * (mid[m, j] + 1j * mid[M + m, j])
+            for q in range(R):
+                defect += W[m, q] * r[j, q]
+            # the line at the middle: c0 + c1/2 = (g0 - g0_d) + (dg - dg_d)/2
+            defect -= (g0[m, j] - g0_d[m, j]) + 0.5 * (dg[m, j] - dg_d[m, j])
+            z = p0 * z - 2.0 * hj * (p1 - 6.0 * p2 + 12.0 * p3) * defect
+            S[m, j + 1], S[M + m, j + 1] = z.real, z.imag
+
+
+_jit = numba.njit(cache=True, nogil=True, parallel=True)
+_sweep_kernel = _jit(_sweep_loop)
+_coupling_kernel = _jit(_coupling_loop)
+_lines_kernel = _jit(_lines_loop)
+_midpoints_kernel = _jit(_midpoints_loop)
+_error_kernel = _jit(_error_loop)
 
 
 @dataclass
@@ -268,13 +440,13 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     (drive rate, valve openings ``a + b t``); the openings must be fixed (``b = 0``).
 
     ``tol`` (scaled units, IDAS's ``atol``) bounds the estimated fixed-point error of the
-    states the remainder depends on. The error of the remainder's interpolation is estimated
-    over the whole run (the defect at every step's middle propagated through the unit) and
-    held to ``options.error_factor`` in IDAS's norm (weighted RMS over all states of
-    ``|error| / (rtol max|x| + tol)``): if it is larger, every step is shortened (error ~
-    h^2) and the run repeated, up to ``options.max_refinements`` times; the accepted steps are
-    reused for the next run on the same grid. Raises :class:`ModalError` if that is not
-    enough or the iteration does not converge."""
+    states the remainder depends on. The error of the remainder's representation on each step
+    is estimated over the whole run (the curvature at every step's middle propagated through
+    the unit) and held to ``options.error_factor`` in IDAS's norm (weighted RMS over all
+    states of ``|error| / (rtol max|x| + tol)``): if it is larger, every step is shortened and
+    the run repeated, up to ``options.max_refinements`` times; the accepted steps are reused
+    for the next run on the same grid. Raises :class:`ModalError` if that is not enough or
+    the iteration does not converge."""
     opts = options or ModalOptions()
     if U.shape[0] > 1 and (np.ptp(U[1:], axis=1).max() > 0 or np.abs(U[[2, 4]]).max() > 0):
         raise ValueError("modal integration needs fixed valve openings (no valve switching)")
@@ -298,8 +470,7 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
             run.refinements = k
             remember(start.memo, "sub", key, lambda sub=sub: sub, keep=16)
             return run
-        # shorter steps everywhere (error ~ h^2). Splitting only some intervals was tried: a
-        # mixed grid aliased the lumps' ringing differently and made the error larger.
+        # shorter steps everywhere (the error goes as h^2 or faster)
         sub = sub * max(2, int(np.ceil((run.error / (0.8 * opts.error_factor)) ** 0.5)))
     raise ModalError(f"the nonlinear terms change too fast for their interpolation "
                      f"(estimated error {run.error:.3g} x tolerance after "
@@ -309,20 +480,47 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
 def _drive(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
            x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The drive state on the steps ``h`` (integrated from its rate, as the DAE does) and the
-    linear forcing in :func:`_solve`'s form: ``beta @ (w - w_r, I, 1)`` at each step's start,
-    changing by ``beta_w dw`` over it."""
+    linear forcing of every mode: at each step's start (``g0``) and its change over the step
+    (``dg``), from ``beta @ (w - w_r, I, 1)``."""
     iw = form.iw
     w = np.concatenate([[x0[iw]], x0[iw] + np.cumsum(rate * h / model.x_scale[iw])])
-    zero = np.zeros_like(rate)
-    drive = np.vstack([w[:-1] - form.x_ref[iw], rate, np.ones_like(rate), np.diff(w), zero,
-                       zero])
-    coef = np.hstack([form.beta, form.beta[:, :1], np.zeros_like(form.beta[:, 1:])])
-    return w, coef, drive
+    drive = np.vstack([w[:-1] - form.x_ref[iw], rate, np.ones_like(rate)])
+    return w, form.beta @ drive, np.outer(form.beta[:, 0], np.diff(w))
 
 
 def _start(form: ModalForm, x0: np.ndarray) -> np.ndarray:
     """Modal coordinates of the start state."""
     return form.W @ (x0[form.keep] - form.x_ref[form.keep])
+
+
+def _sweep(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: np.ndarray,
+           dg: np.ndarray, z0: np.ndarray, moments: bool = False,
+           out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The modes on the fine grid (stacked real over imaginary) and, if asked, their step
+    moments (:func:`_sweep_loop`); ``shift`` is ``(eps, shifted)``, None for none. ``out``
+    are arrays to fill (reused from pass to pass: fresh pages of tens of MB cost more than
+    the loop)."""
+    M, n = z0.size, steps.h.size
+    if out is None:
+        out = np.empty((2 * M, n + 1)), np.empty((3, 2 * M, n) if moments else (3, 1, 1))
+    S, mom = out
+    eps, shifted = shift or (np.zeros((1, 1), complex), np.zeros(M, dtype=np.bool_))
+    _sweep_kernel(steps.phi, steps.lam, steps.cls, steps.h, eps, shifted, g0, dg,
+                  z0.astype(complex), S, mom, moments)
+    return S, mom
+
+
+_SHIFT_PHASE = 1e-4
+
+
+def _shifted_modes(steps: _Steps, eps_max: np.ndarray) -> np.ndarray:
+    """The modes whose exponent takes their own share of the remainder: the fast ones
+    (``|lam h| > 0.3``; a slower mode takes it as forcing, which the line resolves) whose
+    phase it moves by more than 1e-4 over the time the mode takes to decay (``eps_max`` the
+    largest ``|eps|`` of every mode)."""
+    hmax = steps.h.max()
+    decay = np.maximum(1.0, 1.0 / np.maximum(-steps.lam.real * hmax, 1e-3))
+    return (np.abs(steps.lam) * hmax > 0.3) & (eps_max * hmax * decay > _SHIFT_PHASE)
 
 
 def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
@@ -331,8 +529,8 @@ def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     to 1e-9 so that repeated runs share one linearisation."""
     iw = form.iw
     h = np.diff(t)
-    w, coef, drive = _drive(model, form, h, U[0], x0)
-    S = _solve(_Steps.of(h, form.lam), coef, drive, _start(form, x0))
+    w, g0, dg = _drive(model, form, h, U[0], x0)
+    S, _ = _sweep(_Steps.of(h, form.lam), None, g0, dg, _start(form, x0))
     mid = 0.5 * (S[:, 1:] + S[:, :-1]) @ h / h.sum()
     x = np.empty(model.nx)
     x[form.keep] = form.x_ref[form.keep] + _stacked(form.V) @ mid
@@ -346,36 +544,27 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     """One modal run with every grid interval split into ``sub`` equal steps."""
     iw, lam = form.iw, form.lam
     h = np.diff(t)
-    steps_h = np.repeat(h / sub, sub)
+    hs = np.repeat(h / sub, sub)
     interval = np.repeat(np.arange(h.size), sub)
     ends = np.concatenate([[0], np.cumsum(sub)])  # fine index of every grid point
     rate = U[0, interval]
-    w, coef, drive = _drive(model, form, steps_h, rate, x0)
-    steps = _Steps.of(steps_h, lam)
-    M = lam.size
-    # the linear response once; every pass adds the response to the remainder
-    S = _solve(steps, coef, drive, _start(form, x0))
-    passes, change = 1, 0.0
+    w, g0_d, dg_d = _drive(model, form, hs, rate, x0)
+    steps = _Steps.of(hs, lam)
+    M, n = lam.size, hs.size
+    z0 = _start(form, x0)
+    passes, change, error = 1, 0.0, 0.0
+    buffers = (np.empty((2 * M, n + 1)),
+               np.empty((3, 2 * M, n) if form.remainder is not None else (3, 1, 1)))
+    S, mom = _sweep(steps, None, g0_d, dg_d, z0, form.remainder is not None, buffers)
     if form.remainder is not None:
-        keep_pos = {int(k): i for i, k in enumerate(form.keep)}
-        V_need = np.zeros((form.need.size, M), complex)
-        rows = [j for j, i in enumerate(form.need) if int(i) != iw]
-        V_need[rows] = form.V[[keep_pos[int(form.need[j])] for j in rows]]
-        V_need = _stacked(V_need)
-        X_lin = form.x_ref[form.need, None] + V_need @ S
-        if iw in form.need:
-            X_lin[list(form.need).index(iw)] = w
-        X_need = X_lin
-        rate_f = np.concatenate([rate, rate[-1:]])
-        coef_nl = np.hstack([form.W_nl, form.W_nl])
-        zero = np.zeros(M, complex)
+        rem = _Remainder(model, form, steps, rate, w)
+        X_need = rem.states(S)
         last = None
         while True:
-            r = _remainder(form, X_need, rate_f, model._cache)
-            forcing = np.vstack([r[:, :-1], np.diff(r, axis=1)])
-            S_rem = _solve(steps, coef_nl, forcing, zero)
+            g0, dg, shift = rem.forcing(mom, g0_d, dg_d)
+            S, mom = _sweep(steps, shift, g0, dg, z0, True, buffers)
             passes += 1
-            new = X_lin + V_need @ S_rem
+            new = rem.states(S)
             change = float(np.abs(new - X_need).max())
             X_need = new
             if not np.isfinite(change) or (last is not None and passes > 4 and change > last):
@@ -389,56 +578,109 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                 raise ModalError(f"no convergence in {passes} passes (change {change:.3g}, "
                                  f"tolerance {tol:.3g})")
             last = change
-        S += S_rem
-        # error of the interpolation: the defect at every step's middle (the remainder
-        # there minus the mean of its ends; the parabola through the three differs from the
-        # line by 2/3 of it on average), propagated through the unit like any forcing. A
-        # local test is not enough: a lump mode near a multiple of the sampling rate aliases
-        # to a slow forcing whose small local errors add up (30 Hz, 83 us steps, the 12 kHz
-        # mode: 0.37 um in x_c with every local error below IDAS's test).
-        parts = [(coef, drive), (coef_nl, forcing)]
-        mid = _midpoints(form, steps, S, parts, V_need)
-        defect = _remainder(form, mid, rate, model._cache) - 0.5 * (r[:, :-1] + r[:, 1:])
-        S_err = _solve(steps, coef_nl, np.vstack([(2.0 / 3.0) * defect, 0 * defect]), zero)
-    if not np.array_equal(ends, np.arange(t.size)):
-        S, w = S[:, ends], w[ends]
+        S_err = rem.error(S, mom, g0_d, dg_d)
     # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
     X = np.empty((model.nx, t.size), order="F")
     Vs = _stacked(form.V)
-    X_keep = (S.T @ Vs.T).T + form.x_ref[form.keep, None]
+    X_keep = Vs @ S[:, ends] + form.x_ref[form.keep, None]
     X[:iw], X[iw + 1:] = X_keep[:iw], X_keep[iw:]
-    X[iw] = w
-    error = 0.0
+    X[iw] = w[ends]
     if form.remainder is not None:  # weighted RMS over all states, as IDAS's norm
         E = Vs @ S_err[:, ends]
         weights = rtol * np.abs(X_keep).max(axis=1) + tol
         error = float(np.sqrt(((E / weights[:, None]) ** 2).sum(axis=0) / model.nx).max())
     return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
-                    error=error, steps=int(steps.h.size))
+                    error=error, steps=n)
 
 
-def _remainder(form: ModalForm, X_need: np.ndarray, rate: np.ndarray,
-               cache: dict) -> np.ndarray:
-    """The nonlinear rows minus their linearisation, at every column of ``X_need``."""
-    n = X_need.shape[1]
-    u = np.empty((form.u_ref.size, n))
-    u[0], u[1:] = rate, form.u_ref[1:, None]
-    r = evaluate(form.remainder, {"x": X_need, "u": u, "p": form.p}, n, cache)["f"]
-    return r - form.lin_nl @ np.vstack([X_need - form.x_ref[form.need, None], rate,
-                                        np.ones(n)])
+class _Remainder:
+    """The nonlinear rows on one fine grid: their forcing of every mode from a trajectory,
+    and the error estimate."""
 
+    def __init__(self, model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
+                 w: np.ndarray):
+        sym = _symbolic(model)
+        self.model, self.form, self.steps, self.rate, self.w = model, form, steps, rate, w
+        self.split, self.jac = sym["split"], sym["jac_nl"]
+        n = rate.size
+        self.u = np.empty((form.u_ref.size, n))
+        self.u[0], self.u[1:] = rate, form.u_ref[1:, None]
+        self.Vs = _stacked(form.V_need)
+        self.ref = form.x_ref[form.need]
+        nn = form.need.size
+        self.L, L_rate, L_1 = (form.lin_nl[:, :nn], form.lin_nl[:, nn:nn + 1],
+                               form.lin_nl[:, nn + 1:])
+        self.lin_const = L_rate * rate + L_1  # rows x steps
+        self.u2 = np.hstack([self.u, self.u])
+        self.J_ref = form.lin_nl[:, :nn].ravel()[sym["jac_entries"], None]
+        self.entries = sym["split_entries"]
+        M = form.lam.size
+        # reused from pass to pass (fresh pages of tens of MB cost more than the loops)
+        self.g0, self.dg = np.empty((M, n), complex), np.empty((M, n), complex)
+        self.eps, self.eps_max = np.empty((M, n), complex), np.empty(M)
+        self.shifted = np.zeros(M, dtype=np.bool_)
+        self.iw_row = (int(np.flatnonzero(form.need == form.iw)[0])
+                       if form.iw in form.need else None)
 
-def _midpoints(form: ModalForm, steps: _Steps, S: np.ndarray, parts: list,
-               V_need: np.ndarray) -> np.ndarray:
-    """The states the remainder needs at the middle of every step: a half step of the same
-    exponential integrator from the step's start (exact for the interpolated forcing)."""
-    M, n = form.lam.size, steps.h.size
-    half = _Steps.of(steps.h, form.lam, half=True)
-    mid = np.empty((V_need.shape[0], n))
-    for a in range(0, n, _CHUNK):
-        b = min(a + _CHUNK, n)
-        z = (S[:M, a:b] + 1j * S[M:, a:b]) * half.e[:, half.cls[a:b]]
-        for coef, forcing in parts:
-            z += _forcing(half, coef, forcing, a, b, half_slope=True)
-        mid[:, a:b] = V_need @ np.vstack([z.real, z.imag])
-    return mid + form.x_ref[form.need, None]
+    def states(self, S: np.ndarray) -> np.ndarray:
+        """The states the remainder reads, at every fine grid point."""
+        X = self.ref[:, None] + self.Vs @ S
+        if self.iw_row is not None:
+            X[self.iw_row] = self.w
+        return X
+
+    def forcing(self, mom: np.ndarray, g0_d: np.ndarray,
+                dg_d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """From the modes' step moments ``mom`` of the last pass: every mode's forcing for
+        the next, the drive's ``g0_d, dg_d`` plus the remainder on every step as the line
+        with the remainder's exact mean and first moment, less the mode's own share, which
+        goes into its exponent (the new ``eps``)."""
+        form, n = self.form, self.steps.h.size
+        N = [self.ref[:, None] / (q + 1) + self.Vs @ mom[q] for q in range(3)]
+        if self.iw_row is not None:  # the drive state, linear on the step
+            w0, dw = self.w[:-1], np.diff(self.w)
+            for q in range(3):
+                N[q][self.iw_row] = w0 / (q + 1) + dw / (q + 2)
+        # the coefficients along the line with the states' mean and first moment (a moving
+        # volume sampled at the step's ends would carry the lumps' ringing into them)
+        slope = 12.0 * (N[1] - N[0] / 2)
+        ends = np.hstack([N[0] - slope / 2, N[0] + slope / 2])
+        split = evaluate(self.split, {"x": ends, "u": self.u2, "p": form.p}, 2 * n,
+                         self.model._cache)
+        a, B = split["a"], split["B"]
+        D0 = (a[:, :n] + a[:, n:]) / 2 - self.L @ (N[0] - self.ref[:, None]) - self.lin_const
+        D1 = (a[:, :n] / 6 + a[:, n:] / 3 - self.L @ (N[1] - self.ref[:, None] / 2)
+              - self.lin_const / 2)
+        for e, (r, j) in enumerate(self.entries):  # + B y, B linear along the step
+            B0, dB = B[e, :n], B[e, n:] - B[e, :n]
+            D0[r] += B0 * N[0][j] + dB * N[1][j]
+            D1[r] += B0 * N[1][j] + dB * N[2][j]
+        # every mode's own share: eps = W (dr/dx) V at the step's mean state
+        dJ = evaluate(self.jac, {"x": N[0], "u": self.u, "p": form.p}, n,
+                      self.model._cache)["J"] - self.J_ref
+        _coupling_kernel(form.coupling, np.ascontiguousarray(dJ.T), self.eps, self.eps_max)
+        self.shifted = _shifted_modes(self.steps, self.eps_max)
+        _lines_kernel(form.W_nl, np.ascontiguousarray(D0.T), np.ascontiguousarray(D1.T),
+                      self.eps, self.shifted, mom, g0_d, dg_d, self.g0, self.dg)
+        return self.g0, self.dg, (self.eps, self.shifted)
+
+    def error(self, S: np.ndarray, work: np.ndarray, g0_d: np.ndarray,
+              dg_d: np.ndarray) -> np.ndarray:
+        """Modal response to the curvature the lines miss (:func:`_error_loop`), from the
+        remainder at every step's middle; ``work`` is scratch of 2M x steps or more."""
+        form, steps = self.form, self.steps
+        M, n = form.lam.size, steps.h.size
+        mid = work.reshape(-1)[:2 * M * n].reshape(2 * M, n)
+        eps, shifted, g0, dg = self.eps, self.shifted, self.g0, self.dg
+        _midpoints_kernel(steps.half, steps.lam, steps.cls, steps.h, eps, shifted, g0, dg, S,
+                          mid)
+        X = self.ref[:, None] + self.Vs @ mid
+        if self.iw_row is not None:
+            X[self.iw_row] = 0.5 * (self.w[:-1] + self.w[1:])
+        r = (evaluate(form.remainder, {"x": X, "u": self.u, "p": form.p}, n,
+                      self.model._cache)["f"]
+             - self.L @ (X - self.ref[:, None]) - self.lin_const)
+        S_err = np.empty((2 * M, n + 1))
+        _error_kernel(steps.phi, steps.lam, steps.cls, steps.h, eps, shifted, form.W_nl,
+                      np.ascontiguousarray(r.T), mid, g0, dg, g0_d, dg_d, S_err)
+        return S_err

@@ -131,23 +131,69 @@ def test_tight_tolerances_use_idas(rig):
     assert r.solver.startswith("IDAS")
 
 
-def test_compiled_recurrence_matches_the_plain_loop():
-    """The numba kernel against the same loop in Python, with two step classes."""
+def test_phi_functions_against_their_integrals():
+    """phi_k(s) = int_0^1 e^((1-u) s) u^(k-1)/(k-1)! du, on both sides of the series' switch
+    at |s| = 1, and the compiled point version the same."""
+    from math import factorial
+
+    from scipy.integrate import quad
+
+    s = np.array([1e-9, 0.3 - 0.2j, -0.99, 1.01j, -2.0 + 5.0j, -40.0 + 300.0j, 3.0])
+    phi = modal.phi_functions(s, 5)
+    for i, si in enumerate(s):
+        for k in range(1, 6):
+            def part(u, k=k, si=si, take=np.real):
+                return take(np.exp((1 - u) * si) * u ** (k - 1) / factorial(k - 1))
+
+            re = quad(part, 0, 1, limit=400)[0]
+            im = quad(lambda u, part=part: part(u, take=np.imag), 0, 1, limit=400)[0]
+            assert abs(phi[k, i] - (re + 1j * im)) < 1e-10 * max(1.0, abs(re + 1j * im))
+        assert np.allclose(modal._phi_at(complex(si)), phi[:, i], rtol=1e-12, atol=1e-14)
+
+
+def test_compiled_sweep_matches_the_plain_loop_and_the_exact_solution():
+    """The numba kernel against the same loop in Python (two step classes, some modes with a
+    shifted exponent), and both against z' = (lam + eps) z + g(t) solved by quadrature on one
+    step, moments included."""
+    from scipy.integrate import solve_ivp
+
     rng = np.random.default_rng(0)
-    M, n = 7, 300
-    e = 0.95 * np.exp(1j * rng.uniform(0, 3, (M, 2)))
-    cls = (rng.random(n) > 0.7).astype(np.int64)
-    g = rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))
-    S1 = np.zeros((2 * M, n + 11))
-    S1[:, 10] = rng.normal(size=2 * M)
-    S2 = S1.copy()
-    modal._recurrence(e, cls, g, S1, 10)
-    z = S2[:M, 10] + 1j * S2[M:, 10]
-    for k in range(n):  # by hand
-        z = e[np.arange(M), cls[k]] * z + g[:, k]
-    assert np.allclose(S1[:M, -1] + 1j * S1[M:, -1], z, rtol=1e-12, atol=1e-12)
-    modal._recurrence_loop(e, cls, g, S2, 10)
+    M, n = 5, 40
+    lam = np.array([-30.0 + 2e4j, -5e3 + 0j, -800.0 + 9e3j, -50.0 + 3e5j, -1.0 + 10j])
+    h = np.where(rng.random(n) > 0.6, 1e-4, 5e-5)
+    steps = modal._Steps.of(h, lam)
+    eps = (rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))) * 300.0
+    shifted = np.array([True, False, True, True, False])
+    eps[~shifted] = 0.0
+    g0 = rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))
+    dg = rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))
+    z0 = rng.normal(size=M) + 1j * rng.normal(size=M)
+    S1, mom1 = modal._sweep(steps, (eps, shifted), g0, dg, z0, moments=True)
+    S2, mom2 = np.empty_like(S1), np.empty_like(mom1)
+    modal._sweep_loop(steps.phi, lam, steps.cls, h, eps, shifted, g0, dg, z0, S2, mom2, True)
     assert np.allclose(S1, S2, rtol=1e-12, atol=1e-12)
+    assert np.allclose(mom1, mom2, rtol=1e-12, atol=1e-12)
+    j = 7  # one step by quadrature: the end state and the means of u^q z
+    for m in range(M):
+        a = lam[m] + (eps[m, j] if shifted[m] else 0.0)
+        z_start = S1[m, j] + 1j * S1[M + m, j]
+
+        def rhs(t, y, a=a, m=m):
+            z = y[0] + 1j * y[1]
+            u = t / h[j]
+            dz = a * z + g0[m, j] + u * dg[m, j]
+            out = [dz.real, dz.imag]
+            for q in range(3):
+                out += [(u ** q * z).real / h[j], (u ** q * z).imag / h[j]]
+            return out
+
+        sol = solve_ivp(rhs, (0, h[j]), [z_start.real, z_start.imag] + [0.0] * 6,
+                        rtol=1e-12, atol=1e-14, method="DOP853")
+        y = sol.y[:, -1]
+        assert abs(y[0] + 1j * y[1] - (S1[m, j + 1] + 1j * S1[M + m, j + 1])) < 1e-9
+        for q in range(3):
+            assert abs(y[2 + 2 * q] + 1j * y[3 + 2 * q]
+                       - (mom1[q, m, j] + 1j * mom1[q, M + m, j])) < 1e-9
 
 
 def test_violent_drive_refines_the_steps(rig):
