@@ -53,10 +53,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numba
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from pzh.compiled import evaluate
 from pzh.fastcall import call
@@ -69,8 +71,10 @@ class ModalError(RuntimeError):
 
 @dataclass(frozen=True)
 class ModalOptions:
-    h_max: float = 1e-4
-    """Longest step [s] (the grid is subdivided where its intervals are longer)."""
+    h_max: float = 2e-4
+    """Longest step [s]: the grid is subdivided where its intervals are longer, and two equal
+    intervals with one drive rate are one step where they fit (the grid point between them
+    is the step's middle, which the error estimate computes anyway)."""
     max_passes: int = 30
     max_refinements: int = 4
     relinearise: bool = True
@@ -328,13 +332,17 @@ def _sweep_loop(phi, lam, cls, h, eps, shifted, g0, dg, z0, S, mom, moments):
             S[m, j + 1], S[M + m, j + 1] = z.real, z.imag
 
 
-def _coupling_loop(C, dJ, eps, eps_max):
+def _coupling_loop(C, dJ, candidates, eps, eps_max):
     """Every mode's own share of the remainder on every step, ``eps = C @ dJ`` (``dJ`` steps x
-    the varying entries of dr/dx), and its largest magnitude per mode."""
+    the varying entries of dr/dx), and its largest magnitude per mode; only for the
+    ``candidates`` (zero for the others)."""
     M, n = eps.shape
     Q = C.shape[1]
     for m in numba.prange(M):
         top = 0.0
+        if not candidates[m]:
+            eps_max[m] = 0.0
+            continue
         for j in range(n):
             e = 0j
             for q in range(Q):
@@ -434,6 +442,11 @@ def _stacked(V: np.ndarray) -> np.ndarray:
     return np.hstack([V.real, -V.imag])
 
 
+@lru_cache(maxsize=1)
+def _blas() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
 def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p: np.ndarray,
               tol: float, rtol: float = 0.0, options: ModalOptions | None = None) -> ModalRun:
     """Scaled states on the grid ``t`` from ``x0`` for inputs ``U`` constant on each interval
@@ -446,8 +459,16 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     states of ``|error| / (rtol max|x| + tol)``): if it is larger, every step is shortened and
     the run repeated, up to ``options.max_refinements`` times; the accepted steps are reused
     for the next run on the same grid. Raises :class:`ModalError` if that is not enough or
-    the iteration does not converge."""
-    opts = options or ModalOptions()
+    the iteration does not converge.
+
+    The loops over modes run on all cores (numba); BLAS is held to one thread meanwhile, as
+    its idle threads spin on the cores the loops need (measured: 25 % slower on two cores)."""
+    with _blas().limit(limits=1, user_api="blas"):
+        return _integrate_run(model, t, U, x0, p, tol, rtol, options or ModalOptions())
+
+
+def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray,
+                   p: np.ndarray, tol: float, rtol: float, opts: ModalOptions) -> ModalRun:
     if U.shape[0] > 1 and (np.ptp(U[1:], axis=1).max() > 0 or np.abs(U[[2, 4]]).max() > 0):
         raise ValueError("modal integration needs fixed valve openings (no valve switching)")
     x0 = np.asarray(x0, float)
@@ -456,25 +477,50 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     form = modal_form(model, x0, u_ref, p)
     h = np.diff(t)
     key = (t.tobytes(), U[0].tobytes(), x0.tobytes(), tol, rtol, opts.h_max)
-    sub = form.memo.get("sub", {}).get(key)
-    if sub is None:
+    plan = form.memo.get("plan", {}).get(key)
+    if plan is None:
         sub = np.maximum(1, np.ceil(h / opts.h_max - 1e-9).astype(int))
+        plan = sub, _pairs(h, U[0], sub, opts.h_max)
     start = form
     if form.remainder is not None and opts.relinearise:
         # linearise at the run's mean state (from the linear response): the remainder, and
         # with it the interpolation error and the passes, is about halved on the default rig
         form = modal_form(model, _mean_state(model, form, t, U, x0), u_ref, p)
     for k in range(opts.max_refinements + 1):
-        run = _integrate(model, form, t, U, x0, sub, tol, rtol, opts.max_passes)
+        run = _integrate(model, form, t, U, x0, plan, tol, rtol, opts.max_passes,
+                         opts.error_factor)
         if run.error <= opts.error_factor:
             run.refinements = k
-            remember(start.memo, "sub", key, lambda sub=sub: sub, keep=16)
+            remember(start.memo, "plan", key, lambda plan=plan: plan, keep=16)
             return run
-        # shorter steps everywhere (the error goes as h^2 or faster)
-        sub = sub * max(2, int(np.ceil((run.error / (0.8 * opts.error_factor)) ** 0.5)))
+        # shorter steps everywhere (the error goes as h^2 or faster): first no pairs
+        sub, pairs = plan
+        if pairs.any():
+            plan = sub, np.zeros_like(pairs)
+        else:
+            plan = sub * max(2, int(np.ceil((run.error / (0.8 * opts.error_factor)) ** 0.5))), pairs
     raise ModalError(f"the nonlinear terms change too fast for their interpolation "
                      f"(estimated error {run.error:.3g} x tolerance after "
                      f"{opts.max_refinements} refinements)")
+
+
+@numba.njit(cache=True)
+def _pairs(h, U0, sub, h_max):
+    """Grid intervals that start a pair taken as one step: equal length and one drive rate
+    (to 1e-9: a float grid differs in the last bits), not subdivided, and together within
+    ``h_max``; greedily from the start."""
+    n = h.size
+    out = np.zeros(n, dtype=np.bool_)
+    same = 1e-9 * max(np.abs(U0).max(), 1e-300)
+    i = 0
+    while i < n - 1:
+        if (sub[i] == 1 and sub[i + 1] == 1 and abs(U0[i] - U0[i + 1]) <= same
+                and abs(h[i] - h[i + 1]) <= 1e-9 * h[i] and h[i] + h[i + 1] <= h_max * (1 + 1e-9)):
+            out[i] = True
+            i += 2
+        else:
+            i += 1
+    return out
 
 
 def _drive(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
@@ -510,6 +556,16 @@ def _sweep(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: np.nd
     return S, mom
 
 
+def _midpoints(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: np.ndarray,
+               dg: np.ndarray, S: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The modes at the middle of every step (:func:`_midpoints_loop`), into ``out``."""
+    M, n = g0.shape
+    out = np.empty((2 * M, n)) if out is None else out
+    eps, shifted = shift or (np.zeros((1, 1), complex), np.zeros(M, dtype=np.bool_))
+    _midpoints_kernel(steps.half, steps.lam, steps.cls, steps.h, eps, shifted, g0, dg, S, out)
+    return out
+
+
 _SHIFT_PHASE = 1e-4
 
 
@@ -539,14 +595,23 @@ def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
 
 
 def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
-               x0: np.ndarray, sub: np.ndarray, tol: float, rtol: float,
-               max_passes: int) -> ModalRun:
-    """One modal run with every grid interval split into ``sub`` equal steps."""
+               x0: np.ndarray, plan: tuple[np.ndarray, np.ndarray], tol: float, rtol: float,
+               max_passes: int, limit: float = np.inf) -> ModalRun:
+    """One modal run on the steps of ``plan = (sub, pairs)``: every grid interval split into
+    ``sub`` equal steps, or with the next one a single step where ``pairs``. The error
+    estimate is exact where it may exceed ``limit``."""
     iw, lam = form.iw, form.lam
     h = np.diff(t)
-    hs = np.repeat(h / sub, sub)
-    interval = np.repeat(np.arange(h.size), sub)
-    ends = np.concatenate([[0], np.cumsum(sub)])  # fine index of every grid point
+    sub, pairs = plan
+    second = np.zeros(h.size, dtype=bool)
+    second[np.flatnonzero(pairs) + 1] = True
+    counts = np.where(second, 0, sub)  # steps each interval starts
+    h_step = np.where(pairs, h + np.append(h[1:], 0.0), h / sub)
+    hs = np.repeat(h_step, counts)
+    interval = np.repeat(np.arange(h.size), counts)
+    ends = np.concatenate([[0], np.cumsum(counts)])  # fine index of every grid point
+    middle = np.flatnonzero(second)  # grid points in the middle of a step ...
+    ends[middle] -= 1  # ... of this one
     rate = U[0, interval]
     w, g0_d, dg_d = _drive(model, form, hs, rate, x0)
     steps = _Steps.of(hs, lam)
@@ -578,19 +643,49 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                 raise ModalError(f"no convergence in {passes} passes (change {change:.3g}, "
                                  f"tolerance {tol:.3g})")
             last = change
-        S_err = rem.error(S, mom, g0_d, dg_d)
+        S_err, mid = rem.error(S, mom, g0_d, dg_d)
+    elif middle.size:
+        mid = mom.reshape(-1)[:2 * M * n].reshape(2 * M, n) if mom.size >= 2 * M * n else None
+        mid = _midpoints(steps, None, g0_d, dg_d, S, mid)
     # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
     X = np.empty((model.nx, t.size), order="F")
     Vs = _stacked(form.V)
-    X_keep = Vs @ S[:, ends] + form.x_ref[form.keep, None]
-    X[:iw], X[iw + 1:] = X_keep[:iw], X_keep[iw:]
-    X[iw] = w[ends]
-    if form.remainder is not None:  # weighted RMS over all states, as IDAS's norm
-        E = Vs @ S_err[:, ends]
+    if middle.size:
+        S_grid = S[:, ends]
+        S_grid[:, middle] = mid[:, ends[middle]]
+        w_grid = w[ends]
+        w_grid[middle] = 0.5 * (w[ends[middle]] + w[ends[middle] + 1])
+    elif sub.max() == 1:
+        S_grid, w_grid = S, w
+    else:
+        S_grid, w_grid = S[:, ends], w[ends]
+    Vx = np.zeros((model.nx, Vs.shape[1]))
+    Vx[form.keep] = Vs
+    np.matmul(S_grid.T, Vx.T, out=X.T)  # X.T is C-ordered: no copy
+    X += form.x_ref[:, None]
+    X[iw] = w_grid
+    X_keep = X[form.keep]
+    if form.remainder is not None:  # at the steps' ends
         weights = rtol * np.abs(X_keep).max(axis=1) + tol
-        error = float(np.sqrt(((E / weights[:, None]) ** 2).sum(axis=0) / model.nx).max())
+        error = _error_norm(Vs / weights[:, None], S_err, model.nx, limit)
     return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
                     error=error, steps=n)
+
+
+def _error_norm(Vw: np.ndarray, E: np.ndarray, nx: int, limit: float) -> float:
+    """The largest weighted RMS over all states (IDAS's norm) of the modal errors ``E``
+    (stacked) through ``Vw`` (the modal matrix over the weights), exact where it may exceed
+    ``limit``. Elsewhere the bound of the triangle inequality (every mode's share by the norm
+    of its two columns) is below it and is returned where it is larger than the exact
+    values: the product at every point costs as much as the solution itself."""
+    M = E.shape[0] // 2
+    share = np.linalg.norm(np.stack([Vw[:, :M], Vw[:, M:]], axis=2), ord=2, axis=(0, 2))
+    bound = share @ np.hypot(E[:M], E[M:]) / np.sqrt(nx)
+    over = np.flatnonzero(bound > limit)
+    exact = (np.sqrt(((Vw @ E[:, over]) ** 2).sum(axis=0) / nx).max() if over.size
+             else 0.0)
+    rest = np.delete(bound, over)
+    return float(max(exact, rest.max() if rest.size else 0.0))
 
 
 class _Remainder:
@@ -619,6 +714,9 @@ class _Remainder:
         self.g0, self.dg = np.empty((M, n), complex), np.empty((M, n), complex)
         self.eps, self.eps_max = np.empty((M, n), complex), np.empty(M)
         self.shifted = np.zeros(M, dtype=np.bool_)
+        # modes that may be shifted: fast ones the remainder reaches
+        self.candidates = _shifted_modes(steps, np.where(np.abs(form.coupling).max(axis=1) > 0,
+                                                         np.inf, 0.0))
         self.iw_row = (int(np.flatnonzero(form.need == form.iw)[0])
                        if form.iw in form.need else None)
 
@@ -658,22 +756,23 @@ class _Remainder:
         # every mode's own share: eps = W (dr/dx) V at the step's mean state
         dJ = evaluate(self.jac, {"x": N[0], "u": self.u, "p": form.p}, n,
                       self.model._cache)["J"] - self.J_ref
-        _coupling_kernel(form.coupling, np.ascontiguousarray(dJ.T), self.eps, self.eps_max)
+        _coupling_kernel(form.coupling, np.ascontiguousarray(dJ.T), self.candidates, self.eps,
+                         self.eps_max)
         self.shifted = _shifted_modes(self.steps, self.eps_max)
         _lines_kernel(form.W_nl, np.ascontiguousarray(D0.T), np.ascontiguousarray(D1.T),
                       self.eps, self.shifted, mom, g0_d, dg_d, self.g0, self.dg)
         return self.g0, self.dg, (self.eps, self.shifted)
 
     def error(self, S: np.ndarray, work: np.ndarray, g0_d: np.ndarray,
-              dg_d: np.ndarray) -> np.ndarray:
+              dg_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Modal response to the curvature the lines miss (:func:`_error_loop`), from the
-        remainder at every step's middle; ``work`` is scratch of 2M x steps or more."""
+        remainder at every step's middle, and the modes there (in ``work``, scratch of 2M x
+        steps or more)."""
         form, steps = self.form, self.steps
         M, n = form.lam.size, steps.h.size
-        mid = work.reshape(-1)[:2 * M * n].reshape(2 * M, n)
         eps, shifted, g0, dg = self.eps, self.shifted, self.g0, self.dg
-        _midpoints_kernel(steps.half, steps.lam, steps.cls, steps.h, eps, shifted, g0, dg, S,
-                          mid)
+        mid = _midpoints(steps, (eps, shifted), g0, dg, S,
+                         work.reshape(-1)[:2 * M * n].reshape(2 * M, n))
         X = self.ref[:, None] + self.Vs @ mid
         if self.iw_row is not None:
             X[self.iw_row] = 0.5 * (self.w[:-1] + self.w[1:])
@@ -683,4 +782,4 @@ class _Remainder:
         S_err = np.empty((2 * M, n + 1))
         _error_kernel(steps.phi, steps.lam, steps.cls, steps.h, eps, shifted, form.W_nl,
                       np.ascontiguousarray(r.T), mid, g0, dg, g0_d, dg_d, S_err)
-        return S_err
+        return S_err, mid
