@@ -462,7 +462,8 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     the iteration does not converge.
 
     The loops over modes run on all cores (numba); BLAS is held to one thread meanwhile, as
-    its idle threads spin on the cores the loops need (measured: 25 % slower on two cores)."""
+    its idle threads spin on the cores the loops need (measured: 25 % slower on two
+    cores)."""
     with _blas().limit(limits=1, user_api="blas"):
         return _integrate_run(model, t, U, x0, p, tol, rtol, options or ModalOptions())
 
@@ -587,7 +588,8 @@ def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     h = np.diff(t)
     w, g0, dg = _drive(model, form, h, U[0], x0)
     S, _ = _sweep(_Steps.of(h, form.lam), None, g0, dg, _start(form, x0))
-    mid = 0.5 * (S[:, 1:] + S[:, :-1]) @ h / h.sum()
+    trapezoid = np.concatenate([[0.0], h]) + np.concatenate([h, [0.0]])
+    mid = S @ (0.5 * trapezoid / h.sum())
     x = np.empty(model.nx)
     x[form.keep] = form.x_ref[form.keep] + _stacked(form.V) @ mid
     x[iw] = float(0.5 * (w[1:] + w[:-1]) @ h / h.sum())
@@ -617,9 +619,42 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     steps = _Steps.of(hs, lam)
     M, n = lam.size, hs.size
     z0 = _start(form, x0)
-    passes, change, error = 1, 0.0, 0.0
     buffers = (np.empty((2 * M, n + 1)),
                np.empty((3, 2 * M, n) if form.remainder is not None else (3, 1, 1)))
+    S, S_err, mid, passes, change = _iterate(model, form, steps, rate, w, g0_d, dg_d, z0,
+                                             middle.size > 0, tol, max_passes, buffers)
+    # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
+    X = np.empty((model.nx, t.size), order="F")
+    Vs = _stacked(form.V)
+    if middle.size:
+        S_grid = S[:, ends]
+        S_grid[:, middle] = mid[:, ends[middle]]
+        w_grid = w[ends]
+        w_grid[middle] = 0.5 * (w[ends[middle]] + w[ends[middle] + 1])
+    elif sub.max() == 1:
+        S_grid, w_grid = S, w
+    else:
+        S_grid, w_grid = S[:, ends], w[ends]
+    Vx = np.zeros((model.nx, Vs.shape[1]))
+    Vx[form.keep] = Vs
+    np.matmul(S_grid.T, Vx.T, out=X.T)  # X.T is C-ordered: no copy
+    X += form.x_ref[:, None]
+    X[iw] = w_grid
+    error = 0.0
+    if S_err is not None:  # at the steps' ends
+        weights = (rtol * np.abs(X).max(axis=1) + tol)[form.keep]
+        error = _error_norm(Vs / weights[:, None], S_err, model.nx, limit)
+    return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
+                    error=error, steps=n)
+
+
+def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
+             w: np.ndarray, g0_d: np.ndarray, dg_d: np.ndarray, z0: np.ndarray,
+             middles: bool, tol: float, max_passes: int, buffers: tuple) -> tuple:
+    """The fixed point of the remainder on the fine grid: the modes (stacked), their error
+    estimate and their values at the steps' middles (None where not asked), the passes
+    and the last change."""
+    passes, change, S_err, mid = 1, 0.0, None, None
     S, mom = _sweep(steps, None, g0_d, dg_d, z0, form.remainder is not None, buffers)
     if form.remainder is not None:
         rem = _Remainder(model, form, steps, rate, w)
@@ -644,32 +679,9 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                                  f"tolerance {tol:.3g})")
             last = change
         S_err, mid = rem.error(S, mom, g0_d, dg_d)
-    elif middle.size:
-        mid = mom.reshape(-1)[:2 * M * n].reshape(2 * M, n) if mom.size >= 2 * M * n else None
-        mid = _midpoints(steps, None, g0_d, dg_d, S, mid)
-    # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
-    X = np.empty((model.nx, t.size), order="F")
-    Vs = _stacked(form.V)
-    if middle.size:
-        S_grid = S[:, ends]
-        S_grid[:, middle] = mid[:, ends[middle]]
-        w_grid = w[ends]
-        w_grid[middle] = 0.5 * (w[ends[middle]] + w[ends[middle] + 1])
-    elif sub.max() == 1:
-        S_grid, w_grid = S, w
-    else:
-        S_grid, w_grid = S[:, ends], w[ends]
-    Vx = np.zeros((model.nx, Vs.shape[1]))
-    Vx[form.keep] = Vs
-    np.matmul(S_grid.T, Vx.T, out=X.T)  # X.T is C-ordered: no copy
-    X += form.x_ref[:, None]
-    X[iw] = w_grid
-    X_keep = X[form.keep]
-    if form.remainder is not None:  # at the steps' ends
-        weights = rtol * np.abs(X_keep).max(axis=1) + tol
-        error = _error_norm(Vs / weights[:, None], S_err, model.nx, limit)
-    return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
-                    error=error, steps=n)
+    elif middles:
+        mid = _midpoints(steps, None, g0_d, dg_d, S)
+    return S, S_err, mid, passes, change
 
 
 def _error_norm(Vw: np.ndarray, E: np.ndarray, nx: int, limit: float) -> float:
