@@ -51,9 +51,9 @@ def test_linear_unit_conserves_volume(rig):
 
 @pytest.mark.parametrize("valves", ["one-sided-B", "one-sided-A", "none", "both"])
 def test_default_rig_matches_tight_idas_better_than_idas_default(rig, valves):
-    """Moving chamber volumes make four rows nonlinear; iterated, with IDAS's local error test
-    on their interpolation, the modal result is closer to a tight reference than IDAS at the
-    same tolerances."""
+    """Moving chamber volumes make four rows nonlinear; iterated, by their step moments and
+    with the global error estimate held to 10x the tolerances, the modal result is closer to
+    a tight reference than IDAS at the same tolerances."""
     m = build_model(rig)
     d = triangular_charge(50.0, 6.5e-3, cycles=4)
     ref = simulate(m, d, valves, solver=TIGHT)
@@ -197,9 +197,9 @@ def test_compiled_sweep_matches_the_plain_loop_and_the_exact_solution():
 
 
 def test_violent_drive_refines_the_steps(rig):
-    """A square charge with one-sample edges (65 A for 0.1 ms) rings the lumps hard: the local
-    error test shortens the steps, and the result is still closer to the reference than
-    IDAS's at the same tolerances."""
+    """A square charge with one-sample edges (65 A for 0.1 ms) rings the lumps hard: the error
+    estimate shortens the steps, and the result is still closer to the reference than IDAS's
+    at the same tolerances."""
     m = build_model(rig)
     t = np.linspace(0.0, 0.2, 2001)
     d = Drive(t=t, w=6.5e-3 * (((t * 10.0) % 1.0) > 0.5), kind="charge")
@@ -208,3 +208,65 @@ def test_violent_drive_refines_the_steps(rig):
     assert "refinements" in r.solver
     idas = simulate(m, d, "one-sided-B", solver=IDAS)
     assert _errors(r, ref)[0] < _errors(idas, ref)[0]
+
+
+def _wrms(model, X, ref, solver):
+    """IDAS's weighted RMS norm of the error, its largest value over the grid."""
+    w = solver.rtol * np.abs(ref).max(axis=1) + solver.atol
+    return float(np.sqrt((((X - ref) / w[:, None]) ** 2).mean(axis=0)).max())
+
+
+@pytest.mark.parametrize("freq, valves", [(50.0, "one-sided-B"), (90.0, "one-sided-B"),
+                                          (50.0, "both")])
+def test_error_estimate_is_honest(rig, freq, valves):
+    """The global error estimate (exact everywhere) against the true global error (tight IDAS
+    reference) on paired 200 us steps and on 100 us steps: never below half the truth
+    (measured ratios 0.6-4.7, docs/numerics.md), and the accepted run's true error within
+    twice the bound."""
+    from pzh.simulate import input_grid, make_schedule
+
+    m = build_model(rig)
+    d = triangular_charge(freq, 6.5e-3, cycles=4)
+    ref = simulate(m, d, valves, solver=TIGHT).x
+    opts = SolverOptions()
+    t, U, _ = input_grid(d, make_schedule(valves, rig, freq, float(d.t[-1])))
+    x0, p, h = m.rest_state()[0], m.params(), np.diff(t)
+    u_ref = U[:, 0].copy()
+    u_ref[0] = 0.0
+    start = modal.modal_form(m, x0, u_ref, p)
+    form = modal.modal_form(m, modal._mean_state(m, start, t, U, x0), u_ref, p)
+    sub = np.ones(h.size, dtype=int)
+    for pairs in (modal._pairs(h, U[0], sub, 2e-4), np.zeros(h.size, dtype=bool)):
+        run = modal._integrate(m, form, t, U, x0, (sub, pairs), opts.atol, opts.rtol, 30,
+                               limit=0.0)
+        true = _wrms(m, run.X, ref, opts)
+        assert true > 0.5  # an error worth estimating
+        assert run.error >= 0.5 * true, (pairs.any(), run.error, true)
+    r = simulate(m, d, valves)
+    assert r.solver.startswith("modal")
+    assert _wrms(m, r.x, ref, opts) <= 2 * modal.ModalOptions().error_factor
+
+
+def test_lump_ringing_does_not_alias(rig):
+    """30 Hz on an 83 us grid: sampling the moving-volume remainder at the step ends aliased
+    the 11.98 kHz lump mode to 18 Hz (0.37 um in x_c, every local error test passed); by its
+    step moments the error is four orders smaller."""
+    m = build_model(rig)
+    d = triangular_charge(30.0, 6.5e-3, cycles=3, points_per_cycle=400)
+    ref = simulate(m, d, "one-sided-B", solver=TIGHT)
+    r = simulate(m, d, "one-sided-B", solver=MODAL)
+    assert np.abs(r.xc_um - ref.xc_um).max() < 1e-3
+
+
+def test_middle_of_a_paired_step_is_as_good_as_its_ends(rig):
+    """Two grid intervals taken as one step: the grid point between them (the step's middle,
+    a half step of the same integrator) is no less accurate than the steps' ends."""
+    m = build_model(rig)
+    d = triangular_charge(50.0, 6.5e-3, cycles=4)
+    ref = simulate(m, d, "one-sided-B", solver=TIGHT)
+    r = simulate(m, d, "one-sided-B", solver=MODAL)
+    assert int(r.solver.split(" steps")[0].split()[-1]) < d.t.size - 1  # pairs were taken
+    err = np.abs(r.x - ref.x).max(axis=0) / np.ptp(ref.x, axis=1).max()
+    # corners every 100 samples start a pair: even points are ends, odd ones middles
+    assert err[1::2].max() <= 3 * err[0::2].max() + 1e-9
+    assert err.max() < 1e-3
