@@ -691,7 +691,9 @@ def _error_norm(Vw: np.ndarray, E: np.ndarray, nx: int, limit: float) -> float:
     of its two columns) is below it and is returned where it is larger than the exact
     values: the product at every point costs as much as the solution itself."""
     M = E.shape[0] // 2
-    share = np.linalg.norm(np.stack([Vw[:, :M], Vw[:, M:]], axis=2), ord=2, axis=(0, 2))
+    a, b = Vw[:, :M], Vw[:, M:]  # the two columns of every mode: the largest singular value
+    aa, bb, ab = (a * a).sum(axis=0), (b * b).sum(axis=0), (a * b).sum(axis=0)
+    share = np.sqrt(0.5 * (aa + bb + np.sqrt((aa - bb) ** 2 + 4 * ab * ab)))
     bound = share @ np.hypot(E[:M], E[M:]) / np.sqrt(nx)
     over = np.flatnonzero(bound > limit)
     exact = (np.sqrt(((Vw @ E[:, over]) ** 2).sum(axis=0) / nx).max() if over.size
