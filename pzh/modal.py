@@ -567,13 +567,13 @@ def _midpoints(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: n
     return out
 
 
-_SHIFT_PHASE = 1e-4
+_SHIFT_PHASE = 1e-2
 
 
 def _shifted_modes(steps: _Steps, eps_max: np.ndarray) -> np.ndarray:
     """The modes whose exponent takes their own share of the remainder: the fast ones
     (``|lam h| > 0.3``; a slower mode takes it as forcing, which the line resolves) whose
-    phase it moves by more than 1e-4 over the time the mode takes to decay (``eps_max`` the
+    phase it moves by more than 0.01 rad over the time the mode takes to decay (``eps_max`` the
     largest ``|eps|`` of every mode)."""
     hmax = steps.h.max()
     decay = np.maximum(1.0, 1.0 / np.maximum(-steps.lam.real * hmax, 1e-3))
