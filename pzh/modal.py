@@ -464,7 +464,8 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     The loops over modes run on all cores (numba); BLAS is held to one thread meanwhile, as
     its idle threads spin on the cores the loops need (measured: 25 % slower on two
     cores)."""
-    with _blas().limit(limits=1, user_api="blas"):
+    # a diverging iteration is detected and raised; numpy need not warn on its way there
+    with _blas().limit(limits=1, user_api="blas"), np.errstate(over="ignore", invalid="ignore"):
         return _integrate_run(model, t, U, x0, p, tol, rtol, options or ModalOptions())
 
 
@@ -667,7 +668,11 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
             new = rem.states(S)
             change = float(np.abs(new - X_need).max())
             X_need = new
-            if not np.isfinite(change) or (last is not None and passes > 4 and change > last):
+            if not np.isfinite(change):
+                raise ModalError(f"the nonlinear remainder diverges (pass {passes}): a term "
+                                 "too strong for its linearisation, such as seal friction "
+                                 "near zero velocity")
+            if last is not None and passes > 4 and change > last:
                 raise ModalError(f"the nonlinear remainder does not converge (pass {passes}: "
                                  f"change {change:.3g})")
             # a contraction by q per pass leaves an error of about change * q / (1 - q)
