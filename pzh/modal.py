@@ -775,7 +775,10 @@ class _Remainder:
         # every mode's own share: eps = W (dr/dx) V at the step's mean state
         dJ = evaluate(self.jac, {"x": N[0], "u": self.u, "p": form.p}, n,
                       self.model._cache)["J"] - self.J_ref
-        _coupling_kernel(form.coupling, np.ascontiguousarray(dJ.T), self.candidates, self.eps,
+        # only where the bound sum_q |C_kq| max|dJ_q| could shift the mode
+        bound = np.abs(form.coupling) @ np.abs(dJ).max(axis=1)
+        maybe = self.candidates & _shifted_modes(self.steps, bound)
+        _coupling_kernel(form.coupling, np.ascontiguousarray(dJ.T), maybe, self.eps,
                          self.eps_max)
         self.shifted = _shifted_modes(self.steps, self.eps_max)
         _lines_kernel(form.W_nl, np.ascontiguousarray(D0.T), np.ascontiguousarray(D1.T),
