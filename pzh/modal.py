@@ -107,7 +107,7 @@ class ModalForm:
     u_ref: np.ndarray
     lin_nl: np.ndarray  # the rows' linearisation: rows x (need, rate, 1), in x - x_ref
     condition: float  # of V (about 400 on the default rig)
-    memo: dict  # accepted step splittings by grid (the last 16)
+    memo: dict  # accepted step plans (splittings and pairs) by grid (the last 16)
 
 
 def _symbolic(model: UnitModel) -> dict:
