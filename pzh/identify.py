@@ -437,7 +437,10 @@ _WORKER: dict[str, Any] = {}
 def _worker_init(spec: FitSpec) -> None:
     import signal
 
+    import numba
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the coordinator's to handle
+    numba.set_num_threads(1)  # the workers share the cores already
     _WORKER["exps"], _WORKER["models"] = _load_experiments(spec)
 
 

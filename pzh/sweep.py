@@ -310,6 +310,17 @@ def run_chunk(fn: Callable[[SweepSpec, dict], dict], spec: SweepSpec,
     return [fn(spec, c) for c in chunk]
 
 
+def run_chunk_in_worker(fn: Callable[[SweepSpec, dict], dict], spec: SweepSpec,
+                        chunk: list[dict]) -> list[dict]:
+    """:func:`run_chunk` in a worker process or thread: its compiled loops on one thread, as
+    the workers already share the cores (two workers on two cores, a 50 Hz modal run each:
+    3.8 s against 4.6-5.4 s for six runs)."""
+    import numba
+
+    numba.set_num_threads(1)
+    return run_chunk(fn, spec, chunk)
+
+
 def chunked(todo: list[dict], jobs: int, size: int | None = None) -> list[list[dict]]:
     """Cases in tasks of ``size`` (default: enough tasks for ~8 per worker, at most 8 cases
     each, so that progress stays smooth and a lost worker costs little)."""
@@ -334,7 +345,8 @@ def _local(fn, spec, chunks, retries, jobs) -> Iterator[list[dict]]:
     tries = dict.fromkeys(pending, 0)
     while pending:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-            futs = {ex.submit(run_chunk, fn, spec, ch): k for k, ch in pending.items()}
+            futs = {ex.submit(run_chunk_in_worker, fn, spec, ch): k
+                    for k, ch in pending.items()}
             try:
                 while futs:
                     finished, _ = wait(futs, return_when=FIRST_COMPLETED)
@@ -347,7 +359,7 @@ def _local(fn, spec, chunks, retries, jobs) -> Iterator[list[dict]]:
                         except Exception as exc:  # noqa: BLE001 - the task's own failure
                             tries[k] += 1
                             if tries[k] <= retries:
-                                futs[ex.submit(run_chunk, fn, spec, pending[k])] = k
+                                futs[ex.submit(run_chunk_in_worker, fn, spec, pending[k])] = k
                                 continue
                             rows = _failed(pending[k], str(exc))
                         pending.pop(k)
@@ -381,7 +393,7 @@ def _dask(fn, spec, chunks, retries, jobs, scheduler) -> Iterator[list[dict]]:
         client = Client(scheduler)
     try:
         keys = [f"pzh-{spec.digest}-{ch[0]['case']}-{len(ch)}" for ch in chunks]
-        futs = client.map(run_chunk, [fn] * len(chunks), [spec] * len(chunks), chunks,
+        futs = client.map(run_chunk_in_worker, [fn] * len(chunks), [spec] * len(chunks), chunks,
                           retries=retries, pure=False, key=keys)
         by_key = dict(zip(keys, chunks, strict=True))
         for fut in dask_completed(futs):
