@@ -541,6 +541,11 @@ def _start(form: ModalForm, x0: np.ndarray) -> np.ndarray:
     return form.W @ (x0[form.keep] - form.x_ref[form.keep])
 
 
+def _no_shift(M: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(eps, shifted)`` for no mode shifted (``eps`` is then never read)."""
+    return np.zeros((1, 1), complex), np.zeros(M, dtype=np.bool_)
+
+
 def _sweep(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: np.ndarray,
            dg: np.ndarray, z0: np.ndarray, moments: bool = False,
            out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -552,7 +557,7 @@ def _sweep(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: np.nd
     if out is None:
         out = np.empty((2 * M, n + 1)), np.empty((3, 2 * M, n) if moments else (3, 1, 1))
     S, mom = out
-    eps, shifted = shift or (np.zeros((1, 1), complex), np.zeros(M, dtype=np.bool_))
+    eps, shifted = shift or _no_shift(M)
     _sweep_kernel(steps.phi, steps.lam, steps.cls, steps.h, eps, shifted, g0, dg,
                   z0.astype(complex), S, mom, moments)
     return S, mom
@@ -563,7 +568,7 @@ def _midpoints(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: n
     """The modes at the middle of every step (:func:`_midpoints_loop`), into ``out``."""
     M, n = g0.shape
     out = np.empty((2 * M, n)) if out is None else out
-    eps, shifted = shift or (np.zeros((1, 1), complex), np.zeros(M, dtype=np.bool_))
+    eps, shifted = shift or _no_shift(M)
     _midpoints_kernel(steps.half, steps.lam, steps.cls, steps.h, eps, shifted, g0, dg, S, out)
     return out
 
@@ -714,7 +719,7 @@ class _Remainder:
     def __init__(self, model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
                  w: np.ndarray):
         sym = _symbolic(model)
-        self.model, self.form, self.steps, self.rate, self.w = model, form, steps, rate, w
+        self.model, self.form, self.steps, self.w = model, form, steps, w
         self.split, self.jac = sym["split"], sym["jac_nl"]
         n = rate.size
         self.u = np.empty((form.u_ref.size, n))
@@ -733,9 +738,6 @@ class _Remainder:
         self.g0, self.dg = np.empty((M, n), complex), np.empty((M, n), complex)
         self.eps, self.eps_max = np.empty((M, n), complex), np.empty(M)
         self.shifted = np.zeros(M, dtype=np.bool_)
-        # modes that may be shifted: fast ones the remainder reaches
-        self.candidates = _shifted_modes(steps, np.where(np.abs(form.coupling).max(axis=1) > 0,
-                                                         np.inf, 0.0))
         self.iw_row = (int(np.flatnonzero(form.need == form.iw)[0])
                        if form.iw in form.need else None)
 
@@ -775,9 +777,10 @@ class _Remainder:
         # every mode's own share: eps = W (dr/dx) V at the step's mean state
         dJ = evaluate(self.jac, {"x": N[0], "u": self.u, "p": form.p}, n,
                       self.model._cache)["J"] - self.J_ref
-        # only where the bound sum_q |C_kq| max|dJ_q| could shift the mode
+        # only where the bound sum_q |C_kq| max|dJ_q| could shift the mode (zero for the
+        # modes the remainder does not reach)
         bound = np.abs(form.coupling) @ np.abs(dJ).max(axis=1)
-        maybe = self.candidates & _shifted_modes(self.steps, bound)
+        maybe = _shifted_modes(self.steps, bound)
         _coupling_kernel(form.coupling, np.ascontiguousarray(dJ.T), maybe, self.eps,
                          self.eps_max)
         self.shifted = _shifted_modes(self.steps, self.eps_max)

@@ -210,7 +210,7 @@ def test_violent_drive_refines_the_steps(rig):
     assert _errors(r, ref)[0] < _errors(idas, ref)[0]
 
 
-def _wrms(model, X, ref, solver):
+def _wrms(X, ref, solver):
     """IDAS's weighted RMS norm of the error, its largest value over the grid."""
     w = solver.rtol * np.abs(ref).max(axis=1) + solver.atol
     return float(np.sqrt((((X - ref) / w[:, None]) ** 2).mean(axis=0)).max())
@@ -239,12 +239,12 @@ def test_error_estimate_is_honest(rig, freq, valves):
     for pairs in (modal._pairs(h, U[0], sub, 2e-4), np.zeros(h.size, dtype=bool)):
         run = modal._integrate(m, form, t, U, x0, (sub, pairs), opts.atol, opts.rtol, 30,
                                limit=0.0)
-        true = _wrms(m, run.X, ref, opts)
+        true = _wrms(run.X, ref, opts)
         assert true > 0.5  # an error worth estimating
         assert run.error >= 0.5 * true, (pairs.any(), run.error, true)
     r = simulate(m, d, valves)
     assert r.solver.startswith("modal")
-    assert _wrms(m, r.x, ref, opts) <= 2 * modal.ModalOptions().error_factor
+    assert _wrms(r.x, ref, opts) <= 2 * modal.ModalOptions().error_factor
 
 
 def test_lump_ringing_does_not_alias(rig):
