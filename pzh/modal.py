@@ -659,15 +659,27 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
              middles: bool, tol: float, max_passes: int, buffers: tuple) -> tuple:
     """The fixed point of the remainder on the fine grid: the modes (stacked), their error
     estimate and their values at the steps' middles (None where not asked), the passes
-    and the last change."""
+    and the last change.
+
+    Every pass solves the modes with the remainder from the step moments of the states it
+    reads; from the third pass on, those moments are Anderson-mixed (:func:`_anderson`) with
+    the last pass's. The iteration stops when a pass changes those states by at most
+    ``tol`` at every grid point, or when the last two changes shrink by ``q < 0.5`` each and
+    the error left, about ``change q / (1 - q)``, is within ``tol``. One ratio is not enough:
+    the first pass's change (linear to nonlinear) says little about the contraction of
+    the next (with it alone, the 4x-lump rig stopped at 3 passes and 3 tolerances of x_c
+    error; docs/numerics.md)."""
     passes, change, S_err, mid = 1, 0.0, None, None
     S, mom = _sweep(steps, None, g0_d, dg_d, z0, form.remainder is not None, buffers)
     if form.remainder is not None:
         rem = _Remainder(model, form, steps, rate, w)
         X_need = rem.states(S)
+        N = rem.moments(mom)
+        history: list[tuple[np.ndarray, np.ndarray]] = []  # (moments in, moments out)
+        ratios: list[float] = []
         last = None
         while True:
-            g0, dg, shift = rem.forcing(mom, g0_d, dg_d)
+            g0, dg, shift = rem.forcing(N, mom, g0_d, dg_d)
             S, mom = _sweep(steps, shift, g0, dg, z0, True, buffers)
             passes += 1
             new = rem.states(S)
@@ -680,18 +692,41 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
             if last is not None and passes > 4 and change > last:
                 raise ModalError(f"the nonlinear remainder does not converge (pass {passes}: "
                                  f"change {change:.3g})")
-            # a contraction by q per pass leaves an error of about change * q / (1 - q)
-            q = change / last if last else 1.0
+            if last:
+                ratios.append(change / last)
+            q = max(ratios[-2:]) if len(ratios) >= 2 else 1.0
             if change <= tol or (q < 0.5 and change * q / (1 - q) <= tol):
                 break
             if passes >= max_passes:
                 raise ModalError(f"no convergence in {passes} passes (change {change:.3g}, "
                                  f"tolerance {tol:.3g})")
             last = change
+            N_out = rem.moments(mom)
+            history = [*history[-_ANDERSON:], (N, N_out)]
+            N = _anderson(history) if len(history) > 1 else N_out
         S_err, mid = rem.error(S, mom, g0_d, dg_d)
     elif middles:
         mid = _midpoints(steps, None, g0_d, dg_d, S)
     return S, S_err, mid, passes, change
+
+
+_ANDERSON = 1
+
+
+def _anderson(history: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Anderson mixing (type II) of a fixed-point iteration ``x -> G(x)`` from its last
+    passes ``(x_i, G(x_i))``: ``G(x_k) - sum_i gamma_i (G(x_(i+1)) - G(x_i))`` with ``gamma``
+    the least-squares fit of the residual ``f_k = G(x_k) - x_k`` by its differences, the
+    secant step in the directions the passes explored. On the 8x-lump rig the moments'
+    change after the fourth pass is 4x smaller than without (5 passes instead of 6)."""
+    f = [(g - x).ravel() for x, g in history]
+    dF = np.array([b - a for a, b in zip(f[:-1], f[1:], strict=False)])
+    # the normal equations (a few columns; lstsq's SVD of the tall matrix costs more)
+    gamma = np.linalg.lstsq(dF @ dF.T, dF @ f[-1], rcond=None)[0]
+    out = history[-1][1].copy()
+    for i, c in enumerate(gamma):
+        out -= c * (history[i + 1][1] - history[i][1])
+    return out
 
 
 def _error_norm(Vw: np.ndarray, E: np.ndarray, nx: int, limit: float) -> float:
@@ -748,18 +783,24 @@ class _Remainder:
             X[self.iw_row] = self.w
         return X
 
-    def forcing(self, mom: np.ndarray, g0_d: np.ndarray,
-                dg_d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """From the modes' step moments ``mom`` of the last pass: every mode's forcing for
-        the next, the drive's ``g0_d, dg_d`` plus the remainder on every step as the line
-        with the remainder's exact mean and first moment, less the mode's own share, which
-        goes into its exponent (the new ``eps``)."""
-        form, n = self.form, self.steps.h.size
-        N = [self.ref[:, None] / (q + 1) + self.Vs @ mom[q] for q in range(3)]
+    def moments(self, mom: np.ndarray) -> np.ndarray:
+        """The mean and the first two moments over every step of the states the remainder
+        reads (3 x those states x steps), from the modes' (``mom``)."""
+        N = np.stack([self.ref[:, None] / (q + 1) + self.Vs @ mom[q] for q in range(3)])
         if self.iw_row is not None:  # the drive state, linear on the step
             w0, dw = self.w[:-1], np.diff(self.w)
             for q in range(3):
                 N[q][self.iw_row] = w0 / (q + 1) + dw / (q + 2)
+        return N
+
+    def forcing(self, N: np.ndarray, mom: np.ndarray, g0_d: np.ndarray,
+                dg_d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """From the step moments ``N`` of the states the remainder reads (:meth:`moments`)
+        and the modes' own ``mom`` of the last pass: every mode's forcing for the next, the
+        drive's ``g0_d, dg_d`` plus the remainder on every step as the line with the
+        remainder's exact mean and first moment, less the mode's own share, which goes into
+        its exponent (the new ``eps``)."""
+        form, n = self.form, self.steps.h.size
         # the coefficients along the line with the states' mean and first moment (a moving
         # volume sampled at the step's ends would carry the lumps' ringing into them)
         slope = 12.0 * (N[1] - N[0] / 2)

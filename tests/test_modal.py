@@ -270,3 +270,36 @@ def test_middle_of_a_paired_step_is_as_good_as_its_ends(rig):
     # corners every 100 samples start a pair: even points are ends, odd ones middles
     assert err[1::2].max() <= 3 * err[0::2].max() + 1e-9
     assert err.max() < 1e-3
+
+
+def test_anderson_step_is_exact_for_a_linear_map_along_one_direction():
+    """A fixed-point map x -> K x + b whose error lies along one eigenvector of K: one secant
+    step from two passes lands on the fixed point, where plain iteration is off by K^2."""
+    rng = np.random.default_rng(3)
+    Q = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+    K = Q @ np.diag([-0.55, 0.3, 0.2, 0.1, 0.05, 0.0]) @ Q.T
+    b = rng.normal(size=6)
+    fixed = np.linalg.solve(np.eye(6) - K, b)
+
+    def G(x):
+        return K @ x + b
+
+    x0 = fixed + 0.7 * Q[:, 0]  # the error along the slowest direction
+    x1 = G(x0)
+    mixed = modal._anderson([(x0, G(x0)), (x1, G(x1))])
+    assert np.abs(G(x1) - fixed).max() > 0.1  # plain: 0.7 * 0.55^2
+    assert np.abs(mixed - fixed).max() < 1e-12
+
+
+def test_fixed_point_holds_its_tolerance_with_more_lumps():
+    """With 4x lumps the piston's end lump is a quarter the size and the remainder's
+    iteration contracts slowly after a fast first step (x_c corrections 0.51, 0.0059, -0.0029
+    um): the iteration must not stop on the first ratio (it did: 3 passes, x_c 3x the
+    tolerance off)."""
+    m = build_model(load_rig(), ModelOptions(lump_factor=4))
+    d = triangular_charge(50.0, 6.5e-3, cycles=10)
+    ref = simulate(m, d, solver=TIGHT)
+    r = simulate(m, d, solver=MODAL)
+    # x_c's scale is 1 um: the tolerance on its fixed point is atol um
+    assert r.solver.startswith("modal")
+    assert np.abs(r.xc_um - ref.xc_um).max() < MODAL.atol
