@@ -418,12 +418,31 @@ def _error_loop(phi, lam, cls, h, eps, shifted, W, r, mid, g0, dg, g0_d, dg_d, S
             S[m, j + 1], S[M + m, j + 1] = z.real, z.imag
 
 
+def _mean_loop(phi, cls, h, beta, drive, z0, weight, out):
+    """Every mode of the linear response (no remainder) summed over the grid points with
+    ``weight`` (one per point), into ``out``; the forcing ``beta @ (w - w_r, I, 1)`` formed
+    step by step from ``drive`` (3 x steps: w - w_r at the step's start, I, dw) rather than
+    stored (it and the modes on every point cost more to write than to form)."""
+    M, n = z0.size, h.size
+    for m in numba.prange(M):
+        z = z0[m]
+        acc = weight[0] * z
+        for j in range(n):
+            c, hj = cls[j], h[j]
+            g0 = beta[m, 0] * drive[0, j] + beta[m, 1] * drive[1, j] + beta[m, 2]
+            z = phi[0, m, c] * z + hj * (phi[1, m, c] * g0 + phi[2, m, c] * beta[m, 0]
+                                         * drive[2, j])
+            acc += weight[j + 1] * z
+        out[m] = acc
+
+
 _jit = numba.njit(cache=True, nogil=True, parallel=True)
 _sweep_kernel = _jit(_sweep_loop)
 _coupling_kernel = _jit(_coupling_loop)
 _lines_kernel = _jit(_lines_loop)
 _midpoints_kernel = _jit(_midpoints_loop)
 _error_kernel = _jit(_error_loop)
+_mean_kernel = _jit(_mean_loop)
 
 
 @dataclass
@@ -530,10 +549,18 @@ def _drive(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
     """The drive state on the steps ``h`` (integrated from its rate, as the DAE does) and the
     linear forcing of every mode: at each step's start (``g0``) and its change over the step
     (``dg``), from ``beta @ (w - w_r, I, 1)``."""
+    w, drive = _drive_state(model, form, h, rate, x0)
+    g0 = form.beta @ np.vstack([drive[:2], np.ones_like(rate)])
+    return w, g0, np.outer(form.beta[:, 0], drive[2])
+
+
+def _drive_state(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
+                 x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The drive state ``w`` on the steps ``h``, integrated from its rate as the DAE does,
+    and per step ``(w - w_r at its start, I, dw)`` (3 x steps)."""
     iw = form.iw
     w = np.concatenate([[x0[iw]], x0[iw] + np.cumsum(rate * h / model.x_scale[iw])])
-    drive = np.vstack([w[:-1] - form.x_ref[iw], rate, np.ones_like(rate)])
-    return w, form.beta @ drive, np.outer(form.beta[:, 0], np.diff(w))
+    return w, np.vstack([w[:-1] - form.x_ref[iw], rate, np.diff(w)])
 
 
 def _start(form: ModalForm, x0: np.ndarray) -> np.ndarray:
@@ -590,14 +617,15 @@ def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                 x0: np.ndarray) -> np.ndarray:
     """Time average of the linear response on the grid (its exact modal solution), rounded
     to 1e-9 so that repeated runs share one linearisation."""
-    iw = form.iw
-    h = np.diff(t)
-    w, g0, dg = _drive(model, form, h, U[0], x0)
-    S, _ = _sweep(_Steps.of(h, form.lam), None, g0, dg, _start(form, x0))
+    iw, h = form.iw, np.diff(t)
+    w, drive = _drive_state(model, form, h, U[0], x0)
     trapezoid = np.concatenate([[0.0], h]) + np.concatenate([h, [0.0]])
-    mid = S @ (0.5 * trapezoid / h.sum())
+    steps = _Steps.of(h, form.lam)
+    mean = np.empty(form.lam.size, complex)
+    _mean_kernel(steps.phi, steps.cls, h, form.beta, drive, _start(form, x0).astype(complex),
+                 0.5 * trapezoid / h.sum(), mean)
     x = np.empty(model.nx)
-    x[form.keep] = form.x_ref[form.keep] + _stacked(form.V) @ mid
+    x[form.keep] = form.x_ref[form.keep] + (form.V @ mean).real
     x[iw] = float(0.5 * (w[1:] + w[:-1]) @ h / h.sum())
     return np.round(x, 9)
 
@@ -662,13 +690,13 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
     and the last change.
 
     Every pass solves the modes with the remainder from the step moments of the states it
-    reads; from the third pass on, those moments are Anderson-mixed (:func:`_anderson`) with
-    the last pass's. The iteration stops when a pass changes those states by at most
-    ``tol`` at every grid point, or when the last two changes shrink by ``q < 0.5`` each and
-    the error left, about ``change q / (1 - q)``, is within ``tol``. One ratio is not enough:
-    the first pass's change (linear to nonlinear) says little about the contraction of
-    the next (with it alone, the 4x-lump rig stopped at 3 passes and 3 tolerances of x_c
-    error; docs/numerics.md)."""
+    reads; from the fourth pass on, the moments a pass starts from are Anderson-mixed
+    (:func:`_anderson`) from the last two passes'. The iteration stops when a pass changes
+    those states by at most ``tol`` at every grid point, or when the last two changes shrink
+    by ``q < 0.5`` each and the error left, about ``change q / (1 - q)``, is within ``tol``.
+    One ratio is not enough: the first pass's change (linear to nonlinear) says little about
+    the contraction of the next (with it alone, the 4x-lump rig stopped at 3 passes and 3
+    tolerances of x_c error; docs/numerics.md)."""
     passes, change, S_err, mid = 1, 0.0, None, None
     S, mom = _sweep(steps, None, g0_d, dg_d, z0, form.remainder is not None, buffers)
     if form.remainder is not None:
@@ -717,8 +745,8 @@ def _anderson(history: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """Anderson mixing (type II) of a fixed-point iteration ``x -> G(x)`` from its last
     passes ``(x_i, G(x_i))``: ``G(x_k) - sum_i gamma_i (G(x_(i+1)) - G(x_i))`` with ``gamma``
     the least-squares fit of the residual ``f_k = G(x_k) - x_k`` by its differences, the
-    secant step in the directions the passes explored. On the 8x-lump rig the moments'
-    change after the fourth pass is 4x smaller than without (5 passes instead of 6)."""
+    secant step in the directions the passes explored. On the 8x-lump rig x_c changes by
+    0.0004 um in the fifth pass instead of 0.0022 (5 passes instead of 6)."""
     f = [(g - x).ravel() for x, g in history]
     dF = np.array([b - a for a, b in zip(f[:-1], f[1:], strict=False)])
     # the normal equations (a few columns; lstsq's SVD of the tall matrix costs more)

@@ -10,8 +10,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("script", ["simulate.py", "linear.py", "io.py", "sweep.py",
-                                    "identify.py"])
+@pytest.mark.parametrize("script", ["simulate.py", "fixed_point.py", "linear.py", "io.py",
+                                    "sweep.py", "identify.py"])
 def test_benchmark_short_form_prints_its_table(script):
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), "--quick"],
                        capture_output=True, text=True, timeout=900)
