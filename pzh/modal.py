@@ -52,6 +52,7 @@ docs/numerics.md has the measurements behind every choice.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -456,6 +457,50 @@ class ModalRun:
     refinements: int = 0
 
 
+class _Scratch:
+    """Scratch arrays kept on a model between modal runs, by shape and type (those of its
+    last run): a fresh page costs about 2 us on the machines measured, so the 5 800 page
+    faults of a 1 s run at 50 Hz cost 12 ms, more than some of the loops that fill them.
+    Concurrent runs lease different arrays."""
+
+    def __init__(self) -> None:
+        self.free: dict[tuple, list[np.ndarray]] = {}
+        self.lock = threading.Lock()
+
+
+class _Lease:
+    """The scratch arrays of one run: ``lease(shape, dtype)`` is ``np.empty`` from the pool;
+    :meth:`release` gives them back when the run is done with them."""
+
+    def __init__(self, pool: _Scratch) -> None:
+        self.pool, self.taken = pool, []
+
+    def __call__(self, shape: tuple, dtype: type = float) -> np.ndarray:
+        key = (tuple(shape), np.dtype(dtype).str)
+        with self.pool.lock:
+            stack = self.pool.free.get(key)
+            a = stack.pop() if stack else None
+        if a is None:
+            a = np.empty(shape, dtype)
+        self.taken.append(a)
+        return a
+
+    def release(self) -> None:
+        keys = {(a.shape, a.dtype.str) for a in self.taken}
+        with self.pool.lock:
+            for key in [k for k in self.pool.free if k not in keys]:
+                del self.pool.free[key]  # another grid's: the next run is likely this one's
+            for a in self.taken:
+                stack = self.pool.free.setdefault((a.shape, a.dtype.str), [])
+                if len(stack) < 2:
+                    stack.append(a)
+        self.taken = []
+
+
+def _lease(model: UnitModel) -> _Lease:
+    return _Lease(model._cache.setdefault("modal_scratch", _Scratch()))
+
+
 def _stacked(V: np.ndarray) -> np.ndarray:
     """``V_s`` with ``Re(V z) = V_s @ S`` for ``S`` stacked real over imaginary."""
     return np.hstack([V.real, -V.imag])
@@ -545,13 +590,17 @@ def _pairs(h, U0, sub, h_max):
 
 
 def _drive(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
-           x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           x0: np.ndarray, lease: _Lease | None = None
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The drive state on the steps ``h`` (integrated from its rate, as the DAE does) and the
     linear forcing of every mode: at each step's start (``g0``) and its change over the step
     (``dg``), from ``beta @ (w - w_r, I, 1)``."""
     w, drive = _drive_state(model, form, h, rate, x0)
-    g0 = form.beta @ np.vstack([drive[:2], np.ones_like(rate)])
-    return w, g0, np.outer(form.beta[:, 0], drive[2])
+    new = lease or np.empty
+    shape = (form.lam.size, h.size)
+    g0 = np.matmul(form.beta, np.vstack([drive[:2], np.ones_like(rate)]),
+                   out=new(shape, complex))
+    return w, g0, np.multiply.outer(form.beta[:, 0], drive[2], out=new(shape, complex))
 
 
 def _drive_state(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
@@ -649,26 +698,28 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     middle = np.flatnonzero(second)  # grid points in the middle of a step ...
     ends[middle] -= 1  # ... of this one
     rate = U[0, interval]
-    w, g0_d, dg_d = _drive(model, form, hs, rate, x0)
+    lease = _lease(model)
+    w, g0_d, dg_d = _drive(model, form, hs, rate, x0, lease)
     steps = _Steps.of(hs, lam)
     M, n = lam.size, hs.size
     z0 = _start(form, x0)
-    buffers = (np.empty((2 * M, n + 1)),
-               np.empty((3, 2 * M, n) if form.remainder is not None else (3, 1, 1)))
+    buffers = (lease((2 * M, n + 1)),
+               lease((3, 2 * M, n) if form.remainder is not None else (3, 1, 1)))
     S, S_err, mid, passes, change = _iterate(model, form, steps, rate, w, g0_d, dg_d, z0,
-                                             middle.size > 0, tol, max_passes, buffers)
+                                             middle.size > 0, tol, max_passes, buffers,
+                                             lease)
     # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
     X = np.empty((model.nx, t.size), order="F")
     Vs = _stacked(form.V)
     if middle.size:
-        S_grid = S[:, ends]
+        S_grid = np.take(S, ends, axis=1, out=lease((S.shape[0], ends.size)))
         S_grid[:, middle] = mid[:, ends[middle]]
         w_grid = w[ends]
         w_grid[middle] = 0.5 * (w[ends[middle]] + w[ends[middle] + 1])
     elif sub.max() == 1:
         S_grid, w_grid = S, w
     else:
-        S_grid, w_grid = S[:, ends], w[ends]
+        S_grid, w_grid = np.take(S, ends, axis=1, out=lease((S.shape[0], ends.size))), w[ends]
     Vx = np.zeros((model.nx, Vs.shape[1]))
     Vx[form.keep] = Vs
     np.matmul(S_grid.T, Vx.T, out=X.T)  # X.T is C-ordered: no copy
@@ -678,13 +729,15 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     if S_err is not None:  # at the steps' ends
         weights = (rtol * np.abs(X).max(axis=1) + tol)[form.keep]
         error = _error_norm(Vs / weights[:, None], S_err, model.nx, limit)
+    lease.release()
     return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
                     error=error, steps=n)
 
 
 def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
              w: np.ndarray, g0_d: np.ndarray, dg_d: np.ndarray, z0: np.ndarray,
-             middles: bool, tol: float, max_passes: int, buffers: tuple) -> tuple:
+             middles: bool, tol: float, max_passes: int, buffers: tuple,
+             lease: _Lease | None = None) -> tuple:
     """The fixed point of the remainder on the fine grid: the modes (stacked), their error
     estimate and their values at the steps' middles (None where not asked), the passes
     and the last change.
@@ -700,7 +753,7 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
     passes, change, S_err, mid = 1, 0.0, None, None
     S, mom = _sweep(steps, None, g0_d, dg_d, z0, form.remainder is not None, buffers)
     if form.remainder is not None:
-        rem = _Remainder(model, form, steps, rate, w)
+        rem = _Remainder(model, form, steps, rate, w, lease)
         X_need = rem.states(S)
         N = rem.moments(mom)
         history: list[tuple[np.ndarray, np.ndarray]] = []  # (moments in, moments out)
@@ -780,7 +833,7 @@ class _Remainder:
     and the error estimate."""
 
     def __init__(self, model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
-                 w: np.ndarray):
+                 w: np.ndarray, lease: _Lease | None = None):
         sym = _symbolic(model)
         self.model, self.form, self.steps, self.w = model, form, steps, w
         self.split, self.jac = sym["split"], sym["jac_nl"]
@@ -798,8 +851,9 @@ class _Remainder:
         self.entries = sym["split_entries"]
         M = form.lam.size
         # reused from pass to pass (fresh pages of tens of MB cost more than the loops)
-        self.g0, self.dg = np.empty((M, n), complex), np.empty((M, n), complex)
-        self.eps, self.eps_max = np.empty((M, n), complex), np.empty(M)
+        self.new = new = lease or np.empty
+        self.g0, self.dg = new((M, n), complex), new((M, n), complex)
+        self.eps, self.eps_max = new((M, n), complex), np.empty(M)
         self.shifted = np.zeros(M, dtype=np.bool_)
         self.iw_row = (int(np.flatnonzero(form.need == form.iw)[0])
                        if form.iw in form.need else None)
@@ -873,7 +927,7 @@ class _Remainder:
         r = (evaluate(form.remainder, {"x": X, "u": self.u, "p": form.p}, n,
                       self.model._cache)["f"]
              - self.L @ (X - self.ref[:, None]) - self.lin_const)
-        S_err = np.empty((2 * M, n + 1))
+        S_err = self.new((2 * M, n + 1))
         _error_kernel(steps.phi, steps.lam, steps.cls, steps.h, eps, shifted, form.W_nl,
                       np.ascontiguousarray(r.T), mid, g0, dg, g0_d, dg_d, S_err)
         return S_err, mid

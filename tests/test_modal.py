@@ -303,3 +303,19 @@ def test_fixed_point_holds_its_tolerance_with_more_lumps():
     # x_c's scale is 1 um: the tolerance on its fixed point is atol um
     assert r.solver.startswith("modal")
     assert np.abs(r.xc_um - ref.xc_um).max() < MODAL.atol
+
+
+def test_concurrent_runs_on_one_model_keep_their_own_scratch(rig):
+    """Scratch arrays are kept on the model between runs (fresh pages cost more than some
+    loops); two threads simulating on one model at once must not share them."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    m = build_model(rig)
+    drives = [triangular_charge(50.0, a, cycles=4) for a in (6.5e-3, 3.0e-3, 5.0e-3, 2.0e-3)]
+    serial = [simulate(m, d, solver=MODAL).x for d in drives]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for _ in range(2):
+            together = list(pool.map(lambda d: simulate(m, d, solver=MODAL).x, drives))
+            for a, b in zip(serial, together, strict=True):
+                assert np.array_equal(a, b)
+    assert not np.array_equal(serial[0], serial[1])
