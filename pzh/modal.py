@@ -803,7 +803,10 @@ def _anderson(history: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     f = [(g - x).ravel() for x, g in history]
     dF = np.array([b - a for a, b in zip(f[:-1], f[1:], strict=False)])
     # the normal equations (a few columns; lstsq's SVD of the tall matrix costs more)
-    gamma = np.linalg.lstsq(dF @ dF.T, dF @ f[-1], rcond=None)[0]
+    G, rhs = dF @ dF.T, dF @ f[-1]
+    if not (np.isfinite(G).all() and np.isfinite(rhs).all()):
+        return history[-1][1]  # a diverging iteration: the next pass's test says so
+    gamma = np.linalg.lstsq(G, rhs, rcond=None)[0]
     out = history[-1][1].copy()
     for i, c in enumerate(gamma):
         out -= c * (history[i + 1][1] - history[i][1])

@@ -289,6 +289,12 @@ def test_anderson_step_is_exact_for_a_linear_map_along_one_direction():
     mixed = modal._anderson([(x0, G(x0)), (x1, G(x1))])
     assert np.abs(G(x1) - fixed).max() > 0.1  # plain: 0.7 * 0.55^2
     assert np.abs(mixed - fixed).max() < 1e-12
+    # a diverging iteration (the two-stage baseline's switching stages) is not mixed: the
+    # last pass's moments go on, and the next pass's test raises ModalError
+    huge = np.full(6, 1e300)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = modal._anderson([(x0, G(x0)), (x1, huge)])
+    assert out is not None and np.array_equal(out, huge)
 
 
 def test_fixed_point_holds_its_tolerance_with_more_lumps():
