@@ -863,7 +863,8 @@ class _Remainder:
 
     def states(self, S: np.ndarray) -> np.ndarray:
         """The states the remainder reads, at every fine grid point."""
-        X = self.ref[:, None] + self.Vs @ S
+        X = self.Vs @ S
+        X += self.ref[:, None]
         if self.iw_row is not None:
             X[self.iw_row] = self.w
         return X
@@ -871,7 +872,8 @@ class _Remainder:
     def moments(self, mom: np.ndarray) -> np.ndarray:
         """The mean and the first two moments over every step of the states the remainder
         reads (3 x those states x steps), from the modes' (``mom``)."""
-        N = np.stack([self.ref[:, None] / (q + 1) + self.Vs @ mom[q] for q in range(3)])
+        N = np.matmul(self.Vs, mom)  # one batched product: half the time of three and a stack
+        N += self.ref[None, :, None] / np.arange(1.0, 4.0)[:, None, None]
         if self.iw_row is not None:  # the drive state, linear on the step
             w0, dw = self.w[:-1], np.diff(self.w)
             for q in range(3):
