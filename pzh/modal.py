@@ -858,6 +858,7 @@ class _Remainder:
         self.g0, self.dg = new((M, n), complex), new((M, n), complex)
         self.eps, self.eps_max = new((M, n), complex), np.empty(M)
         self.shifted = np.zeros(M, dtype=np.bool_)
+        self.split_done = False
         self.iw_row = (int(np.flatnonzero(form.need == form.iw)[0])
                        if form.iw in form.need else None)
 
@@ -886,7 +887,7 @@ class _Remainder:
         and the modes' own ``mom`` of the last pass: every mode's forcing for the next, the
         drive's ``g0_d, dg_d`` plus the remainder on every step as the line with the
         remainder's exact mean and first moment, less the mode's own share, which goes into
-        its exponent (the new ``eps``)."""
+        its exponent (``eps``, from the first pass: :meth:`_own_shares`)."""
         form, n = self.form, self.steps.h.size
         # the coefficients along the line with the states' mean and first moment (a moving
         # volume sampled at the step's ends would carry the lumps' ringing into them)
@@ -902,7 +903,21 @@ class _Remainder:
             B0, dB = B[e, :n], B[e, n:] - B[e, :n]
             D0[r] += B0 * N[0][j] + dB * N[1][j]
             D1[r] += B0 * N[1][j] + dB * N[2][j]
-        # every mode's own share: eps = W (dr/dx) V at the step's mean state
+        if not self.split_done:
+            self._own_shares(N)
+        _lines_kernel(form.W_nl, np.ascontiguousarray(D0.T), np.ascontiguousarray(D1.T),
+                      self.eps, self.shifted, mom, g0_d, dg_d, self.g0, self.dg)
+        return self.g0, self.dg, (self.eps, self.shifted)
+
+    def _own_shares(self, N: np.ndarray) -> None:
+        """Every mode's own share of the remainder, ``eps = W (dr/dx) V`` at the step's mean
+        state, and the modes whose exponent takes it (:func:`_shifted_modes`), from the first
+        pass's states, then kept: the fixed point does not depend on ``eps`` (the share is
+        taken out of the forcing by the last pass's moments and put into the exponent), only
+        which part of the remainder the lines carry does. Recomputed every pass it moved that
+        split, and the passes chased it: on the default rig at 50 Hz the third pass's change
+        fell from 3.3e-3 to 2.0e-3 when kept, at the same error."""
+        form, n = self.form, self.steps.h.size
         dJ = evaluate(self.jac, {"x": N[0], "u": self.u, "p": form.p}, n,
                       self.model._cache)["J"] - self.J_ref
         # only where the bound sum_q |C_kq| max|dJ_q| could shift the mode (zero for the
@@ -912,9 +927,7 @@ class _Remainder:
         _coupling_kernel(form.coupling, np.ascontiguousarray(dJ.T), maybe, self.eps,
                          self.eps_max)
         self.shifted = _shifted_modes(self.steps, self.eps_max)
-        _lines_kernel(form.W_nl, np.ascontiguousarray(D0.T), np.ascontiguousarray(D1.T),
-                      self.eps, self.shifted, mom, g0_d, dg_d, self.g0, self.dg)
-        return self.g0, self.dg, (self.eps, self.shifted)
+        self.split_done = True
 
     def error(self, S: np.ndarray, work: np.ndarray, g0_d: np.ndarray,
               dg_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
