@@ -301,6 +301,17 @@ def _phi_at(s):
     return p0, p1, p2, p3, p4, (p4 - 1.0 / 24.0) * inv
 
 
+@numba.njit(cache=True, inline="always")
+def _phis(ph, lam, eps, shifted, m, j, c, hj):
+    """phi_0 .. phi_5 of mode m on step j (length ``hj``): its own where its exponent is
+    shifted, else its step class's (``ph = phi[:, m, :]``; zero beyond the levels stored)."""
+    if shifted[m]:
+        return _phi_at((lam[m] + eps[m, j]) * hj)
+    if ph.shape[0] > 3:
+        return ph[0, c], ph[1, c], ph[2, c], ph[3, c], ph[4, c], ph[5, c]
+    return ph[0, c], ph[1, c], ph[2, c], 0j, 0j, 0j
+
+
 def _sweep_loop(phi, lam, cls, h, eps, shifted, g0, dg, z0, S, mom, moments):
     """``z[j+1] = e^((lam + eps) h) z[j] + h (phi1 g0 + phi2 dg)`` for every mode from
     ``z0``, into ``S`` (2M x steps+1) (``eps`` only where ``shifted``); with ``moments`` also
@@ -315,11 +326,7 @@ def _sweep_loop(phi, lam, cls, h, eps, shifted, g0, dg, z0, S, mom, moments):
         S[m, 0], S[M + m, 0] = z.real, z.imag
         for j in range(n):
             c, hj = cls[j], h[j]
-            if shifted[m]:
-                p0, p1, p2, p3, p4, p5 = _phi_at((lam[m] + eps[m, j]) * hj)
-            else:
-                p0, p1, p2 = ph[0, c], ph[1, c], ph[2, c]
-                p3, p4, p5 = ph[3, c], ph[4, c], ph[5, c]
+            p0, p1, p2, p3, p4, p5 = _phis(ph, lam, eps, shifted, m, j, c, hj)
             a, b = hj * g0[m, j], hj * dg[m, j]
             if moments:
                 e1 = p1 * z + p2 * a + p3 * b
@@ -382,10 +389,7 @@ def _midpoints_loop(half, lam, cls, h, eps, shifted, g0, dg, S, out):
         ph = half[:, m, :]
         for j in range(n):
             c, hh = cls[j], 0.5 * h[j]
-            if shifted[m]:
-                p0, p1, p2, _, _, _ = _phi_at((lam[m] + eps[m, j]) * hh)
-            else:
-                p0, p1, p2 = ph[0, c], ph[1, c], ph[2, c]
+            p0, p1, p2, _, _, _ = _phis(ph, lam, eps, shifted, m, j, c, hh)
             z = S[m, j] + 1j * S[M + m, j]
             v = p0 * z + hh * (p1 * g0[m, j] + 0.5 * p2 * dg[m, j])
             out[m, j], out[M + m, j] = v.real, v.imag
@@ -404,10 +408,7 @@ def _error_loop(phi, lam, cls, h, eps, shifted, W, r, mid, g0, dg, g0_d, dg_d, S
         S[m, 0], S[M + m, 0] = 0.0, 0.0
         for j in range(n):
             c, hj = cls[j], h[j]
-            if shifted[m]:
-                p0, p1, p2, p3, _, _ = _phi_at((lam[m] + eps[m, j]) * hj)
-            else:
-                p0, p1, p2, p3 = ph[0, c], ph[1, c], ph[2, c], ph[3, c]
+            p0, p1, p2, p3, _, _ = _phis(ph, lam, eps, shifted, m, j, c, hj)
             defect = 0j
             if shifted[m]:
                 defect = -eps[m, j] * (mid[m, j] + 1j * mid[M + m, j])
