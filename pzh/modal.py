@@ -591,17 +591,15 @@ def _pairs(h, U0, sub, h_max):
 
 
 def _drive(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
-           x0: np.ndarray, lease: _Lease | None = None
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           x0: np.ndarray, lease: _Lease) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The drive state on the steps ``h`` (integrated from its rate, as the DAE does) and the
     linear forcing of every mode: at each step's start (``g0``) and its change over the step
     (``dg``), from ``beta @ (w - w_r, I, 1)``."""
     w, drive = _drive_state(model, form, h, rate, x0)
-    new = lease or np.empty
     shape = (form.lam.size, h.size)
     g0 = np.matmul(form.beta, np.vstack([drive[:2], np.ones_like(rate)]),
-                   out=new(shape, complex))
-    return w, g0, np.multiply.outer(form.beta[:, 0], drive[2], out=new(shape, complex))
+                   out=lease(shape, complex))
+    return w, g0, np.multiply.outer(form.beta[:, 0], drive[2], out=lease(shape, complex))
 
 
 def _drive_state(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
@@ -712,15 +710,14 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
     X = np.empty((model.nx, t.size), order="F")
     Vs = _stacked(form.V)
-    if middle.size:
+    if middle.size or sub.max() > 1:  # the grid points among the fine ones
         S_grid = np.take(S, ends, axis=1, out=lease((S.shape[0], ends.size)))
-        S_grid[:, middle] = mid[:, ends[middle]]
         w_grid = w[ends]
-        w_grid[middle] = 0.5 * (w[ends[middle]] + w[ends[middle] + 1])
-    elif sub.max() == 1:
-        S_grid, w_grid = S, w
+        if middle.size:
+            S_grid[:, middle] = mid[:, ends[middle]]
+            w_grid[middle] = 0.5 * (w[ends[middle]] + w[ends[middle] + 1])
     else:
-        S_grid, w_grid = np.take(S, ends, axis=1, out=lease((S.shape[0], ends.size))), w[ends]
+        S_grid, w_grid = S, w
     Vx = np.zeros((model.nx, Vs.shape[1]))
     Vx[form.keep] = Vs
     np.matmul(S_grid.T, Vx.T, out=X.T)  # X.T is C-ordered: no copy
@@ -738,7 +735,7 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
 def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
              w: np.ndarray, g0_d: np.ndarray, dg_d: np.ndarray, z0: np.ndarray,
              middles: bool, tol: float, max_passes: int, buffers: tuple,
-             lease: _Lease | None = None) -> tuple:
+             lease: _Lease) -> tuple:
     """The fixed point of the remainder on the fine grid: the modes (stacked), their error
     estimate and their values at the steps' middles (None where not asked), the passes
     and the last change.
@@ -757,6 +754,7 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
         rem = _Remainder(model, form, steps, rate, w, lease)
         X_need = rem.states(S)
         N = rem.moments(mom)
+        rem.own_shares(N)
         history: list[tuple[np.ndarray, np.ndarray]] = []  # (moments in, moments out)
         ratios: list[float] = []
         last = None
@@ -837,7 +835,7 @@ class _Remainder:
     and the error estimate."""
 
     def __init__(self, model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
-                 w: np.ndarray, lease: _Lease | None = None):
+                 w: np.ndarray, lease: _Lease):
         sym = _symbolic(model)
         self.model, self.form, self.steps, self.w = model, form, steps, w
         self.split, self.jac = sym["split"], sym["jac_nl"]
@@ -855,11 +853,10 @@ class _Remainder:
         self.entries = sym["split_entries"]
         M = form.lam.size
         # reused from pass to pass (fresh pages of tens of MB cost more than the loops)
-        self.new = new = lease or np.empty
-        self.g0, self.dg = new((M, n), complex), new((M, n), complex)
-        self.eps, self.eps_max = new((M, n), complex), np.empty(M)
+        self.lease = lease
+        self.g0, self.dg = lease((M, n), complex), lease((M, n), complex)
+        self.eps, self.eps_max = lease((M, n), complex), np.empty(M)
         self.shifted = np.zeros(M, dtype=np.bool_)
-        self.split_done = False
         self.iw_row = (int(np.flatnonzero(form.need == form.iw)[0])
                        if form.iw in form.need else None)
 
@@ -888,7 +885,7 @@ class _Remainder:
         and the modes' own ``mom`` of the last pass: every mode's forcing for the next, the
         drive's ``g0_d, dg_d`` plus the remainder on every step as the line with the
         remainder's exact mean and first moment, less the mode's own share, which goes into
-        its exponent (``eps``, from the first pass: :meth:`_own_shares`)."""
+        its exponent (``eps``, from the first pass: :meth:`own_shares`)."""
         form, n = self.form, self.steps.h.size
         # the coefficients along the line with the states' mean and first moment (a moving
         # volume sampled at the step's ends would carry the lumps' ringing into them)
@@ -904,20 +901,19 @@ class _Remainder:
             B0, dB = B[e, :n], B[e, n:] - B[e, :n]
             D0[r] += B0 * N[0][j] + dB * N[1][j]
             D1[r] += B0 * N[1][j] + dB * N[2][j]
-        if not self.split_done:
-            self._own_shares(N)
         _lines_kernel(form.W_nl, np.ascontiguousarray(D0.T), np.ascontiguousarray(D1.T),
                       self.eps, self.shifted, mom, g0_d, dg_d, self.g0, self.dg)
         return self.g0, self.dg, (self.eps, self.shifted)
 
-    def _own_shares(self, N: np.ndarray) -> None:
+    def own_shares(self, N: np.ndarray) -> None:
         """Every mode's own share of the remainder, ``eps = W (dr/dx) V`` at the step's mean
-        state, and the modes whose exponent takes it (:func:`_shifted_modes`), from the first
-        pass's states, then kept: the fixed point does not depend on ``eps`` (the share is
-        taken out of the forcing by the last pass's moments and put into the exponent), only
-        which part of the remainder the lines carry does. Recomputed every pass it moved that
-        split, and the passes chased it: on the default rig at 50 Hz the third pass's change
-        fell from 3.3e-3 to 2.0e-3 when kept, at the same error."""
+        state, and the modes whose exponent takes it (:func:`_shifted_modes`), from the
+        linear pass's states ``N``, once before the iteration, then kept: the fixed point
+        does not depend on ``eps`` (the share is taken out of the forcing by the last pass's
+        moments and put into the exponent), only which part of the remainder the lines carry
+        does. Recomputed every pass it moved that split, and the passes chased it: on the
+        default rig at 50 Hz the third pass's change fell from 3.3e-3 to 2.0e-3 when kept,
+        at the same error."""
         form, n = self.form, self.steps.h.size
         dJ = evaluate(self.jac, {"x": N[0], "u": self.u, "p": form.p}, n,
                       self.model._cache)["J"] - self.J_ref
@@ -928,7 +924,6 @@ class _Remainder:
         _coupling_kernel(form.coupling, np.ascontiguousarray(dJ.T), maybe, self.eps,
                          self.eps_max)
         self.shifted = _shifted_modes(self.steps, self.eps_max)
-        self.split_done = True
 
     def error(self, S: np.ndarray, work: np.ndarray, g0_d: np.ndarray,
               dg_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -946,7 +941,7 @@ class _Remainder:
         r = (evaluate(form.remainder, {"x": X, "u": self.u, "p": form.p}, n,
                       self.model._cache)["f"]
              - self.L @ (X - self.ref[:, None]) - self.lin_const)
-        S_err = self.new((2 * M, n + 1))
+        S_err = self.lease((2 * M, n + 1))
         _error_kernel(steps.phi, steps.lam, steps.cls, steps.h, eps, shifted, form.W_nl,
                       np.ascontiguousarray(r.T), mid, g0, dg, g0_d, dg_d, S_err)
         return S_err, mid
