@@ -72,10 +72,13 @@ class ModalError(RuntimeError):
 
 @dataclass(frozen=True)
 class ModalOptions:
-    h_max: float = 2e-4
-    """Longest step [s]: the grid is subdivided where its intervals are longer, and two equal
-    intervals with one drive rate are one step where they fit (the grid point between them
-    is the step's middle, which the error estimate computes anyway)."""
+    h_max: float = 8e-4
+    """Longest step [s]: the grid is subdivided where its intervals are longer, and equal
+    intervals at one drive rate are one step where they fit (the grid points inside it are
+    part steps of the same integrator). On the default rig at 10-90 Hz the true error hardly
+    depends on the step up to 1.6 ms (the fixed point's tolerance dominates it), but the
+    estimate that shortens the steps is at least 0.6 of the truth only up to 800 us (at
+    1.6 ms it fell to 0.26 of it at 30 Hz; docs/numerics.md)."""
     max_passes: int = 30
     max_refinements: int = 4
     relinearise: bool = True
@@ -108,7 +111,7 @@ class ModalForm:
     u_ref: np.ndarray
     lin_nl: np.ndarray  # the rows' linearisation: rows x (need, rate, 1), in x - x_ref
     condition: float  # of V (about 400 on the default rig)
-    memo: dict  # accepted step plans (splittings and pairs) by grid (the last 16)
+    memo: dict  # accepted step plans (splittings and groups) by grid (the last 16)
 
 
 def _symbolic(model: UnitModel) -> dict:
@@ -381,18 +384,20 @@ def _lines_loop(W, D0, D1, eps, shifted, mom, g0_d, dg_d, g0, dg):
             dg[m, j] = dg_d[m, j] + c1
 
 
-def _midpoints_loop(half, lam, cls, h, eps, shifted, g0, dg, S, out):
-    """Every mode at the middle of every step (a half step of the same integrator) into
-    ``out`` (2M x steps)."""
-    M, n = g0.shape
+def _inner_loop(table, lam, key, step, frac, h, eps, shifted, g0, dg, S, out):
+    """Every mode at points inside the steps, point i on step ``step[i]`` at the fraction
+    ``frac[i]`` (a part step of the same integrator, from the step's start in ``S``; phi
+    functions from ``table[:, mode, key[i]]``) into ``out`` (2M x points)."""
+    M = g0.shape[0]
     for m in numba.prange(M):
-        ph = half[:, m, :]
-        for j in range(n):
-            c, hh = cls[j], 0.5 * h[j]
-            p0, p1, p2, _, _, _ = _phis(ph, lam, eps, shifted, m, j, c, hh)
+        ph = table[:, m, :]
+        for i in range(step.size):
+            j, f = step[i], frac[i]
+            ht = f * h[j]
+            p0, p1, p2, _, _, _ = _phis(ph, lam, eps, shifted, m, j, key[i], ht)
             z = S[m, j] + 1j * S[M + m, j]
-            v = p0 * z + hh * (p1 * g0[m, j] + 0.5 * p2 * dg[m, j])
-            out[m, j], out[M + m, j] = v.real, v.imag
+            v = p0 * z + ht * (p1 * g0[m, j] + f * p2 * dg[m, j])
+            out[m, i], out[M + m, i] = v.real, v.imag
 
 
 def _error_loop(phi, lam, cls, h, eps, shifted, W, r, mid, g0, dg, g0_d, dg_d, S):
@@ -442,7 +447,7 @@ _jit = numba.njit(cache=True, nogil=True, parallel=True)
 _sweep_kernel = _jit(_sweep_loop)
 _coupling_kernel = _jit(_coupling_loop)
 _lines_kernel = _jit(_lines_loop)
-_midpoints_kernel = _jit(_midpoints_loop)
+_inner_kernel = _jit(_inner_loop)
 _error_kernel = _jit(_error_loop)
 _mean_kernel = _jit(_mean_loop)
 
@@ -547,7 +552,7 @@ def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarra
     plan = form.memo.get("plan", {}).get(key)
     if plan is None:
         sub = np.maximum(1, np.ceil(h / opts.h_max - 1e-9).astype(int))
-        plan = sub, _pairs(h, U[0], sub, opts.h_max)
+        plan = sub, _groups(h, U[0], sub, opts.h_max)
     start = form
     if form.remainder is not None and opts.relinearise:
         # linearise at the run's mean state (from the linear response): the remainder, and
@@ -560,34 +565,41 @@ def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarra
             run.refinements = k
             remember(start.memo, "plan", key, lambda plan=plan: plan, keep=16)
             return run
-        # shorter steps everywhere (the error goes as h^2 or faster): first no pairs
-        sub, pairs = plan
-        if pairs.any():
-            plan = sub, np.zeros_like(pairs)
+        # shorter steps everywhere (the error goes as h^2 or faster): first smaller groups
+        sub, span = plan
+        factor = max(2, int(np.ceil((run.error / (0.8 * opts.error_factor)) ** 0.5)))
+        if span.max() > 1:
+            longest = np.add.reduceat(h, np.flatnonzero(span)).max()
+            plan = sub, _groups(h, U[0], sub, longest / factor)
         else:
-            plan = sub * max(2, int(np.ceil((run.error / (0.8 * opts.error_factor)) ** 0.5))), pairs
+            plan = sub * factor, span
     raise ModalError(f"the nonlinear terms change too fast for their interpolation "
                      f"(estimated error {run.error:.3g} x tolerance after "
                      f"{opts.max_refinements} refinements)")
 
 
 @numba.njit(cache=True)
-def _pairs(h, U0, sub, h_max):
-    """Grid intervals that start a pair taken as one step: equal length and one drive rate
-    (to 1e-9: a float grid differs in the last bits), not subdivided, and together within
-    ``h_max``; greedily from the start."""
+def _groups(h, U0, sub, h_max):
+    """How many grid intervals every step takes, at the interval it starts (0 inside a
+    group): consecutive intervals of equal length and one drive rate (to 1e-9: a float grid
+    differs in the last bits), none subdivided, together within ``h_max``; greedily from the
+    start. The grid points inside a group are points of its step (:func:`_inner_loop`)."""
     n = h.size
-    out = np.zeros(n, dtype=np.bool_)
+    span = np.zeros(n, dtype=np.int64)
     same = 1e-9 * max(np.abs(U0).max(), 1e-300)
     i = 0
-    while i < n - 1:
-        if (sub[i] == 1 and sub[i + 1] == 1 and abs(U0[i] - U0[i + 1]) <= same
-                and abs(h[i] - h[i + 1]) <= 1e-9 * h[i] and h[i] + h[i + 1] <= h_max * (1 + 1e-9)):
-            out[i] = True
-            i += 2
-        else:
-            i += 1
-    return out
+    while i < n:
+        k = 1
+        if sub[i] == 1:
+            total = h[i]
+            while (i + k < n and sub[i + k] == 1 and abs(U0[i] - U0[i + k]) <= same
+                   and abs(h[i] - h[i + k]) <= 1e-9 * h[i]
+                   and total + h[i + k] <= h_max * (1 + 1e-9)):
+                total += h[i + k]
+                k += 1
+        span[i] = k
+        i += k
+    return span
 
 
 def _drive(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
@@ -638,13 +650,24 @@ def _sweep(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: np.nd
     return S, mom
 
 
-def _midpoints(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: np.ndarray,
-               dg: np.ndarray, S: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """The modes at the middle of every step (:func:`_midpoints_loop`), into ``out``."""
-    M, n = g0.shape
-    out = np.empty((2 * M, n)) if out is None else out
+def _inner(steps: _Steps, last: tuple, S: np.ndarray, step: np.ndarray, frac: np.ndarray,
+           out: np.ndarray) -> np.ndarray:
+    """The modes at points inside the steps (step ``step[i]`` at the fraction ``frac[i]``,
+    :func:`_inner_loop`) into ``out``, from a pass's ``last = (shift, g0, dg)``: their phi
+    functions per distinct (step class, fraction)."""
+    shift, g0, dg = last
+    M = g0.shape[0]
     eps, shifted = shift or _no_shift(M)
-    _midpoints_kernel(steps.half, steps.lam, steps.cls, steps.h, eps, shifted, g0, dg, S, out)
+    if frac.size and np.all(frac == 0.5) and step.size == steps.h.size:
+        table, key = steps.half, steps.cls  # every step's middle: the half steps
+    else:
+        cls = steps.cls[step]
+        _, key = np.unique(np.round(frac * 1e9).astype(np.int64) * (steps.cls.max() + 1)
+                               + cls, return_inverse=True)
+        first = np.unique(key, return_index=True)[1]
+        s = steps.lam[:, None] * (frac * steps.h[step])[first][None, :]
+        table, key = phi_functions(s, 2), key.astype(np.int64)
+    _inner_kernel(table, steps.lam, key, step, frac, steps.h, eps, shifted, g0, dg, S, out)
     return out
 
 
@@ -681,22 +704,24 @@ def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
 def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                x0: np.ndarray, plan: tuple[np.ndarray, np.ndarray], tol: float, rtol: float,
                max_passes: int, limit: float = np.inf) -> ModalRun:
-    """One modal run on the steps of ``plan = (sub, pairs)``: every grid interval split into
-    ``sub`` equal steps, or with the next one a single step where ``pairs``. The error
-    estimate is exact where it may exceed ``limit``."""
+    """One modal run on the steps of ``plan = (sub, span)``: every grid interval split into
+    ``sub`` equal steps, or with the next ``span - 1`` a single step (:func:`_groups`). The
+    error estimate is exact where it may exceed ``limit``."""
     iw, lam = form.iw, form.lam
     h = np.diff(t)
-    sub, pairs = plan
-    second = np.zeros(h.size, dtype=bool)
-    second[np.flatnonzero(pairs) + 1] = True
-    counts = np.where(second, 0, sub)  # steps each interval starts
-    h_step = np.where(pairs, h + np.append(h[1:], 0.0), h / sub)
-    hs = np.repeat(h_step, counts)
-    interval = np.repeat(np.arange(h.size), counts)
-    ends = np.concatenate([[0], np.cumsum(counts)])  # fine index of every grid point
-    middle = np.flatnonzero(second)  # grid points in the middle of a step ...
-    ends[middle] -= 1  # ... of this one
-    rate = U[0, interval]
+    sub, span = plan
+    first = np.flatnonzero(span)  # the first interval of every group
+    k, counts = span[first], sub[first]  # its intervals and its steps (one if k > 1)
+    hs = np.repeat(np.add.reduceat(h, first) / counts, counts)
+    rate = np.repeat(U[0, first], counts)
+    fine = np.concatenate([[0], np.cumsum(counts)])  # fine index of every group's start
+    # every grid point: a fine point, or inside its group's step at the fraction o/k
+    gid = np.repeat(np.arange(first.size), k)  # group of every interval
+    o = np.arange(h.size) - first[gid] + 1  # intervals of its group up to the point
+    inside = o < k[gid]
+    ends = np.concatenate([[0], np.where(inside, fine[gid], fine[gid + 1])])
+    inner = np.flatnonzero(inside) + 1  # grid points inside a step (of step ends[inner])
+    frac = o[inside] / k[gid[inside]]
     lease = _lease(model)
     w, g0_d, dg_d = _drive(model, form, hs, rate, x0, lease)
     steps = _Steps.of(hs, lam)
@@ -704,18 +729,18 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     z0 = _start(form, x0)
     buffers = (lease((2 * M, n + 1)),
                lease((3, 2 * M, n) if form.remainder is not None else (3, 1, 1)))
-    S, S_err, mid, passes, change = _iterate(model, form, steps, rate, w, g0_d, dg_d, z0,
-                                             middle.size > 0, tol, max_passes, buffers,
-                                             lease)
+    S, S_err, last, passes, change = _iterate(model, form, steps, rate, w, g0_d, dg_d, z0,
+                                              tol, max_passes, buffers, lease)
     # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
     X = np.empty((model.nx, t.size), order="F")
     Vs = _stacked(form.V)
-    if middle.size or sub.max() > 1:  # the grid points among the fine ones
+    if inner.size or sub.max() > 1:  # the grid points among the fine ones
         S_grid = np.take(S, ends, axis=1, out=lease((S.shape[0], ends.size)))
         w_grid = w[ends]
-        if middle.size:
-            S_grid[:, middle] = mid[:, ends[middle]]
-            w_grid[middle] = 0.5 * (w[ends[middle]] + w[ends[middle] + 1])
+        if inner.size:
+            S_grid[:, inner] = _inner(steps, last, S, ends[inner], frac,
+                                      lease((S.shape[0], inner.size)))
+            w_grid[inner] += frac * (w[ends[inner] + 1] - w_grid[inner])
     else:
         S_grid, w_grid = S, w
     Vx = np.zeros((model.nx, Vs.shape[1]))
@@ -734,11 +759,10 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
 
 def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
              w: np.ndarray, g0_d: np.ndarray, dg_d: np.ndarray, z0: np.ndarray,
-             middles: bool, tol: float, max_passes: int, buffers: tuple,
-             lease: _Lease) -> tuple:
+             tol: float, max_passes: int, buffers: tuple, lease: _Lease) -> tuple:
     """The fixed point of the remainder on the fine grid: the modes (stacked), their error
-    estimate and their values at the steps' middles (None where not asked), the passes
-    and the last change.
+    estimate (None without a remainder), the last pass's ``(shift, g0, dg)`` (what points
+    inside the steps take: :func:`_inner`), the passes and the last change.
 
     Every pass solves the modes with the remainder from the step moments of the states it
     reads; from the fourth pass on, the moments a pass starts from are Anderson-mixed
@@ -748,7 +772,7 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
     One ratio is not enough: the first pass's change (linear to nonlinear) says little about
     the contraction of the next (with it alone, the 4x-lump rig stopped at 3 passes and 3
     tolerances of x_c error; docs/numerics.md)."""
-    passes, change, S_err, mid = 1, 0.0, None, None
+    passes, change, S_err, last_pass = 1, 0.0, None, (None, g0_d, dg_d)
     S, mom = _sweep(steps, None, g0_d, dg_d, z0, form.remainder is not None, buffers)
     if form.remainder is not None:
         rem = _Remainder(model, form, steps, rate, w, lease)
@@ -784,10 +808,9 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
             N_out = rem.moments(mom)
             history = [*history[-_ANDERSON:], (N, N_out)]
             N = _anderson(history) if len(history) > 1 else N_out
-        S_err, mid = rem.error(S, mom, g0_d, dg_d)
-    elif middles:
-        mid = _midpoints(steps, None, g0_d, dg_d, S)
-    return S, S_err, mid, passes, change
+        S_err = rem.error(S, mom, g0_d, dg_d)
+        last_pass = (shift, g0, dg)
+    return S, S_err, last_pass, passes, change
 
 
 _ANDERSON = 1
@@ -926,15 +949,15 @@ class _Remainder:
         self.shifted = _shifted_modes(self.steps, self.eps_max)
 
     def error(self, S: np.ndarray, work: np.ndarray, g0_d: np.ndarray,
-              dg_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+              dg_d: np.ndarray) -> np.ndarray:
         """Modal response to the curvature the lines miss (:func:`_error_loop`), from the
-        remainder at every step's middle, and the modes there (in ``work``, scratch of 2M x
-        steps or more)."""
+        remainder at every step's middle (the modes there computed into ``work``, scratch of
+        2M x steps or more)."""
         form, steps = self.form, self.steps
         M, n = form.lam.size, steps.h.size
         eps, shifted, g0, dg = self.eps, self.shifted, self.g0, self.dg
-        mid = _midpoints(steps, (eps, shifted), g0, dg, S,
-                         work.reshape(-1)[:2 * M * n].reshape(2 * M, n))
+        mid = _inner(steps, ((eps, shifted), g0, dg), S, np.arange(n), np.full(n, 0.5),
+                     work.reshape(-1)[:2 * M * n].reshape(2 * M, n))
         X = self.ref[:, None] + self.Vs @ mid
         if self.iw_row is not None:
             X[self.iw_row] = 0.5 * (self.w[:-1] + self.w[1:])
@@ -944,4 +967,4 @@ class _Remainder:
         S_err = self.lease((2 * M, n + 1))
         _error_kernel(steps.phi, steps.lam, steps.cls, steps.h, eps, shifted, form.W_nl,
                       np.ascontiguousarray(r.T), mid, g0, dg, g0_d, dg_d, S_err)
-        return S_err, mid
+        return S_err

@@ -220,9 +220,9 @@ def _wrms(X, ref, solver):
                                           (50.0, "both")])
 def test_error_estimate_is_honest(rig, freq, valves):
     """The global error estimate (exact everywhere) against the true global error (tight IDAS
-    reference) on paired 200 us steps and on 100 us steps: never below half the truth
-    (measured ratios 0.6-4.7, docs/numerics.md), and the accepted run's true error within
-    twice the bound."""
+    reference) on steps of up to 800 us (the default), 200 us and single 100 us intervals:
+    never below half the truth (measured 0.6-4, docs/numerics.md; at 1.6 ms it fell to 0.26
+    at 30 Hz), and the accepted run's true error within twice the bound."""
     from pzh.simulate import input_grid, make_schedule
 
     m = build_model(rig)
@@ -236,12 +236,13 @@ def test_error_estimate_is_honest(rig, freq, valves):
     start = modal.modal_form(m, x0, u_ref, p)
     form = modal.modal_form(m, modal._mean_state(m, start, t, U, x0), u_ref, p)
     sub = np.ones(h.size, dtype=int)
-    for pairs in (modal._pairs(h, U[0], sub, 2e-4), np.zeros(h.size, dtype=bool)):
-        run = modal._integrate(m, form, t, U, x0, (sub, pairs), opts.atol, opts.rtol, 30,
+    for h_max in (8e-4, 2e-4, 1e-5):
+        span = modal._groups(h, U[0], sub, h_max)
+        run = modal._integrate(m, form, t, U, x0, (sub, span), opts.atol, opts.rtol, 30,
                                limit=0.0)
         true = _wrms(run.X, ref, opts)
         assert true > 0.5  # an error worth estimating
-        assert run.error >= 0.5 * true, (pairs.any(), run.error, true)
+        assert run.error >= 0.5 * true, (h_max, run.error, true)
     r = simulate(m, d, valves)
     assert r.solver.startswith("modal")
     assert _wrms(r.x, ref, opts) <= 2 * modal.ModalOptions().error_factor
@@ -258,17 +259,42 @@ def test_lump_ringing_does_not_alias(rig):
     assert np.abs(r.xc_um - ref.xc_um).max() < 1e-3
 
 
-def test_middle_of_a_paired_step_is_as_good_as_its_ends(rig):
-    """Two grid intervals taken as one step: the grid point between them (the step's middle,
-    a half step of the same integrator) is no less accurate than the steps' ends."""
+def test_steps_group_equal_intervals_up_to_the_drive_corners():
+    """Equal intervals at one drive rate are one step, never longer than h_max and never
+    across a corner (a change of rate) or a subdivided interval."""
+    h = np.full(20, 1e-4)
+    rate = np.where(np.arange(20) < 10, 1.0, -1.0)  # a corner after interval 10
+    sub = np.ones(20, dtype=int)
+    sub[15] = 3
+    span = modal._groups(h, rate, sub, 4e-4)
+    assert span.sum() == 20
+    first = np.flatnonzero(span)
+    assert list(span[first]) == [4, 4, 2, 4, 1, 1, 4]
+    for i, k in zip(first, span[first], strict=True):
+        assert np.ptp(rate[i:i + k]) == 0 and h[i:i + k].sum() <= 4e-4 * (1 + 1e-9)
+        assert k == 1 or sub[i:i + k].max() == 1
+
+
+def test_points_inside_a_step_are_as_good_as_its_ends(rig):
+    """Eight grid intervals taken as one step (800 us): the grid points inside it (part
+    steps of the same integrator) are no less accurate than the steps' ends."""
+    from pzh.simulate import input_grid, make_schedule
+
     m = build_model(rig)
     d = triangular_charge(50.0, 6.5e-3, cycles=4)
     ref = simulate(m, d, "one-sided-B", solver=TIGHT)
     r = simulate(m, d, "one-sided-B", solver=MODAL)
-    assert int(r.solver.split(" steps")[0].split()[-1]) < d.t.size - 1  # pairs were taken
+    steps = int(r.solver.split(" steps")[0].split()[-1])
+    assert steps <= (d.t.size - 1) / 7  # groups of up to eight intervals were taken
+    t, U, _ = input_grid(d, make_schedule("one-sided-B", rig, 50.0, float(d.t[-1])))
+    h = np.diff(t)
+    span = modal._groups(h, U[0], np.ones(h.size, dtype=int), modal.ModalOptions().h_max)
+    ends = np.zeros(t.size, dtype=bool)
+    ends[0] = True
+    ends[np.flatnonzero(span) + span[np.flatnonzero(span)]] = True
+    assert ends.sum() == steps + 1
     err = np.abs(r.x - ref.x).max(axis=0) / np.ptp(ref.x, axis=1).max()
-    # corners every 100 samples start a pair: even points are ends, odd ones middles
-    assert err[1::2].max() <= 3 * err[0::2].max() + 1e-9
+    assert err[~ends].max() <= 3 * err[ends].max() + 1e-9
     assert err.max() < 1e-3
 
 
