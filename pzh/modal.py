@@ -385,14 +385,18 @@ def _lines_loop(W, D0, D1, eps, shifted, mom, g0_d, dg_d, g0, dg):
 
 
 def _inner_loop(table, lam, key, step, frac, h, eps, shifted, g0, dg, S, out):
-    """Every mode at points inside the steps, point i on step ``step[i]`` at the fraction
+    """Every mode at points of the steps, point i on step ``step[i]`` at the fraction
     ``frac[i]`` (a part step of the same integrator, from the step's start in ``S``; phi
-    functions from ``table[:, mode, key[i]]``) into ``out`` (2M x points)."""
+    functions from ``table[:, mode, key[i]]``; at the fraction 0 the step's start itself)
+    into ``out`` (2M x points)."""
     M = g0.shape[0]
     for m in numba.prange(M):
         ph = table[:, m, :]
         for i in range(step.size):
             j, f = step[i], frac[i]
+            if f == 0.0:
+                out[m, i], out[M + m, i] = S[m, j], S[M + m, j]
+                continue
             ht = f * h[j]
             p0, p1, p2, _, _, _ = _phis(ph, lam, eps, shifted, m, j, key[i], ht)
             z = S[m, j] + 1j * S[M + m, j]
@@ -652,7 +656,7 @@ def _sweep(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: np.nd
 
 def _inner(steps: _Steps, last: tuple, S: np.ndarray, step: np.ndarray, frac: np.ndarray,
            out: np.ndarray) -> np.ndarray:
-    """The modes at points inside the steps (step ``step[i]`` at the fraction ``frac[i]``,
+    """The modes at points of the steps (step ``step[i]`` at the fraction ``frac[i]``,
     :func:`_inner_loop`) into ``out``, from a pass's ``last = (shift, g0, dg)``: their phi
     functions per distinct (step class, fraction)."""
     shift, g0, dg = last
@@ -661,11 +665,12 @@ def _inner(steps: _Steps, last: tuple, S: np.ndarray, step: np.ndarray, frac: np
     if frac.size and np.all(frac == 0.5) and step.size == steps.h.size:
         table, key = steps.half, steps.cls  # every step's middle: the half steps
     else:
-        cls = steps.cls[step]
+        inside = np.minimum(step, steps.h.size - 1)  # (the last point: fraction 0)
+        cls = steps.cls[inside]
         _, key = np.unique(np.round(frac * 1e9).astype(np.int64) * (steps.cls.max() + 1)
                                + cls, return_inverse=True)
         first = np.unique(key, return_index=True)[1]
-        s = steps.lam[:, None] * (frac * steps.h[step])[first][None, :]
+        s = steps.lam[:, None] * (frac * steps.h[inside])[first][None, :]
         table, key = phi_functions(s, 2), key.astype(np.int64)
     _inner_kernel(table, steps.lam, key, step, frac, steps.h, eps, shifted, g0, dg, S, out)
     return out
@@ -720,8 +725,7 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     o = np.arange(h.size) - first[gid] + 1  # intervals of its group up to the point
     inside = o < k[gid]
     ends = np.concatenate([[0], np.where(inside, fine[gid], fine[gid + 1])])
-    inner = np.flatnonzero(inside) + 1  # grid points inside a step (of step ends[inner])
-    frac = o[inside] / k[gid[inside]]
+    frac = np.concatenate([[0.0], np.where(inside, o / k[gid], 0.0)])  # in step ends[i]
     lease = _lease(model)
     w, g0_d, dg_d = _drive(model, form, hs, rate, x0, lease)
     steps = _Steps.of(hs, lam)
@@ -731,30 +735,53 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                lease((3, 2 * M, n) if form.remainder is not None else (3, 1, 1)))
     S, S_err, last, passes, change = _iterate(model, form, steps, rate, w, g0_d, dg_d, z0,
                                               tol, max_passes, buffers, lease)
-    # column-major, as CasADi takes it (pzh.fastcall then passes it without a copy)
-    X = np.empty((model.nx, t.size), order="F")
     Vs = _stacked(form.V)
-    if inner.size or sub.max() > 1:  # the grid points among the fine ones
-        S_grid = np.take(S, ends, axis=1, out=lease((S.shape[0], ends.size)))
+    if frac.any() or sub.max() > 1:  # the grid points among the fine ones
+        S_grid = _inner(steps, last, S, ends, frac, lease((S.shape[0], ends.size)))
         w_grid = w[ends]
-        if inner.size:
-            S_grid[:, inner] = _inner(steps, last, S, ends[inner], frac,
-                                      lease((S.shape[0], inner.size)))
-            w_grid[inner] += frac * (w[ends[inner] + 1] - w_grid[inner])
+        w_grid += frac * (w[np.minimum(ends + 1, n)] - w_grid)
     else:
         S_grid, w_grid = S, w
     Vx = np.zeros((model.nx, Vs.shape[1]))
     Vx[form.keep] = Vs
-    np.matmul(S_grid.T, Vx.T, out=X.T)  # X.T is C-ordered: no copy
-    X += form.x_ref[:, None]
+    X, top = _rebuild(S_grid, Vx, form.x_ref)
     X[iw] = w_grid
+    top[iw] = np.abs(w_grid).max()
     error = 0.0
     if S_err is not None:  # at the steps' ends
-        weights = (rtol * np.abs(X).max(axis=1) + tol)[form.keep]
+        weights = (rtol * top + tol)[form.keep]
         error = _error_norm(Vs / weights[:, None], S_err, model.nx, limit)
     lease.release()
     return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
                     error=error, steps=n)
+
+
+def _rebuild(S: np.ndarray, Vx: np.ndarray, x_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The states ``x_ref + Vx S`` at every point (column-major, as CasADi takes it:
+    :mod:`pzh.fastcall` then passes it without a copy) and their largest magnitudes, the
+    points split between this thread and one more: each half is a one-thread BLAS product
+    (BLAS's own threads would spin on the cores after it; docs/numerics.md), on the default
+    rig 7.6 -> 4 ms for 1 s at 50 Hz and O(states x modes) per point."""
+    nx, n = Vx.shape[0], S.shape[1]
+    X = np.empty((nx, n), order="F")
+    tops = np.zeros((2, nx))
+
+    def part(i: int, a: int, b: int) -> None:
+        Xt = X[:, a:b].T  # C-ordered: the product writes into X
+        np.matmul(S[:, a:b].T, Vx.T, out=Xt)
+        Xt += x_ref
+        if b > a:
+            np.maximum(Xt.max(axis=0), -Xt.min(axis=0), out=tops[i])
+
+    half = n // 2
+    if n * nx < 200_000:  # small: a thread costs more than it saves
+        part(0, 0, n)
+    else:
+        other = threading.Thread(target=part, args=(1, half, n))
+        other.start()
+        part(0, 0, half)
+        other.join()
+    return X, tops.max(axis=0)
 
 
 def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
