@@ -119,15 +119,25 @@ def main() -> None:
         case(f"{pat} BA, 5 Hz", pump,
              triangular_charge(5.0, 6.5e-3, cycles=1 if args.quick else 5), pat, repeat, budget)
 
-    drive = triangular_charge(50.0, 6.5e-3, cycles=2 if args.quick else 10)
-    print("\ncost versus lumps (one-sided 50 Hz, pzh default solver)")
-    print(f"  {'lumps x':>8s} {'states':>7s} {'ms per sim s':>13s} {'cost/state vs x1':>17s}")
-    base = None
-    for k in (1, 2, 4, 8):
-        m = build_model(rig, ModelOptions(lump_factor=k))
-        t, _ = best_of(lambda m=m: simulate(m, drive), repeat)
-        base = base or t / m.nx
-        print(f"  {k:8d} {m.nx:7d} {1e3 * t / drive.duration:13.1f} {t / m.nx / base:17.2f}")
+    drive = triangular_charge(50.0, 6.5e-3, cycles=2 if args.quick else 50)
+    print("\ncost versus lumps (one-sided 50 Hz, pzh default solver; the lump counts "
+          "interleaved, best of the rounds)")
+    print(f"  {'lumps x':>8s} {'states':>7s} {'solver':>30s} {'ms per sim s':>13s} "
+          f"{'cost/state vs x1':>17s}")
+    factors = (1, 2, 4, 8)
+    models = {k: build_model(rig, ModelOptions(lump_factor=k)) for k in factors}
+    solvers = {k: simulate(m, drive).solver for k, m in models.items()}  # first calls
+    best = dict.fromkeys(factors, np.inf)
+    for _ in range(repeat + 2):  # round-robin: the machine's drift hits every count alike
+        for k, m in models.items():
+            t, _ = best_of(lambda m=m: simulate(m, drive), 1)
+            best[k] = min(best[k], t)
+    base = best[1] / models[1].nx
+    for k, m in models.items():
+        print(f"  {k:8d} {m.nx:7d} {solvers[k][:30]:>30s} {1e3 * best[k] / drive.duration:13.1f} "
+              f"{best[k] / m.nx / base:17.2f}")
+    slope = np.log(best[8] / best[1]) / np.log(models[8].nx / models[1].nx)
+    print(f"  cost ~ states^{slope:.2f} from x1 to x8 (1 = linear)")
 
 
 if __name__ == "__main__":

@@ -134,7 +134,11 @@ class SimResult:
 
     def min_pressures(self) -> dict[str, float]:
         """Lowest absolute pressure reached in every node [Pa]."""
-        return {k: float(v.min()) for k, v in self.node_pressures().items()}
+        rows = [i for i, n in enumerate(self.output_names) if n.startswith("p:")]
+        # one reduction over the whole array (row by row it strides through a column-major
+        # one: 24 ms instead of 2 with 8x lumps)
+        low = self.y.min(axis=1)
+        return {self.output_names[i][2:]: float(low[i]) for i in rows}
 
     def to_dataframe(self) -> pd.DataFrame:
         """One row per time point; pressures as ``p_<node>_Pa``."""
