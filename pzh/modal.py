@@ -87,6 +87,11 @@ class ModalOptions:
     """The estimated global error of the remainder's interpolation is held to this times the
     tolerances, in IDAS's weighted RMS norm (IDAS's own global error at the same tolerances
     is 40-800 times them in that norm on the default rig's runs; docs/numerics.md)."""
+    output_share: float = 1e-2
+    """Modes whose bounded contributions together move no state by more than this times the
+    absolute tolerance (on 8x lumps about 40 % of them: the lines' fast modes, barely
+    excited) are left out of the states on the output grid (O(states x modes) per point,
+    the one cost that grows faster than the lumps); the iteration keeps them all."""
 
 
 @dataclass(frozen=True)
@@ -384,24 +389,48 @@ def _lines_loop(W, D0, D1, eps, shifted, mom, g0_d, dg_d, g0, dg):
             dg[m, j] = dg_d[m, j] + c1
 
 
-def _inner_loop(table, lam, key, step, frac, h, eps, shifted, g0, dg, S, out):
-    """Every mode at points of the steps, point i on step ``step[i]`` at the fraction
+def _inner_loop(table, lam, key, step, frac, h, eps, shifted, g0, dg, S, modes, out):
+    """The ``modes`` at points of the steps, point i on step ``step[i]`` at the fraction
     ``frac[i]`` (a part step of the same integrator, from the step's start in ``S``; phi
     functions from ``table[:, mode, key[i]]``; at the fraction 0 the step's start itself)
-    into ``out`` (2M x points)."""
-    M = g0.shape[0]
-    for m in numba.prange(M):
+    into ``out`` (2 modes x points, stacked)."""
+    M, K = g0.shape[0], modes.size
+    for q in numba.prange(K):
+        m = modes[q]
         ph = table[:, m, :]
         for i in range(step.size):
             j, f = step[i], frac[i]
             if f == 0.0:
-                out[m, i], out[M + m, i] = S[m, j], S[M + m, j]
+                out[q, i], out[K + q, i] = S[m, j], S[M + m, j]
                 continue
             ht = f * h[j]
             p0, p1, p2, _, _, _ = _phis(ph, lam, eps, shifted, m, j, key[i], ht)
             z = S[m, j] + 1j * S[M + m, j]
             v = p0 * z + ht * (p1 * g0[m, j] + f * p2 * dg[m, j])
-            out[m, i], out[M + m, i] = v.real, v.imag
+            out[q, i], out[K + q, i] = v.real, v.imag
+
+
+def _amplitude_loop(lam, h, eps, shifted, g0, dg, S, out):
+    """A bound of every mode's magnitude anywhere in the steps: at the fraction u of step j,
+    ``z = phi_0(us) z_j + u h (phi_1(us) g0 + u phi_2(us) dg)`` (``s = lam h``). With
+    ``|phi_k| <= g / k!`` for ``g`` the largest ``|e^(su)|``, ``|z| <= g (|z_j| + h |g0| + h
+    |dg| / 2)``; for a decaying mode also ``u h |phi_1(us)| = |e^(us) - 1| / |lam| <= 2 /
+    |lam|`` and ``u^2 h |phi_2(us)| = u |phi_1(us) - 1| / |lam| <= 2 / |lam|`` (the fast
+    modes follow their forcing: ``|z| ~ |g0 / lam|``)."""
+    M, n = g0.shape
+    for m in numba.prange(M):
+        top = 0.0
+        for j in range(n):
+            s = lam[m] + (eps[m, j] if shifted[m] else 0.0)
+            a, b = h[j], 0.5 * h[j]
+            if s.real <= 0.0:
+                grow = 1.0
+                a, b = min(a, 2.0 / abs(s)), min(b, 2.0 / abs(s))
+            else:
+                grow = math.exp(s.real * h[j])
+            z = math.hypot(S[m, j], S[M + m, j])
+            top = max(top, grow * (z + a * abs(g0[m, j]) + b * abs(dg[m, j])))
+        out[m] = max(top, math.hypot(S[m, n], S[M + m, n]))
 
 
 def _error_loop(phi, lam, cls, h, eps, shifted, W, r, mid, g0, dg, g0_d, dg_d, S):
@@ -452,6 +481,7 @@ _sweep_kernel = _jit(_sweep_loop)
 _coupling_kernel = _jit(_coupling_loop)
 _lines_kernel = _jit(_lines_loop)
 _inner_kernel = _jit(_inner_loop)
+_amplitude_kernel = _jit(_amplitude_loop)
 _error_kernel = _jit(_error_loop)
 _mean_kernel = _jit(_mean_loop)
 
@@ -564,7 +594,7 @@ def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarra
         form = modal_form(model, _mean_state(model, form, t, U, x0), u_ref, p)
     for k in range(opts.max_refinements + 1):
         run = _integrate(model, form, t, U, x0, plan, tol, rtol, opts.max_passes,
-                         opts.error_factor)
+                         opts.error_factor, opts.output_share)
         if run.error <= opts.error_factor:
             run.refinements = k
             remember(start.memo, "plan", key, lambda plan=plan: plan, keep=16)
@@ -655,12 +685,13 @@ def _sweep(steps: _Steps, shift: tuple[np.ndarray, np.ndarray] | None, g0: np.nd
 
 
 def _inner(steps: _Steps, last: tuple, S: np.ndarray, step: np.ndarray, frac: np.ndarray,
-           out: np.ndarray) -> np.ndarray:
-    """The modes at points of the steps (step ``step[i]`` at the fraction ``frac[i]``,
-    :func:`_inner_loop`) into ``out``, from a pass's ``last = (shift, g0, dg)``: their phi
-    functions per distinct (step class, fraction)."""
+           out: np.ndarray, modes: np.ndarray | None = None) -> np.ndarray:
+    """The ``modes`` (default all) at points of the steps (step ``step[i]`` at the fraction
+    ``frac[i]``, :func:`_inner_loop`) into ``out``, from a pass's ``last = (shift, g0,
+    dg)``: their phi functions per distinct (step class, fraction)."""
     shift, g0, dg = last
     M = g0.shape[0]
+    modes = np.arange(M) if modes is None else modes
     eps, shifted = shift or _no_shift(M)
     if frac.size and np.all(frac == 0.5) and step.size == steps.h.size:
         table, key = steps.half, steps.cls  # every step's middle: the half steps
@@ -672,7 +703,8 @@ def _inner(steps: _Steps, last: tuple, S: np.ndarray, step: np.ndarray, frac: np
         first = np.unique(key, return_index=True)[1]
         s = steps.lam[:, None] * (frac * steps.h[inside])[first][None, :]
         table, key = phi_functions(s, 2), key.astype(np.int64)
-    _inner_kernel(table, steps.lam, key, step, frac, steps.h, eps, shifted, g0, dg, S, out)
+    _inner_kernel(table, steps.lam, key, step, frac, steps.h, eps, shifted, g0, dg, S, modes,
+                  out)
     return out
 
 
@@ -708,7 +740,7 @@ def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
 
 def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                x0: np.ndarray, plan: tuple[np.ndarray, np.ndarray], tol: float, rtol: float,
-               max_passes: int, limit: float = np.inf) -> ModalRun:
+               max_passes: int, limit: float = np.inf, output_share: float = 1e-2) -> ModalRun:
     """One modal run on the steps of ``plan = (sub, span)``: every grid interval split into
     ``sub`` equal steps, or with the next ``span - 1`` a single step (:func:`_groups`). The
     error estimate is exact where it may exceed ``limit``."""
@@ -736,14 +768,18 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     S, S_err, last, passes, change = _iterate(model, form, steps, rate, w, g0_d, dg_d, z0,
                                               tol, max_passes, buffers, lease)
     Vs = _stacked(form.V)
+    # the modes that together move no state by more than output_share x tol are left out
+    # of the states on the grid (a bound from every step's start and forcing)
+    use = _output_modes(steps, last, S, np.abs(form.V).max(axis=0), output_share * tol)
+    rows = np.concatenate([use, M + use])
     if frac.any() or sub.max() > 1:  # the grid points among the fine ones
-        S_grid = _inner(steps, last, S, ends, frac, lease((S.shape[0], ends.size)))
+        S_grid = _inner(steps, last, S, ends, frac, lease((rows.size, ends.size)), use)
         w_grid = w[ends]
         w_grid += frac * (w[np.minimum(ends + 1, n)] - w_grid)
     else:
-        S_grid, w_grid = S, w
-    Vx = np.zeros((model.nx, Vs.shape[1]))
-    Vx[form.keep] = Vs
+        S_grid, w_grid = S[rows], w
+    Vx = np.zeros((model.nx, rows.size))
+    Vx[form.keep] = Vs[:, rows]
     X, top = _rebuild(S_grid, Vx, form.x_ref)
     X[iw] = w_grid
     top[iw] = np.abs(w_grid).max()
@@ -754,6 +790,21 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     lease.release()
     return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
                     error=error, steps=n)
+
+
+def _output_modes(steps: _Steps, last: tuple, S: np.ndarray, col: np.ndarray,
+                  budget: float) -> np.ndarray:
+    """The modes the states on the grid are built from: all but the weakest, whose bounds
+    ``max|V_m| max_t |z_m(t)|`` (``col = max|V_m|``; :func:`_amplitude_loop`) sum to at
+    most ``budget``, so that leaving them out moves no state by more than it."""
+    shift, g0, dg = last
+    eps, shifted = shift or _no_shift(g0.shape[0])
+    amp = np.empty(g0.shape[0])
+    _amplitude_kernel(steps.lam, steps.h, eps, shifted, g0, dg, S, amp)
+    bound = amp * col
+    order = np.argsort(bound)
+    drop = int(np.searchsorted(np.cumsum(bound[order]), budget, side="right"))
+    return np.sort(order[drop:])
 
 
 def _rebuild(S: np.ndarray, Vx: np.ndarray, x_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -351,3 +351,34 @@ def test_concurrent_runs_on_one_model_keep_their_own_scratch(rig):
             for a, b in zip(serial, together, strict=True):
                 assert np.array_equal(a, b)
     assert not np.array_equal(serial[0], serial[1])
+
+
+def test_modes_left_out_of_the_output_stay_within_their_share(rig, monkeypatch):
+    """The weakest modes are left out of the states on the grid only as far as their bound
+    allows: with 2x lumps some are (the lines' fast modes), and every state stays within
+    output_share x atol of the states built from every mode."""
+    from pzh.simulate import input_grid, make_schedule
+
+    m = build_model(rig, ModelOptions(lump_factor=2))
+    d = triangular_charge(50.0, 6.5e-3, cycles=4)
+    t, U, _ = input_grid(d, make_schedule("one-sided-B", rig, 50.0, float(d.t[-1])))
+    x0, p, h = m.rest_state()[0], m.params(), np.diff(t)
+    u_ref = U[:, 0].copy()
+    u_ref[0] = 0.0
+    form = modal.modal_form(m, x0, u_ref, p)
+    sub = np.ones(h.size, dtype=int)
+    plan = sub, modal._groups(h, U[0], sub, modal.ModalOptions().h_max)
+    used = []
+    spy = modal._output_modes
+
+    def count(*args):
+        out = spy(*args)
+        used.append(out.size)
+        return out
+
+    monkeypatch.setattr(modal, "_output_modes", count)
+    share = modal.ModalOptions().output_share
+    runs = [modal._integrate(m, form, t, U, x0, plan, 1e-3, 1e-5, 30, output_share=s)
+            for s in (0.0, share)]
+    assert used[0] == form.lam.size and used[1] < 0.8 * form.lam.size
+    assert np.abs(runs[1].X - runs[0].X).max() <= share * 1e-3
