@@ -458,21 +458,22 @@ def _error_loop(phi, lam, cls, h, eps, shifted, W, r, mid, g0, dg, g0_d, dg_d, S
             S[m, j + 1], S[M + m, j + 1] = z.real, z.imag
 
 
-def _mean_loop(phi, cls, h, beta, drive, z0, weight, out):
-    """Every mode of the linear response (no remainder) summed over the grid points with
-    ``weight`` (one per point), into ``out``; the forcing ``beta @ (w - w_r, I, 1)`` formed
-    step by step from ``drive`` (3 x steps: w - w_r at the step's start, I, dw) rather than
-    stored (it and the modes on every point cost more to write than to form)."""
+def _mean_loop(phi, cls, h, beta, drive, z0, out):
+    """Every mode of the linear response (no remainder) integrated over the steps (the
+    step's mean ``phi_1 z + h phi_2 g0 + h phi_3 dg`` times its length, as in
+    :func:`_sweep_loop`), into ``out``; the forcing ``beta @ (w - w_r, I, 1)`` formed step
+    by step from ``drive`` (3 x steps: w - w_r at the step's start, I, dw) rather than stored
+    (it and the modes on every point cost more to write than to form)."""
     M, n = z0.size, h.size
     for m in numba.prange(M):
         z = z0[m]
-        acc = weight[0] * z
+        acc = 0j
         for j in range(n):
             c, hj = cls[j], h[j]
-            g0 = beta[m, 0] * drive[0, j] + beta[m, 1] * drive[1, j] + beta[m, 2]
-            z = phi[0, m, c] * z + hj * (phi[1, m, c] * g0 + phi[2, m, c] * beta[m, 0]
-                                         * drive[2, j])
-            acc += weight[j + 1] * z
+            a = hj * (beta[m, 0] * drive[0, j] + beta[m, 1] * drive[1, j] + beta[m, 2])
+            b = hj * beta[m, 0] * drive[2, j]
+            acc += hj * (phi[1, m, c] * z + phi[2, m, c] * a + phi[3, m, c] * b)
+            z = phi[0, m, c] * z + phi[1, m, c] * a + phi[2, m, c] * b
         out[m] = acc
 
 
@@ -591,7 +592,8 @@ def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarra
     if form.remainder is not None and opts.relinearise:
         # linearise at the run's mean state (from the linear response): the remainder, and
         # with it the interpolation error and the passes, is about halved on the default rig
-        form = modal_form(model, _mean_state(model, form, t, U, x0), u_ref, p)
+        hs, rate = _fine_steps(h, U[0], plan)[:2]
+        form = modal_form(model, _mean_state(model, form, hs, rate, x0), u_ref, p)
     for k in range(opts.max_refinements + 1):
         run = _integrate(model, form, t, U, x0, plan, tol, rtol, opts.max_passes,
                          opts.error_factor, opts.output_share)
@@ -721,21 +723,30 @@ def _shifted_modes(steps: _Steps, eps_max: np.ndarray) -> np.ndarray:
     return (np.abs(steps.lam) * hmax > 0.3) & (eps_max * hmax * decay > _SHIFT_PHASE)
 
 
-def _mean_state(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
+def _mean_state(model: UnitModel, form: ModalForm, h: np.ndarray, rate: np.ndarray,
                 x0: np.ndarray) -> np.ndarray:
-    """Time average of the linear response on the grid (its exact modal solution), rounded
-    to 1e-9 so that repeated runs share one linearisation."""
-    iw, h = form.iw, np.diff(t)
-    w, drive = _drive_state(model, form, h, U[0], x0)
-    trapezoid = np.concatenate([[0.0], h]) + np.concatenate([h, [0.0]])
+    """Time average of the linear response on the steps ``h`` (its exact modal solution, by
+    every step's mean), rounded to 1e-9 so that repeated runs share one linearisation."""
+    iw = form.iw
+    w, drive = _drive_state(model, form, h, rate, x0)
     steps = _Steps.of(h, form.lam)
     mean = np.empty(form.lam.size, complex)
     _mean_kernel(steps.phi, steps.cls, h, form.beta, drive, _start(form, x0).astype(complex),
-                 0.5 * trapezoid / h.sum(), mean)
+                 mean)
     x = np.empty(model.nx)
-    x[form.keep] = form.x_ref[form.keep] + (form.V @ mean).real
+    x[form.keep] = form.x_ref[form.keep] + (form.V @ mean).real / h.sum()
     x[iw] = float(0.5 * (w[1:] + w[:-1]) @ h / h.sum())
     return np.round(x, 9)
+
+
+def _fine_steps(h: np.ndarray, U0: np.ndarray, plan: tuple[np.ndarray, np.ndarray]) -> tuple:
+    """The steps of ``plan = (sub, span)`` on the grid intervals ``h``: their lengths, drive
+    rates, and per group its first interval, intervals and steps."""
+    sub, span = plan
+    first = np.flatnonzero(span)  # the first interval of every group
+    k, counts = span[first], sub[first]  # its intervals and its steps (one if k > 1)
+    hs = np.repeat(np.add.reduceat(h, first) / counts, counts)
+    return hs, np.repeat(U0[first], counts), first, k, counts
 
 
 def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
@@ -746,11 +757,8 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     error estimate is exact where it may exceed ``limit``."""
     iw, lam = form.iw, form.lam
     h = np.diff(t)
-    sub, span = plan
-    first = np.flatnonzero(span)  # the first interval of every group
-    k, counts = span[first], sub[first]  # its intervals and its steps (one if k > 1)
-    hs = np.repeat(np.add.reduceat(h, first) / counts, counts)
-    rate = np.repeat(U[0, first], counts)
+    sub = plan[0]
+    hs, rate, first, k, counts = _fine_steps(h, U[0], plan)
     fine = np.concatenate([[0], np.cumsum(counts)])  # fine index of every group's start
     # every grid point: a fine point, or inside its group's step at the fraction o/k
     gid = np.repeat(np.arange(first.size), k)  # group of every interval

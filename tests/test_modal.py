@@ -234,8 +234,9 @@ def test_error_estimate_is_honest(rig, freq, valves):
     u_ref = U[:, 0].copy()
     u_ref[0] = 0.0
     start = modal.modal_form(m, x0, u_ref, p)
-    form = modal.modal_form(m, modal._mean_state(m, start, t, U, x0), u_ref, p)
     sub = np.ones(h.size, dtype=int)
+    hs, rate = modal._fine_steps(h, U[0], (sub, modal._groups(h, U[0], sub, 8e-4)))[:2]
+    form = modal.modal_form(m, modal._mean_state(m, start, hs, rate, x0), u_ref, p)
     for h_max in (8e-4, 2e-4, 1e-5):
         span = modal._groups(h, U[0], sub, h_max)
         run = modal._integrate(m, form, t, U, x0, (sub, span), opts.atol, opts.rtol, 30,
