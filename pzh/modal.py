@@ -815,12 +815,16 @@ def _output_modes(steps: _Steps, last: tuple, S: np.ndarray, col: np.ndarray,
     return np.sort(order[drop:])
 
 
+_SPLIT = 2_000_000  # states x points from which the second thread pays (A/B, 1 s at 50 Hz:
+# x1, 0.74e6, 17.4 ms alone against 18.4 split; x8, 5.5e6, 213.6 against 193.0)
+
+
 def _rebuild(S: np.ndarray, Vx: np.ndarray, x_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The states ``x_ref + Vx S`` at every point (column-major, as CasADi takes it:
     :mod:`pzh.fastcall` then passes it without a copy) and their largest magnitudes, the
-    points split between this thread and one more: each half is a one-thread BLAS product
-    (BLAS's own threads would spin on the cores after it; docs/numerics.md), on the default
-    rig 7.6 -> 4 ms for 1 s at 50 Hz and O(states x modes) per point."""
+    points split between this thread and one more for large runs (``_SPLIT``): each half a
+    one-thread BLAS product (BLAS's own threads would spin on the cores after it;
+    docs/numerics.md). O(states x modes) per point."""
     nx, n = Vx.shape[0], S.shape[1]
     X = np.empty((nx, n), order="F")
     tops = np.zeros((2, nx))
@@ -833,7 +837,7 @@ def _rebuild(S: np.ndarray, Vx: np.ndarray, x_ref: np.ndarray) -> tuple[np.ndarr
             np.maximum(Xt.max(axis=0), -Xt.min(axis=0), out=tops[i])
 
     half = n // 2
-    if n * nx < 200_000:  # small: a thread costs more than it saves
+    if n * nx < _SPLIT:  # small: a thread costs more than it saves
         part(0, 0, n)
     else:
         other = threading.Thread(target=part, args=(1, half, n))
