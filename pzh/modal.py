@@ -87,11 +87,12 @@ class ModalOptions:
     """The estimated global error of the remainder's interpolation is held to this times the
     tolerances, in IDAS's weighted RMS norm (IDAS's own global error at the same tolerances
     is 40-800 times them in that norm on the default rig's runs; docs/numerics.md)."""
-    output_share: float = 1e-2
+    output_share: float = 0.1
     """Modes whose bounded contributions together move no state by more than this times the
-    absolute tolerance (on 8x lumps about 40 % of them: the lines' fast modes, barely
-    excited) are left out of the states on the output grid (O(states x modes) per point,
-    the one cost that grows faster than the lumps); the iteration keeps them all."""
+    absolute tolerance are left out of the states on the output grid (O(states x modes) per
+    point, the one cost that grows faster than the lumps); the iteration keeps them all. At
+    0.1 (the run's own error is 2-8 atol in IDAS's norm, IDAS's about 300) 13 of 38 modes
+    at x1 and 134 of 276 at x8 (the lines' fast modes, barely excited); 0.01: 10 and 103."""
 
 
 @dataclass(frozen=True)
@@ -751,7 +752,7 @@ def _fine_steps(h: np.ndarray, U0: np.ndarray, plan: tuple[np.ndarray, np.ndarra
 
 def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                x0: np.ndarray, plan: tuple[np.ndarray, np.ndarray], tol: float, rtol: float,
-               max_passes: int, limit: float = np.inf, output_share: float = 1e-2) -> ModalRun:
+               max_passes: int, limit: float = np.inf, output_share: float = 0.1) -> ModalRun:
     """One modal run on the steps of ``plan = (sub, span)``: every grid interval split into
     ``sub`` equal steps, or with the next ``span - 1`` a single step (:func:`_groups`). The
     error estimate is exact where it may exceed ``limit``."""
@@ -778,7 +779,7 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     Vs = _stacked(form.V)
     # the modes that together move no state by more than output_share x tol are left out
     # of the states on the grid (a bound from every step's start and forcing)
-    use = _output_modes(steps, last, S, np.abs(form.V).max(axis=0), output_share * tol)
+    use = _output_modes(steps, last, S, np.abs(form.V), output_share * tol)
     rows = np.concatenate([use, M + use])
     if frac.any() or sub.max() > 1:  # the grid points among the fine ones
         S_grid = _inner(steps, last, S, ends, frac, lease((rows.size, ends.size)), use)
@@ -800,18 +801,20 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
                     error=error, steps=n)
 
 
-def _output_modes(steps: _Steps, last: tuple, S: np.ndarray, col: np.ndarray,
+def _output_modes(steps: _Steps, last: tuple, S: np.ndarray, Vabs: np.ndarray,
                   budget: float) -> np.ndarray:
-    """The modes the states on the grid are built from: all but the weakest, whose bounds
-    ``max|V_m| max_t |z_m(t)|`` (``col = max|V_m|``; :func:`_amplitude_loop`) sum to at
-    most ``budget``, so that leaving them out moves no state by more than it."""
+    """The modes the states on the grid are built from: all but the weakest, left out while
+    every state's sum of their bounds ``|V_im| max_t |z_m(t)|`` (``Vabs = |V|``;
+    :func:`_amplitude_loop`) stays within ``budget``, weakest first (by their largest
+    bound), so that leaving them out moves no state by more than it."""
     shift, g0, dg = last
     eps, shifted = shift or _no_shift(g0.shape[0])
     amp = np.empty(g0.shape[0])
     _amplitude_kernel(steps.lam, steps.h, eps, shifted, g0, dg, S, amp)
-    bound = amp * col
-    order = np.argsort(bound)
-    drop = int(np.searchsorted(np.cumsum(bound[order]), budget, side="right"))
+    bound = Vabs * amp  # states x modes
+    order = np.argsort(bound.max(axis=0))
+    worst = np.cumsum(bound[:, order], axis=1).max(axis=0)  # nondecreasing
+    drop = int(np.searchsorted(worst, budget, side="right"))
     return np.sort(order[drop:])
 
 
