@@ -696,7 +696,8 @@ def _inner(steps: _Steps, last: tuple, S: np.ndarray, step: np.ndarray, frac: np
     M = g0.shape[0]
     modes = np.arange(M) if modes is None else modes
     eps, shifted = shift or _no_shift(M)
-    if frac.size and np.all(frac == 0.5) and step.size == steps.h.size:
+    if (step.size == steps.h.size and np.all(frac == 0.5)
+            and np.array_equal(step, np.arange(step.size))):
         table, key = steps.half, steps.cls  # every step's middle: the half steps
     else:
         inside = np.minimum(step, steps.h.size - 1)  # (the last point: fraction 0)
