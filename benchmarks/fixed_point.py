@@ -22,7 +22,7 @@ from pzh import modal
 from pzh.drives import triangular_charge
 from pzh.model import ModelOptions, build_model
 from pzh.rig import load_rig
-from pzh.simulate import TIGHT, simulate
+from pzh.simulate import TIGHT, SolverOptions, input_grid, make_schedule, simulate
 
 warnings.filterwarnings("ignore", message=".*vapour pressure.*")
 
@@ -34,14 +34,9 @@ def main() -> None:
     cycles, factors = (4, (1, 2)) if args.quick else (10, (1, 2, 4, 8))
     drive = triangular_charge(50.0, 6.5e-3, cycles=cycles)
     rig = load_rig()
-    seen: list[np.ndarray] = []
-    states = modal._Remainder.states
-
-    def recording(self, S):  # the states the remainder reads, after every pass
-        X = states(self, S)
-        seen.append(X)
-        return X
-
+    sched = make_schedule("one-sided-B", rig, drive.freq, float(drive.t[-1]))
+    t, U, _ = input_grid(drive, sched)
+    opts = SolverOptions()
     print(f"one-sided 50 Hz, {cycles} cycles; x_c change per pass at the run's end [um]")
     print(f"  {'lumps x':>8s} {'states':>7s} {'passes':>7s} {'x_c err [um]':>13s} "
           f"{'ref s':>6s}  changes")
@@ -50,20 +45,14 @@ def main() -> None:
         t0 = time.perf_counter()
         ref = simulate(m, drive, solver=TIGHT)
         t_ref = time.perf_counter() - t0
-        seen.clear()
-        modal._Remainder.states = recording
-        try:
-            r = simulate(m, drive)
-        finally:
-            modal._Remainder.states = states
-        form = list(m._cache["modal_form"].values())[-1]
-        ic = list(form.need).index(m.index["x_c"])
-        changes = [float(b[ic, -1] - a[ic, -1]) for a, b in zip(seen[:-1], seen[1:],
-                                                               strict=False)]
-        err = float(np.abs(r.xc_um - ref.xc_um).max())
-        passes = r.solver.split(",")[1].split()[0] if r.solver.startswith("modal") else "IDAS"
-        print(f"  {k:8d} {m.nx:7d} {passes:>7s} {err:13.2e} {t_ref:6.1f}  "
-              + " ".join(f"{c:+.2g}" for c in changes))
+        ic = m.index["x_c"]
+        run = modal.integrate(m, t, U, m.rest_state(w0=float(drive.w[0]))[0], m.params(),
+                              opts.atol, opts.rtol)
+        xc_um = run.X[ic] * m.x_scale[ic] * 1e6
+        trace = run.trace[:, list(run.need).index(ic)] * m.x_scale[ic] * 1e6
+        err = float(np.abs(xc_um - ref.xc_um).max())
+        print(f"  {k:8d} {m.nx:7d} {run.passes:7d} {err:13.2e} {t_ref:6.1f}  "
+              + " ".join(f"{c:+.2g}" for c in np.diff(trace)))
 
 
 if __name__ == "__main__":

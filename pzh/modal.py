@@ -497,6 +497,8 @@ class ModalRun:
     error: float = 0.0  # estimated global error of the interpolation, weighted RMS
     steps: int = 0  # fine steps taken
     refinements: int = 0
+    need: np.ndarray | None = None  # the states the remainder reads (full-x indices)
+    trace: np.ndarray | None = None  # those states at the run's end after every pass
 
 
 class _Scratch:
@@ -775,8 +777,9 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
     z0 = _start(form, x0)
     buffers = (lease((2 * M, n + 1)),
                lease((3, 2 * M, n) if form.remainder is not None else (3, 1, 1)))
-    S, S_err, last, passes, change = _iterate(model, form, steps, rate, w, g0_d, dg_d, z0,
-                                              tol, max_passes, buffers, lease)
+    S, S_err, last, passes, change, trace = _iterate(model, form, steps, rate, w, g0_d,
+                                                     dg_d, z0, tol, max_passes, buffers,
+                                                     lease)
     Vs = _stacked(form.V)
     # the modes that together move no state by more than output_share x tol are left out
     # of the states on the grid (a bound from every step's start and forcing)
@@ -799,7 +802,7 @@ def _integrate(model: UnitModel, form: ModalForm, t: np.ndarray, U: np.ndarray,
         error = _error_norm(Vs / weights[:, None], S_err, model.nx, limit)
     lease.release()
     return ModalRun(X=X, passes=passes, change=change, condition=form.condition,
-                    error=error, steps=n)
+                    error=error, steps=n, need=form.need, trace=trace)
 
 
 def _output_modes(steps: _Steps, last: tuple, S: np.ndarray, Vabs: np.ndarray,
@@ -856,7 +859,8 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
              tol: float, max_passes: int, buffers: tuple, lease: _Lease) -> tuple:
     """The fixed point of the remainder on the fine grid: the modes (stacked), their error
     estimate (None without a remainder), the last pass's ``(shift, g0, dg)`` (what points
-    inside the steps take: :func:`_inner`), the passes and the last change.
+    inside the steps take: :func:`_inner`), the passes, the last change and the states the
+    remainder reads at the run's end after every pass (passes x those states).
 
     Every pass solves the modes with the remainder from the step moments of the states it
     reads; from the fourth pass on, the moments a pass starts from are Anderson-mixed
@@ -871,6 +875,7 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
     if form.remainder is not None:
         rem = _Remainder(model, form, steps, rate, w, lease)
         X_need = rem.states(S)
+        trace = [X_need[:, -1].copy()]
         N = rem.moments(mom)
         rem.own_shares(N)
         history: list[tuple[np.ndarray, np.ndarray]] = []  # (moments in, moments out)
@@ -881,6 +886,7 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
             S, mom = _sweep(steps, shift, g0, dg, z0, True, buffers)
             passes += 1
             new = rem.states(S)
+            trace.append(new[:, -1].copy())
             change = float(np.abs(new - X_need).max())
             X_need = new
             if not np.isfinite(change):
@@ -904,7 +910,8 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
             N = _anderson(history) if len(history) > 1 else N_out
         S_err = rem.error(S, mom, g0_d, dg_d)
         last_pass = (shift, g0, dg)
-    return S, S_err, last_pass, passes, change
+        return S, S_err, last_pass, passes, change, np.array(trace)
+    return S, S_err, last_pass, passes, change, np.zeros((1, 0))
 
 
 _ANDERSON = 1

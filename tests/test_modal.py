@@ -383,3 +383,21 @@ def test_modes_left_out_of_the_output_stay_within_their_share(rig, monkeypatch):
             for s in (0.0, share)]
     assert used[0] == form.lam.size and used[1] < 0.8 * form.lam.size
     assert np.abs(runs[1].X - runs[0].X).max() <= share * 1e-3
+
+
+def test_run_traces_the_fixed_point_pass_by_pass(rig):
+    """ModalRun.trace holds the states the remainder reads at the run's end after every pass:
+    one row per pass, the last pass's change there no larger than its largest change over the
+    run, and the last row the returned states."""
+    from pzh.simulate import input_grid, make_schedule
+
+    m = build_model(rig)
+    d = triangular_charge(50.0, 6.5e-3, cycles=4)
+    t, U, _ = input_grid(d, make_schedule("one-sided-B", rig, 50.0, float(d.t[-1])))
+    run = modal.integrate(m, t, U, m.rest_state()[0], m.params(), 1e-3, 1e-5)
+    assert run.trace.shape == (run.passes, run.need.size)
+    assert np.abs(run.trace[-1] - run.trace[-2]).max() <= run.change
+    assert np.abs(run.trace[0] - run.trace[1]).max() > 10 * run.change  # linear -> nonlinear
+    # (the output leaves out modes worth at most output_share x atol)
+    assert np.allclose(run.trace[-1], run.X[run.need, -1], rtol=0,
+                       atol=modal.ModalOptions().output_share * 1e-3)
