@@ -394,18 +394,39 @@ def _inner_loop(table, lam, key, step, frac, h, eps, shifted, g0, dg, S, modes, 
     """The ``modes`` at points of the steps, point i on step ``step[i]`` at the fraction
     ``frac[i]`` (a part step of the same integrator, from the step's start in ``S``; phi
     functions from ``table[:, mode, key[i]]``; at the fraction 0 the step's start itself)
-    into ``out`` (2 modes x points, stacked)."""
+    into ``out`` (2 modes x points, stacked). A shifted mode's ``e^(s u)`` goes along a step
+    by one factor ``e^(s du)`` per equal increment of the fraction (one exponential per step
+    instead of one per point), its ``phi_1, phi_2`` from it by the recurrence where ``|s u| >=
+    1`` (below, the series)."""
     M, K = g0.shape[0], modes.size
     for q in numba.prange(K):
         m = modes[q]
         ph = table[:, m, :]
+        pj, pf, du, E, unit = -1, 0.0, -1.0, 1.0 + 0j, 1.0 + 0j
         for i in range(step.size):
             j, f = step[i], frac[i]
             if f == 0.0:
                 out[q, i], out[K + q, i] = S[m, j], S[M + m, j]
                 continue
             ht = f * h[j]
-            p0, p1, p2, _, _, _ = _phis(ph, lam, eps, shifted, m, j, key[i], ht)
+            if shifted[m]:
+                s = (lam[m] + eps[m, j]) * h[j]
+                if j != pj:  # a new step (its own s): from its start
+                    pj, pf, du, E = j, 0.0, -1.0, 1.0 + 0j
+                if f - pf != du:
+                    du = f - pf
+                    unit = np.exp(s * du)
+                E *= unit
+                pf = f
+                su = s * f
+                if su.real * su.real + su.imag * su.imag >= 1.0:
+                    p0 = E
+                    p1 = (E - 1.0) / su
+                    p2 = (p1 - 1.0) / su
+                else:
+                    p0, p1, p2, _, _, _ = _phi_at(su)
+            else:
+                p0, p1, p2 = ph[0, key[i]], ph[1, key[i]], ph[2, key[i]]
             z = S[m, j] + 1j * S[M + m, j]
             v = p0 * z + ht * (p1 * g0[m, j] + f * p2 * dg[m, j])
             out[q, i], out[K + q, i] = v.real, v.imag

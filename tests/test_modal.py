@@ -401,3 +401,30 @@ def test_run_traces_the_fixed_point_pass_by_pass(rig):
     # (the output leaves out modes worth at most output_share x atol)
     assert np.allclose(run.trace[-1], run.X[run.need, -1], rtol=0,
                        atol=modal.ModalOptions().output_share * 1e-3)
+
+
+def test_points_inside_steps_match_the_part_step_formula():
+    """The dense output against z(u h) = phi_0(u s) z + u h (phi_1(u s) g0 + u phi_2(u s) dg)
+    evaluated directly, for unshifted and shifted modes (s = (lam + eps) h, eps changing
+    from step to step: the shifted modes' exponential is carried along each step), on steps
+    of two lengths and fractions i/k."""
+    rng = np.random.default_rng(7)
+    M, n = 5, 6
+    lam = np.array([-3e2 + 8e4j, -1e3 + 2e5j, -50.0 + 0j, -2e3 + 4e3j, -10 + 1e5j])
+    h = np.where(np.arange(n) % 2 == 0, 8e-4, 4e-4)
+    steps = modal._Steps.of(h, lam)
+    eps = (rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))) * 50.0
+    shifted = np.array([True, False, False, True, True])
+    g0 = rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))
+    dg = rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))
+    S = rng.normal(size=(2 * M, n + 1))
+    k = 4
+    step = np.repeat(np.arange(n), k)
+    frac = np.tile(np.arange(k) / k, n)  # 0 (the step's start), 1/4, 1/2, 3/4
+    out = modal._inner(steps, ((eps, shifted), g0, dg), S, step, frac, np.empty((2 * M, step.size)))
+    z0 = S[:M] + 1j * S[M:]
+    for i, (j, u) in enumerate(zip(step, frac, strict=True)):
+        s = (lam + np.where(shifted, eps[:, j], 0.0)) * h[j] * u
+        p = modal.phi_functions(s, 2)
+        want = p[0] * z0[:, j] + u * h[j] * (p[1] * g0[:, j] + u * p[2] * dg[:, j])
+        np.testing.assert_allclose(out[:M, i] + 1j * out[M:, i], want, rtol=1e-11, atol=1e-14)
