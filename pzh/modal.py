@@ -44,9 +44,12 @@ not resolved by the step:
 The error left is the remainder's curvature over a step: the defect at every step's middle
 (the remainder there minus the line), as a quadratic with zero mean and first moment,
 propagated through the unit, estimates it; the steps are shortened until it is within bounds
-(:func:`integrate`). A remainder that does not contract (the polytropic law near the pressure
-floor) raises :class:`ModalError`, and :func:`pzh.simulate.simulate` hands the run to IDAS.
-docs/numerics.md has the measurements behind every choice.
+(:func:`integrate`). Steps take up to 800 us of equal grid intervals; the grid points inside
+a step are part steps of the same integrator (dense output), and the states on the grid are
+built from the modes whose bounded contributions matter. A remainder that does not contract
+(the polytropic law near the pressure floor) raises :class:`ModalError`, and
+:func:`pzh.simulate.simulate` hands the run to IDAS. docs/numerics.md has the measurements
+behind every choice.
 """
 
 from __future__ import annotations
