@@ -266,13 +266,12 @@ def phi_functions(s: np.ndarray, kmax: int) -> np.ndarray:
 @dataclass(frozen=True)
 class _Steps:
     """The fine grid: its steps fall into a few classes of equal length, each with its
-    phi functions (``phi[k, mode, class]``, k = 0..5, and k = 0..2 at half the step)."""
+    phi functions (``phi[k, mode, class]``, k = 0..5)."""
 
     h: np.ndarray  # every step [s]
     cls: np.ndarray  # class of every step
     lam: np.ndarray
     phi: np.ndarray
-    half: np.ndarray
 
     @classmethod
     def of(cls, h: np.ndarray, lam: np.ndarray) -> _Steps:
@@ -280,8 +279,7 @@ class _Steps:
         key = np.round(np.log(h) / 1e-9).astype(np.int64)
         uniq, first, which = np.unique(key, return_index=True, return_inverse=True)
         s = lam[:, None] * h[first][None, :]
-        return cls(h=h, cls=which.astype(np.int64), lam=lam, phi=phi_functions(s, 5),
-                   half=phi_functions(s / 2, 2))
+        return cls(h=h, cls=which.astype(np.int64), lam=lam, phi=phi_functions(s, 5))
 
 
 # --- compiled loops over modes and steps (numba). ``eps[m, j]`` shifts mode m's exponent on
@@ -316,12 +314,10 @@ def _phi_at(s):
 @numba.njit(cache=True, inline="always")
 def _phis(ph, lam, eps, shifted, m, j, c, hj):
     """phi_0 .. phi_5 of mode m on step j (length ``hj``): its own where its exponent is
-    shifted, else its step class's (``ph = phi[:, m, :]``; zero beyond the levels stored)."""
+    shifted, else its step class's (``ph = phi[:, m, :]``)."""
     if shifted[m]:
         return _phi_at((lam[m] + eps[m, j]) * hj)
-    if ph.shape[0] > 3:
-        return ph[0, c], ph[1, c], ph[2, c], ph[3, c], ph[4, c], ph[5, c]
-    return ph[0, c], ph[1, c], ph[2, c], 0j, 0j, 0j
+    return ph[0, c], ph[1, c], ph[2, c], ph[3, c], ph[4, c], ph[5, c]
 
 
 def _sweep_loop(phi, lam, cls, h, eps, shifted, g0, dg, z0, S, mom, moments):
@@ -722,17 +718,11 @@ def _inner(steps: _Steps, last: tuple, S: np.ndarray, step: np.ndarray, frac: np
     M = g0.shape[0]
     modes = np.arange(M) if modes is None else modes
     eps, shifted = shift or _no_shift(M)
-    if (step.size == steps.h.size and np.all(frac == 0.5)
-            and np.array_equal(step, np.arange(step.size))):
-        table, key = steps.half, steps.cls  # every step's middle: the half steps
-    else:
-        inside = np.minimum(step, steps.h.size - 1)  # (the last point: fraction 0)
-        cls = steps.cls[inside]
-        _, key = np.unique(np.round(frac * 1e9).astype(np.int64) * (steps.cls.max() + 1)
-                               + cls, return_inverse=True)
-        first = np.unique(key, return_index=True)[1]
-        s = steps.lam[:, None] * (frac * steps.h[inside])[first][None, :]
-        table, key = phi_functions(s, 2), key.astype(np.int64)
+    inside = np.minimum(step, steps.h.size - 1)  # (the last point: fraction 0)
+    _, first, key = np.unique(np.round(frac * 1e9).astype(np.int64) * (steps.cls.max() + 1)
+                              + steps.cls[inside], return_index=True, return_inverse=True)
+    s = steps.lam[:, None] * (frac * steps.h[inside])[first][None, :]
+    table, key = phi_functions(s, 2), key.astype(np.int64)
     _inner_kernel(table, steps.lam, key, step, frac, steps.h, eps, shifted, g0, dg, S, modes,
                   out)
     return out
