@@ -128,17 +128,20 @@ class SimResult:
         """Output piston displacement [um], positive towards side A."""
         return self["xc_um"]
 
+    def _pressure_rows(self) -> dict[str, int]:
+        """Output row of every node's pressure, by node name."""
+        return {n[2:]: i for i, n in enumerate(self.output_names) if n.startswith("p:")}
+
     def node_pressures(self) -> dict[str, np.ndarray]:
         """Absolute pressure of every node [Pa]."""
-        return {n[2:]: self.y[i] for i, n in enumerate(self.output_names) if n.startswith("p:")}
+        return {k: self.y[i] for k, i in self._pressure_rows().items()}
 
     def min_pressures(self) -> dict[str, float]:
         """Lowest absolute pressure reached in every node [Pa]."""
-        rows = [i for i, n in enumerate(self.output_names) if n.startswith("p:")]
         # one reduction over the whole array (row by row it strides through a column-major
         # one: 24 ms instead of 2 with 8x lumps)
         low = self.y.min(axis=1)
-        return {self.output_names[i][2:]: float(low[i]) for i in rows}
+        return {k: float(low[i]) for k, i in self._pressure_rows().items()}
 
     def to_dataframe(self) -> pd.DataFrame:
         """One row per time point; pressures as ``p_<node>_Pa``."""
