@@ -185,6 +185,44 @@ def effective_bulk_modulus_polytropic(
     return 1.0 / ((1.0 - x) / B_f + polytropic_air_compliance(x, p, p_i, gamma) + C_pv)
 
 
+def density_ratio_linear(p_rel: Num, B_e: Num) -> Num:
+    r"""Mixture density over its fill-state density under the linear air law, :math:`\rho/\rho_i
+    = 1 + (p - p_i)/B_e` [-] (eq. 3.42 as a constant :math:`\rho_i\,dp/d\rho`).
+
+    The equation of state that the linear law implies: :math:`d\rho/dp = \rho_i/B_e` with
+    eq. 3.42's :math:`B_e` (oil, air at :math:`B_g = \gamma p_i`, and the wall, whose
+    expansion counts as density: the ratio is of the fluid mass a rigid lump of the same
+    volume would hold). ``p_rel`` is :math:`p - p_i` [Pa].
+
+    >>> density_ratio_linear(1e6, 1.5e9)  # 1 MPa above the fill pressure
+    1.0006666666666666
+    """
+    return 1.0 + p_rel / B_e
+
+
+def density_ratio_polytropic(
+    x: Num, p: Num, p_i: float, B_f: Num, C_pv: Num = 0.0, gamma: float = 1.4,
+    p_air: Num | None = None,
+) -> Num:
+    r"""Mixture density over its fill-state density under the polytropic air law [-].
+
+    :math:`\rho/\rho_i = 1 + ((1-x)/B_f + C_{pv})(p - p_i) + x\,(1 - (p_i/p)^{1/\gamma})`,
+    the integral from :math:`p_i` of :func:`effective_bulk_modulus_polytropic`'s compliance,
+    so that :math:`\rho_i\,dp/d\rho` is that bulk modulus at every pressure (eq. 3.42 with
+    the polytropic air term). ``p_air`` is the pressure the air term sees (the floored one,
+    :func:`positive_pressure`; ``p`` by default).
+
+    >>> p_i = 689475.7
+    >>> density_ratio_polytropic(0.01, p_i, p_i, 1.5e9)
+    1.0
+    >>> round(density_ratio_polytropic(0.01, 2 * p_i, p_i, 1.5e9), 6)  # air to 2^(-1/1.4)
+    1.00436
+    """
+    pa = p if p_air is None else p_air
+    return (1.0 + ((1.0 - x) / B_f + C_pv) * (p - p_i)
+            + x * (1.0 - (p_i / pa) ** (1.0 / gamma)))
+
+
 def positive_pressure(p: Num, p_floor: float) -> Num:
     r"""Smooth floor on absolute pressure, :math:`\tfrac12(p + \sqrt{p^2 + p_f^2})` [Pa].
 

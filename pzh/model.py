@@ -18,9 +18,11 @@ Parameters: a named vector (:attr:`UnitModel.p_names`), defaults from the rig.
 
 Equations (MODEL.md sec. 2-4; thesis eq. 2.35, 4.1-4.17, 3.74-3.76, 3.42):
 
-- branch:  ``I dq/dt = p_up - p_down - R q``
+- branch:  ``I dq/dt = p_up - p_down - R q``, ``q`` the mass flow over the fill density
 - valve:   ``0 = q - (s G_open + G_leak)(p_up - p_down)``
-- node:    ``C(p, V) dp/dt = sum q_in - sum q_out - dV/dt``
+- node:    ``d(phi(p) V)/dt = sum q_in - sum q_out``, i.e.
+  ``C(p, V) dp/dt = sum q_in - sum q_out - phi(p) dV/dt``, ``phi = rho/rho_i`` the
+  mixture's density ratio of the air law and ``C = V dphi/dp = V/B_e`` (mass is conserved)
 - rod:     ``m_r x_r'' = F_pzt - k_r (x_r - x_p)``
 - pump:    ``m_p x_p'' = k_r (x_r - x_p) - A_p (p_pump - p_i)``
 - output:  ``m_c x_c'' = A_B (p_B - p_i) - A_A (p_A - p_i) - b_L x_c' - (k_L + k_il) x_c
@@ -121,6 +123,7 @@ class UnitModel:
     outputs: ca.Function  # (t, x, z, u, p) -> vector of outputs, physical units
     index: dict[str, int] = field(default_factory=dict)
     node_capacitance: ca.SX | None = None  # of the state nodes, in x order [m^3/Pa]
+    regions: list = field(default_factory=list)  # network.Region: what the valves separate
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     # ---------------------------------------------------------------- parameters
@@ -283,26 +286,24 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
             kappa = fl.inertance_factor(f_corr, rig.fluid.viscosity, rig.fluid.density, lp.D)
         return fl.inertance(rho, lp.length, lp.A, kappa)
 
-    def lump_compliance(li: int, p_abs):
-        """1/B_e of a lump at absolute pressure p_abs (eq. 3.42, linear or polytropic air)."""
+    B_g = fl.air_bulk_modulus(p_i, gamma)
+
+    def lump_density_ratio(li: int, p_rel):
+        """rho/rho_i of a lump's mixture at p_i + p_rel (eq. 3.42; linear or polytropic air)."""
         lp = net.lumps[li]
         x_air = par[f"air.{lp.group}"]
         if air_law == "linear":
-            B_e = fl.effective_bulk_modulus(x_air, B_f, fl.air_bulk_modulus(p_i, gamma), lp.C_pv)
-        else:
-            p_pos = fl.positive_pressure(p_abs, rig.fluid.pressure_floor)
-            B_e = fl.effective_bulk_modulus_polytropic(x_air, p_pos, p_i, B_f, lp.C_pv, gamma)
-        return 1.0 / B_e
+            return fl.density_ratio_linear(p_rel, fl.effective_bulk_modulus(x_air, B_f, B_g,
+                                                                            lp.C_pv))
+        p_abs = p_i + p_rel
+        return fl.density_ratio_polytropic(
+            x_air, p_abs, p_i, B_f, lp.C_pv, gamma,
+            p_air=fl.positive_pressure(p_abs, rig.fluid.pressure_floor))
 
     A_p = net.piston_area("pump") if "pump" in net.pistons else 0.0
     A_A = net.piston_area("cylinder.A") if "cylinder.A" in net.pistons else 0.0
     A_B = net.piston_area("cylinder.B") if "cylinder.B" in net.pistons else 0.0
     has_pump = "pump" in net.pistons
-    piston_rate = {  # dV/dt of the node a piston face bounds
-        "pump": -A_p * v_p if has_pump else 0.0,
-        "cylinder.A": -A_A * v_c,
-        "cylinder.B": +A_B * v_c,
-    }
     piston_disp = {"pump": -x_p, "cylinder.A": -x_c, "cylinder.B": +x_c}
 
     # ------------------------------------------------------------ fluid equations
@@ -317,30 +318,46 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     for k, b in enumerate(resistive, start=len(valves)):
         z_expl.append((p_rel(b.up) - p_rel(b.down)) / lump_R(b.lump) / z_scale[k])
 
+    # Mass balance of every node (MODEL.md sec. 2). A node's fluid mass is rho_i M with
+    # M = sum over its lumps of (rho/rho_i)(p) V; the branch flows q are mass flows over rho_i
+    # (their R and I at the fill density, as the thesis's constants), so that
+    #     dM/dt = C dp/dt + (rho/rho_i)(p) dV/dt = sum q_in - sum q_out,   C = dM/dp,
+    # and the line branches carry between two nodes exactly what one loses and the other
+    # gains. C is eq. 3.42's V/B_e (the polytropic B_e at p). With fixed volumes the piston's
+    # swept volume enters M linearly (M = (rho/rho_i)(p) V_0 + A x): the linear unit.
     net_flow = {i: 0 for i in state_nodes}
     for b in net.branches:
         if b.down in net_flow:
             net_flow[b.down] = net_flow[b.down] + q[id(b)]
         if b.up in net_flow:
             net_flow[b.up] = net_flow[b.up] - q[id(b)]
+    piston_speed = {"pump": -v_p, "cylinder.A": -v_c, "cylinder.B": +v_c}
+    p_sym, d_sym = ca.SX.sym("p_node"), ca.SX.sym("x_face")
     ode_p = []
-    compress = []  # C dp/dt of every node, for the volume balance
     node_C = []  # capacitance of every state node [m^3/Pa]
+    node_M = []  # fluid mass of every state node over rho_i [m^3]
     for i in state_nodes:
         node = net.nodes[i]
-        p_abs = p_i + dp_rel[i]
-        C = 0
-        for li in node.lumps:
+        M = 0
+        for k, li in enumerate(node.lumps):
             lp = net.lumps[li]
-            V = lp.volume
-            if node.piston and volumes == "variable":
-                V = V + net.lumps[li].A * piston_disp[node.piston]
-            C = C + V * lump_compliance(li, p_abs)
-        dVdt = piston_rate[node.piston] if node.piston else 0.0
-        dpdt = (net_flow[i] - dVdt) / C
+            ratio = lump_density_ratio(li, p_sym)
+            if node.piston and k == 0:  # the lump whose end the piston face is
+                if volumes == "variable":
+                    M = M + ratio * (lp.volume + lp.A * d_sym)
+                else:
+                    M = M + ratio * lp.volume + lp.A * d_sym
+            else:
+                M = M + ratio * lp.volume
+        C_sym = ca.jacobian(M, p_sym)
+        dM_dx = ca.jacobian(M, d_sym)  # the face's area times rho/rho_i (or 1: fixed volumes)
+        disp = piston_disp[node.piston] if node.piston else 0.0
+        at = [dp_rel[i], disp]
+        C, dMx, Mn = ca.substitute([C_sym, dM_dx, M], [p_sym, d_sym], at)
+        speed = piston_speed[node.piston] if node.piston else 0.0
+        ode_p.append((net_flow[i] - dMx * speed) / C)
         node_C.append(C)
-        ode_p.append(dpdt)
-        compress.append(C * dpdt)
+        node_M.append(Mn)
 
     # ------------------------------------------------------------ stack and mechanics
     k_a = par["stack.stiffness"]
@@ -408,10 +425,12 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
         out.append((f"q_valve_{b.valve}_cm3_s", "cm^3/s", q[id(b)] * 1e6))
     for i in state_nodes:
         out.append((f"p:{net.nodes[i].name}", "Pa", p_i + dp_rel[i]))
-    # total of C dp/dt over all nodes, and the volume swept by the pistons
-    out.append(("compression_rate_m3_s", "m^3/s", ca.sum1(ca.vertcat(*compress))))
-    out.append(("swept_rate_m3_s", "m^3/s",
-                A_p * v_p * has_pump + (A_A - A_B) * v_c))
+    # the fluid mass of every region the valves bound, and of all of them [kg]
+    regions = net.regions()
+    row = {n: k for k, n in enumerate(state_nodes)}
+    for reg in regions:
+        out.append((f"m:{reg.name}", "kg", rho * sum(node_M[row[n]] for n in reg.nodes)))
+    out.append(("m:total", "kg", rho * sum(node_M)))
     names = [o[0] for o in out]
     units = [o[1] for o in out]
     outputs = ca.Function("outputs", [tt, X, Z, U, P], [ca.vertcat(*[o[2] for o in out])],
@@ -419,7 +438,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
 
     return UnitModel(
         rig=rig, network=net, options=opts, air_law=air_law, volumes=volumes, control=control,
-        node_capacitance=ca.vertcat(*node_C),
+        node_capacitance=ca.vertcat(*node_C), regions=regions,
         t=tt, x=X, z=Z, u=U, p=P, ode=ode, alg=alg_s, z_explicit=z_expl_v,
         x_names=x_names, z_names=z_names, u_names=u_names, p_names=p_names,
         p_default=p_default, x_scale=x_scale, z_scale=z_scale,

@@ -107,6 +107,52 @@ class Network:
     def valve_branches(self) -> dict[str, int]:
         return {b.valve: i for i, b in enumerate(self.branches) if b.valve}
 
+    def regions(self) -> list[Region]:
+        """The fluid volumes the valves separate: the state nodes joined by line branches.
+
+        A region is named after the piston face it holds (``pump``, ``cylinder.A``,
+        ``cylinder.B``), else after its first node. With every valve in ``valves`` closed and
+        no leakage, and no reservoir, its fluid mass cannot change.
+        """
+        parent = list(range(len(self.nodes)))
+
+        def root(i: int) -> int:
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        for b in self.branches:
+            if b.valve is None and self.nodes[b.up].is_state and self.nodes[b.down].is_state:
+                parent[root(b.up)] = root(b.down)
+        members: dict[int, list[int]] = {}
+        for i, n in enumerate(self.nodes):
+            if n.is_state:
+                members.setdefault(root(i), []).append(i)
+        faces = {node: name for name, node in self.pistons.items()}
+        out = []
+        for nodes in members.values():
+            inside = set(nodes)
+            valves = sorted({b.valve for b in self.branches
+                             if b.valve and (b.up in inside) != (b.down in inside)})
+            reservoir = any((b.up in inside) != (b.down in inside) for b in self.branches
+                            if b.valve is None)
+            named = [faces[i] for i in nodes if i in faces]
+            out.append(Region(name=named[0] if named else self.nodes[nodes[0]].name,
+                              nodes=nodes, valves=tuple(valves), reservoir=reservoir))
+        return out
+
+
+@dataclass(frozen=True)
+class Region:
+    """State nodes that line branches join; ``valves`` bound it, ``reservoir`` if a line
+    branch joins it to a reservoir (then its mass is never trapped)."""
+
+    name: str
+    nodes: list[int]
+    valves: tuple[str, ...]
+    reservoir: bool
+
 
 def _segment_lumps(rig: Rig, path: str, comp, seg: Segment, k_seg: int) -> list[Lump]:
     n = seg.lumps

@@ -108,6 +108,9 @@ class SimResult:
     warnings: list[str] = field(default_factory=list)
     modes: list[tuple[float, float, str]] = field(default_factory=list)
     solver: str = ""  # which integrator ran, e.g. "IDAS (BDF <= 2)" or "modal, 4 passes"
+    regions: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """The fluid regions the valves separate (:meth:`pzh.network.Network.regions`), each
+    with the valves that bound it (and ``"reservoir"`` where a line joins it to one)."""
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
@@ -143,12 +146,41 @@ class SimResult:
         low = self.y.min(axis=1)
         return {k: float(low[i]) for k, i in self._pressure_rows().items()}
 
+    def fluid_mass(self) -> pd.DataFrame:
+        """Fluid mass of every region and of all of them (``total``) [kg], by time [s]."""
+        cols = {n[2:]: self.y[i] for i, n in enumerate(self.output_names) if n.startswith("m:")}
+        return pd.DataFrame(cols, index=pd.Index(self.t, name="time_s"))
+
+    def trapped_mass(self) -> pd.DataFrame:
+        """:meth:`fluid_mass` where it cannot change, NaN elsewhere [kg].
+
+        A region's mass is trapped while every valve bounding it is fully closed (opening
+        exactly 0) and leak-free (``valves.leakage = 0``) and no reservoir joins it; the total
+        wherever no region meets a reservoir. The equations conserve it exactly, so what it
+        changes by in a trapped stretch is the integrator's error.
+        """
+        mass = self.fluid_mass()
+        tight = self.params.get("valves.leakage", 0.0) == 0.0
+        closed = {v: self[f"s_{v}"] == 0.0 for v in ("A", "B")}
+        for name, bounds in self.regions.items():
+            trapped = np.full(self.t.size, tight and "reservoir" not in bounds)
+            for v in bounds:
+                if v in closed:
+                    trapped &= closed[v]
+            mass.loc[~trapped, name] = np.nan
+        if any("reservoir" in b for b in self.regions.values()):
+            mass["total"] = np.nan
+        return mass
+
     def to_dataframe(self) -> pd.DataFrame:
-        """One row per time point; pressures as ``p_<node>_Pa``."""
+        """One row per time point; pressures as ``p_<node>_Pa``, region masses as
+        ``mass_<region>_kg``."""
         cols: dict[str, np.ndarray] = {"time_s": self.t}
         for name, row in zip(self.output_names, self.y, strict=True):
             if name.startswith("p:"):
                 name = "p_" + name[2:].replace("/", "_").replace("[", "_").replace("]", "") + "_Pa"
+            elif name.startswith("m:"):
+                name = "mass_" + name[2:].replace(".", "_") + "_kg"
             cols[name] = row
         return pd.DataFrame(cols)
 
@@ -429,6 +461,8 @@ def simulate(
         x_names=model.x_names, x_scale=model.x_scale,
         label=f"{model.rig.name}: {drive.label}, valves {schedule.label}",
         modes=valve_modes(pieces, float(t[-1])), solver=used,
+        regions={r.name: r.valves + (("reservoir",) if r.reservoir else ())
+                 for r in model.regions},
     )
     _pressure_warnings(model, result)
     return result
