@@ -78,10 +78,10 @@ class ModalOptions:
     h_max: float = 8e-4
     """Longest step [s]: the grid is subdivided where its intervals are longer, and equal
     intervals at one drive rate are one step where they fit (the grid points inside it are
-    part steps of the same integrator). On the default rig at 10-90 Hz the true error hardly
-    depends on the step up to 1.6 ms (the fixed point's tolerance dominates it), but the
-    estimate that shortens the steps is at least 0.6 of the truth only up to 800 us (at
-    1.6 ms it fell to 0.26 of it at 30 Hz; docs/numerics.md)."""
+    part steps of the same integrator). On the default rig at 10-90 Hz the true error at 800 us
+    is that at 200 us within 40 % (the fixed point's tolerance dominates it; at 1.6 ms it is
+    up to 2x), and the estimate that shortens the steps is at least 0.6 of the truth up to
+    800 us (at 1.6 ms it falls to 0.24 of it at 30 Hz; docs/numerics.md)."""
     max_passes: int = 30
     max_refinements: int = 4
     relinearise: bool = True
@@ -575,6 +575,34 @@ def _blas() -> ThreadpoolController:
     return ThreadpoolController()
 
 
+class _OneThreadBLAS:
+    """BLAS held to one thread while any modal run is under way. threadpoolctl's limit is
+    process-wide, so a run that ends must not restore the thread count under another run
+    that is still going (its products would then split over threads and round differently:
+    1e-14 between the same run alone and beside another)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._runs = 0
+        self._limit = None
+
+    def __enter__(self) -> None:
+        with self._lock:
+            if self._runs == 0:
+                self._limit = _blas().limit(limits=1, user_api="blas")
+            self._runs += 1
+
+    def __exit__(self, *exc: object) -> None:
+        with self._lock:
+            self._runs -= 1
+            if self._runs == 0:
+                self._limit.restore_original_limits()
+                self._limit = None
+
+
+_ONE_THREAD_BLAS = _OneThreadBLAS()
+
+
 def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p: np.ndarray,
               tol: float, rtol: float = 0.0, options: ModalOptions | None = None) -> ModalRun:
     """Scaled states on the grid ``t`` from ``x0`` for inputs ``U`` constant on each interval
@@ -593,7 +621,7 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     its idle threads spin on the cores the loops need (measured: 25 % slower on two
     cores)."""
     # a diverging iteration is detected and raised; numpy need not warn on its way there
-    with _blas().limit(limits=1, user_api="blas"), np.errstate(over="ignore", invalid="ignore"):
+    with _ONE_THREAD_BLAS, np.errstate(over="ignore", invalid="ignore"):
         return _integrate_run(model, t, U, x0, p, tol, rtol, options or ModalOptions())
 
 

@@ -221,8 +221,8 @@ def _wrms(X, ref, solver):
 def test_error_estimate_is_honest(rig, freq, valves):
     """The global error estimate (exact everywhere) against the true global error (tight IDAS
     reference) on steps of up to 800 us (the default), 200 us and single 100 us intervals:
-    never below half the truth (measured 0.6-4, docs/numerics.md; at 1.6 ms it fell to 0.26
-    at 30 Hz), and the accepted run's true error within twice the bound."""
+    never below half the truth (measured 0.61-2.3, docs/numerics.md; at 1.6 ms it falls to
+    0.24 at 30 Hz), and the accepted run's true error within twice the bound."""
     from pzh.simulate import input_grid, make_schedule
 
     m = build_model(rig)
@@ -346,11 +346,15 @@ def test_concurrent_runs_on_one_model_keep_their_own_scratch(rig):
     m = build_model(rig)
     drives = [triangular_charge(50.0, a, cycles=4) for a in (6.5e-3, 3.0e-3, 5.0e-3, 2.0e-3)]
     serial = [simulate(m, d, solver=MODAL).x for d in drives]
+    # a run in a worker thread, alone or beside another, differs from the main thread's in
+    # the last bits (up to 1.9e-14 of the states measured, though every loop is independent
+    # per mode); shared scratch arrays would mix two runs' states: differences of the
+    # states' own size.
     with ThreadPoolExecutor(max_workers=2) as pool:
         for _ in range(2):
             together = list(pool.map(lambda d: simulate(m, d, solver=MODAL).x, drives))
             for a, b in zip(serial, together, strict=True):
-                assert np.array_equal(a, b)
+                assert np.abs(a - b).max() < 1e-12 * np.abs(a).max()
     assert not np.array_equal(serial[0], serial[1])
 
 
