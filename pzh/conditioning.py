@@ -7,6 +7,9 @@ vibrometer wraps when the piston leaves its range.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 from scipy import signal
 
@@ -144,3 +147,147 @@ def square_current_charge(t: np.ndarray, charge: np.ndarray, freq: float):
     sse, (A, B) = solve(t0)
     fitted = A * triangle(freq * (t - t0)) + B
     return fitted, (float(A), t0, float(B), float(np.sqrt(sse / q.size)))
+
+
+def _cell_mean_square(t: np.ndarray, dt: float, freq: float, t0: float) -> np.ndarray:
+    """Mean over each sample's cell ``[t - dt/2, t + dt/2]`` of the unit square current whose
+    integral is ``triangle(freq (t - t0)) / (2 freq)`` (+1 while the charge rises)."""
+    a = triangle(freq * (t - 0.5 * dt - t0))
+    b = triangle(freq * (t + 0.5 * dt - t0))
+    return (b - a) / (2.0 * freq * dt)
+
+
+def _smoothed_periodogram(e: np.ndarray, half_width: int = 32) -> np.ndarray:
+    """The residual's spectrum on the FFT bins, as ``|E_k|^2 / N`` averaged over
+    ``2 half_width + 1`` neighbouring bins (circularly): white noise of variance s^2 gives s^2."""
+    P = np.abs(np.fft.fft(e)) ** 2 / e.size
+    k = 2 * half_width + 1
+    padded = np.concatenate([P[-half_width:], P, P[:half_width]])
+    return np.convolve(padded, np.ones(k) / k, mode="valid")
+
+
+@dataclass(frozen=True)
+class DriveEstimate:
+    """A square-wave current drive fitted to the stack current samples (not to their
+    integral): level ``I0 = 2 Q_pp f``, delay ``t0`` of the triangle's zero, offset.
+
+    The level's standard error is the least-squares sandwich with the residual's own
+    smoothed spectrum (not an assumption of white noise); the delay's is that of a step
+    located in noise (:func:`estimate_square_drive`). ``misfit`` is the rms of the residual's
+    periodic part (averaged over the cycles, in about 50 phase bins) over what the noise
+    alone leaves there: about 1 for a square-wave source, well above 1 where the amplifier
+    is not one (then the estimate is not the drive)."""
+
+    freq: float  # [Hz]
+    charge_pp: float  # Q_pp [C]
+    charge_pp_se: float
+    delay: float  # t0 [s]: the charge is Q_pp triangle(f (t - t0))
+    delay_se: float
+    offset: float  # mean current [A]
+    noise_rms: float  # residual rms [A]
+    misfit: float
+    cycles: int
+
+    @property
+    def relative_se(self) -> float:
+        return self.charge_pp_se / self.charge_pp
+
+    def charge(self, t: np.ndarray) -> np.ndarray:
+        """The estimated triangular charge [C] at ``t`` (0 for the discharged stack)."""
+        return self.charge_pp * triangle(self.freq * (np.asarray(t, float) - self.delay))
+
+    def describe(self) -> str:
+        return (f"square current fitted to the recorded current: {self.charge_pp * 1e3:.4g} "
+                f"+- {self.charge_pp_se * 1e3:.2g} mC p-p ({self.relative_se * 100:.2g} %), "
+                f"delay {self.delay * 1e3:.3f} +- {self.delay_se * 1e3:.2g} ms, offset "
+                f"{self.offset * 1e3:.3g} mA, residual {self.noise_rms * 1e3:.3g} mA rms, "
+                f"misfit {self.misfit:.2f} over {self.cycles} cycle(s)")
+
+
+def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float) -> DriveEstimate:
+    """Fit ``i = 2 f Q_pp sq(f (t - t0)) + B`` to the current samples [A] (sec. 5.4.1).
+
+    The charge's random walk comes from integrating white noise; the current itself is
+    white, so the level fitted to it is unbiased, with a standard error of about
+    ``sigma / (I0 sqrt(N))`` relative (1 % from 20 cycles at 50 Hz, 7 % from 6 cycles at
+    3 Hz with 400 mA rms at 10 kHz). Each sample is modelled as the mean of the square wave
+    over its cell, so the delay is resolved inside a sample; it is scanned over a period
+    (400 values) and refined (bounded scalar search). Only whole cycles are used.
+
+    >>> t = np.arange(0, 1.0, 1e-4); q = 6.5e-3 * triangle(5 * (t - 0.0123))
+    >>> i = np.gradient(q, t) + 0.015 + np.random.default_rng(1).normal(0, 0.4, t.size)
+    >>> d = estimate_square_drive(t, i, 5.0)
+    >>> round(0.4 / (2 * 5.0 * 6.5e-3 * 8000**0.5), 3)  # sigma/(I0 sqrt N), 4 cycles
+    0.069
+    >>> abs(d.charge_pp / 6.5e-3 - 1) < 3 * d.relative_se, 0.05 < d.relative_se < 0.09
+    (True, True)
+    >>> abs(d.delay - 0.0123) < 3 * d.delay_se, round(d.delay_se * 1e3, 1)  # ms
+    (True, 0.7)
+    """
+    from scipy.optimize import minimize_scalar
+
+    t = np.asarray(t, dtype=float)
+    i = np.asarray(current, dtype=float)
+    cyc = _cycle_slices(t, freq)
+    whole = slice(cyc[0].start, cyc[-1].stop)
+    t, i = t[whole], i[whole]
+    dt = float(np.median(np.diff(t)))
+    T = 1.0 / freq
+
+    ic = i - i.mean()
+    sii = float(ic @ ic)
+
+    def solve(t0: float):
+        x = 2.0 * freq * _cell_mean_square(t, dt, freq, t0)
+        xc = x - x.mean()
+        sxx = float(xc @ xc)
+        A = float(xc @ ic) / sxx
+        X = np.column_stack([x, np.ones_like(t)])
+        return sii - A * A * sxx, (A, i.mean() - A * x.mean()), X
+
+    grid = t[0] + np.linspace(0.0, T, 401)[:-1]
+    sse = [solve(g)[0] for g in grid]
+    best = grid[int(np.argmin(sse))]
+    step = grid[1] - grid[0]
+    res = minimize_scalar(lambda g: solve(g)[0], bounds=(best - step, best + step),
+                          method="bounded", options={"xatol": 1e-6 * dt})
+    t0 = float(res.x)
+    _, (A, B), X = solve(t0)
+    if A < 0:  # the same wave half a period later, with the opposite sign
+        t0, A = t0 + 0.5 * T, -A
+        X[:, 0] = -X[:, 0]
+    e = i - A * X[:, 0] - B
+    # the delay's column: d(model)/d t0, by a central difference of the cell means
+    h = 1e-3 * dt
+    g = A * 2.0 * freq * (_cell_mean_square(t, dt, freq, t0 + h)
+                          - _cell_mean_square(t, dt, freq, t0 - h)) / (2 * h)
+    J = np.column_stack([X[:, 0], X[:, 1], g])
+    JtJ_inv = np.linalg.inv(J.T @ J)
+    S = _smoothed_periodogram(e)
+    F = np.fft.fft(J, axis=0)
+    meat = (F.conj().T * S) @ F / t.size
+    cov = JtJ_inv @ meat.real @ JtJ_inv
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    # periodic part of the residual: its mean over the cycles, phase by phase
+    n = len(cyc)
+    per = int(round(T / dt))
+    if n >= 2 and per * n <= e.size:
+        cells = e[: per * n].reshape(n, per)
+        folded = cells.mean(axis=0)
+        noise = np.std(cells - folded) * math.sqrt(n / (n - 1))  # what is not periodic
+        m = max(1, per // 50)  # about 50 phase bins, each the mean of m samples per cycle
+        bins = folded[: per // m * m].reshape(-1, m).mean(axis=1)
+        misfit = float(np.sqrt(np.mean(bins**2)) / (noise / math.sqrt(n * m)))
+    else:
+        misfit = float("nan")
+    # The delay sits on the edges: a step of 2 I0 in noise sigma is located to
+    # sqrt(26) (sigma / 2 I0)^2 samples (the argmax of a two-sided random walk with drift,
+    # Yao 1987), n edges together to 1/n of that; the linearised error (the column g, one
+    # sample per edge) holds only where that is below a sample (clean currents).
+    step = 4.0 * freq * A
+    edges = 2 * n
+    walk = math.sqrt(26.0) * (np.std(e) / step) ** 2 / edges * dt
+    t0 = float(np.mod(t0, T))
+    return DriveEstimate(freq=freq, charge_pp=float(A), charge_pp_se=float(se[0]), delay=t0,
+                         delay_se=float(max(se[2], walk)), offset=float(B),
+                         noise_rms=float(np.std(e)), misfit=misfit, cycles=n)

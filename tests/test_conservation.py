@@ -100,9 +100,10 @@ def test_piston_does_not_creep_against_a_closed_volume(law, solver):
 
 
 def test_pumping_keeps_the_total_mass_and_the_closed_chamber_its_own():
-    """offset25 pumping at 5 Hz, 10 ms transitions: valves open and close, fluid moves from side to side, and
-    the total mass is constant to tight IDAS's tolerance (1e-9 of it); while both valves are closed the
-    pump side holds its mass (both-closed compression of the pumping chamber)."""
+    """offset25 pumping at 5 Hz, 10 ms transitions: valves open and close, fluid moves
+    from side to side, and the total mass is constant to tight IDAS's tolerance (1e-9 of
+    it); while both valves are closed the pump side holds its mass (both-closed compression
+    of the pumping chamber)."""
     rig = load_rig(overrides={"valves.leakage": 0.0, "fluid.air_fraction": 0.009,
                               "fluid.air_law": "polytropic"})
     m = build_model(rig, ModelOptions(pumping=True))
