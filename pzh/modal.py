@@ -625,6 +625,24 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
         return _integrate_run(model, t, U, x0, p, tol, rtol, options or ModalOptions())
 
 
+def unrefined_runs(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray,
+                   p: np.ndarray, h_maxes: tuple[float, ...], tol: float, rtol: float
+                   ) -> list[ModalRun]:
+    """One run per longest step in ``h_maxes``, linearised as :func:`integrate` does (at the
+    mean state of the linear response on 800 us steps) and never refined: what the error
+    table of docs/numerics.md and the estimate's test compare with a reference."""
+    h = np.diff(t)
+    u_ref = U[:, 0].copy()
+    u_ref[0] = 0.0
+    start = modal_form(model, x0, u_ref, p)
+    sub = np.ones(h.size, dtype=int)
+    hs, rate = _fine_steps(h, U[0], (sub, _groups(h, U[0], sub, 8e-4)))[:2]
+    form = modal_form(model, _mean_state(model, start, hs, rate, x0), u_ref, p)
+    with _ONE_THREAD_BLAS, np.errstate(over="ignore", invalid="ignore"):
+        return [_integrate(model, form, t, U, x0, (sub, _groups(h, U[0], sub, h_max)), tol,
+                           rtol, 30, limit=0.0) for h_max in h_maxes]
+
+
 def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray,
                    p: np.ndarray, tol: float, rtol: float, opts: ModalOptions) -> ModalRun:
     if U.shape[0] > 1 and (np.ptp(U[1:], axis=1).max() > 0 or np.abs(U[[2, 4]]).max() > 0):

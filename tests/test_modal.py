@@ -230,17 +230,9 @@ def test_error_estimate_is_honest(rig, freq, valves):
     ref = simulate(m, d, valves, solver=TIGHT).x
     opts = SolverOptions()
     t, U, _ = input_grid(d, make_schedule(valves, rig, freq, float(d.t[-1])))
-    x0, p, h = m.rest_state()[0], m.params(), np.diff(t)
-    u_ref = U[:, 0].copy()
-    u_ref[0] = 0.0
-    start = modal.modal_form(m, x0, u_ref, p)
-    sub = np.ones(h.size, dtype=int)
-    hs, rate = modal._fine_steps(h, U[0], (sub, modal._groups(h, U[0], sub, 8e-4)))[:2]
-    form = modal.modal_form(m, modal._mean_state(m, start, hs, rate, x0), u_ref, p)
-    for h_max in (8e-4, 2e-4, 1e-5):
-        span = modal._groups(h, U[0], sub, h_max)
-        run = modal._integrate(m, form, t, U, x0, (sub, span), opts.atol, opts.rtol, 30,
-                               limit=0.0)
+    runs = modal.unrefined_runs(m, t, U, m.rest_state()[0], m.params(), (8e-4, 2e-4, 1e-5),
+                                opts.atol, opts.rtol)
+    for h_max, run in zip((8e-4, 2e-4, 1e-5), runs, strict=True):
         true = _wrms(run.X, ref, opts)
         assert true > 0.5  # an error worth estimating
         assert run.error >= 0.5 * true, (h_max, run.error, true)

@@ -4,7 +4,7 @@ For each case (4 cycles of the triangular charge, 6.5 mC p-p) and each longest s
 the true global error against a tight IDAS reference and the exact estimate, both in IDAS's
 weighted RMS norm at the default tolerances (largest over the grid), and the largest x_c
 error [um]. The same construction as tests/test_modal.py::test_error_estimate_is_honest:
-linearised at the mean state of the linear response, no refinement (limit 0).
+linearised at the mean state of the linear response, no refinement (modal.unrefined_runs).
 """
 
 import warnings
@@ -34,18 +34,11 @@ def row(label: str, rig, opts: ModelOptions, freq: float, valves: str,
     ref = simulate(m, d, valves, solver=TIGHT)
     so = SolverOptions()
     t, U, _ = input_grid(d, make_schedule(valves, rig, freq, float(d.t[-1])))
-    x0, p, h = m.rest_state()[0], m.params(), np.diff(t)
-    u_ref = U[:, 0].copy()
-    u_ref[0] = 0.0
-    start = modal.modal_form(m, x0, u_ref, p)
-    sub = np.ones(h.size, dtype=int)
-    hs, rate = modal._fine_steps(h, U[0], (sub, modal._groups(h, U[0], sub, 8e-4)))[:2]
-    form = modal.modal_form(m, modal._mean_state(m, start, hs, rate, x0), u_ref, p)
-    cells = []
+    runs = modal.unrefined_runs(m, t, U, m.rest_state()[0], m.params(), H_MAX, so.atol,
+                                so.rtol)
     ixc = m.index["x_c"]
-    for h_max in H_MAX:
-        span = modal._groups(h, U[0], sub, h_max)
-        run = modal._integrate(m, form, t, U, x0, (sub, span), so.atol, so.rtol, 30, limit=0.0)
+    cells = []
+    for run in runs:
         e_xc = np.abs(run.X[ixc] - ref.x[ixc]).max() * m.x_scale[ixc] * 1e6
         cells.append(f"{_wrms(run.X, ref.x, so):.2f} / {run.error:.2f} / {e_xc:.1e}")
     return f"| {label} | " + " | ".join(cells) + " |"
