@@ -10,6 +10,14 @@ is the command recorded there. Two units, both the default rig (nasser2000-doubl
 Tests: oscillation with valve B open and with valve A open at 10, 30, 50, 70, 90 Hz
 (10 cycles at 10 kHz); pumping onset50 and offset25 in both directions at 1-9 Hz (3 cycles
 at 2 kHz).
+
+- lab/     : recorded the way the thesis's DAQ did (sec. 5.4.1, fig. 5.3-5.4): shunt current
+             with 450 mA rms of noise at 10 kHz and a 15 mA offset, 0.3 um of vibrometer
+             noise; uneven air (pump, valves, connectors 0.4 %, pipe B 0.3 %, cylinder
+             0.2 %, pipe A 0.6 %), viscosity 0.19 Pa s, t_tr = 0.03 s; made on a network
+             with twice the lumps by IDAS at rtol 1e-7 (not the model a fit uses). Tests:
+             one-sided B at 10 Hz (10 cycles) and 50 Hz (20), one-sided A at 50 Hz (20),
+             offset25 BA and AB at 3 Hz and onset50 BA at 5 Hz (6 cycles each).
 """
 
 from __future__ import annotations
@@ -29,8 +37,31 @@ CASES = {
 }
 
 
+LAB = {"fluid.viscosity": 0.19, "air.pump": 0.004, "air.valves": 0.004,
+       "air.connectors": 0.004, "air.pipe_B": 0.003, "air.cylinder": 0.002,
+       "air.pipe_A": 0.006}
+LAB_TESTS = [("osc-B-10Hz", "one-sided-B", 10.0, 10), ("osc-B-50Hz", "one-sided-B", 50.0, 20),
+             ("osc-A-50Hz", "one-sided-A", 50.0, 20),
+             ("offset25-BA-3Hz", "offset25-BA", 3.0, 6), ("offset25-AB-3Hz", "offset25-AB", 3.0, 6),
+             ("onset50-BA-5Hz", "onset50-BA", 5.0, 6)]
+
+
+def lab() -> None:
+    """The lab-like set: thesis-like current noise, a finer network than the fit's."""
+    out = HERE / "lab"
+    for k, (name, pattern, f, cycles) in enumerate(LAB_TESTS):
+        synthesize(out, name, pattern=pattern, freq=f, cycles=cycles, transition_time=0.03,
+                   params=LAB, settings=SynthSettings(
+                       rate=10e3, current_noise=0.45, current_offset=0.015,
+                       displacement_noise_abs=0.3e-6, lump_factor=2, seed=1000 + k),
+                   command=f"python measurements/generate.py lab  # {name}")
+        print("lab", name)
+
+
 def main() -> None:
     only = sys.argv[1:]
+    if not only or "lab" in only:
+        lab()
     seed = 0
     for case, params in CASES.items():
         if only and case not in only:

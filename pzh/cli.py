@@ -86,6 +86,24 @@ def _drive_from_args(args: argparse.Namespace):
                              points_per_cycle=args.points_per_cycle)
 
 
+def _fitted_params(path: str | None) -> tuple[dict[str, float], float | None]:
+    """Model parameters and transition time of a ``result.json`` (``--params``); empty
+    without one. A file that is not a fit result is one clear error."""
+    if not path:
+        return {}, None
+    from pzh.predict import _split_params, params_from_result
+
+    try:
+        values = params_from_result(path)
+    except FileNotFoundError:
+        raise RigError(f"--params {path}: no such file; give the result.json written by "
+                       "pzh fit") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise RigError(f"--params {path}: not a result.json of pzh fit ({exc}); give the "
+                       "file pzh fit wrote") from None
+    return _split_params(values, None)
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -104,6 +122,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise RigError(str(exc)) from None
         if t_tr < 0:
             raise RigError("--transition-time must be >= 0 s")
+    fitted, fitted_t_tr = _fitted_params(args.params)
+    t_tr = t_tr if t_tr is not None else fitted_t_tr
     schedule = make_schedule(args.pattern, rig, args.freq, float(drive.t[-1]), t_tr)
     air_law = None if args.air_law == "auto" else args.air_law
     model = build_model(rig, ModelOptions(air_law=air_law, pumping=schedule.is_pumping))
@@ -115,7 +135,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                                "(onset50, offset25, their -AB forms or duty:...)")
             res = simulate_two_stage(model, drive, args.pattern, args.freq, t_tr)
         else:
-            res = simulate(model, drive, valves=schedule,
+            res = simulate(model, drive, valves=schedule, params=fitted or None,
                            solver=SolverOptions(method=args.solver))
     x = res.xc_um
     print(res.label)
@@ -345,12 +365,14 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         from pzh.simulate import simulate_recorded
 
         rig = load_rig(e.rig, parse_set(args.overrides))
+        fitted, fitted_t_tr = _fitted_params(args.params)
         model = build_model(rig, ModelOptions(pumping=e.kind == "pumping"))
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             r = simulate_recorded(model, e.t, e.charge if e.charge is not None else e.voltage,
                                   e.valve_windows, e.fixed_openings,
-                                  "voltage" if e.charge is None else "charge")
+                                  "voltage" if e.charge is None else "charge",
+                                  params=fitted or None, transition_time=fitted_t_tr)
         for w in caught:
             print(f"  warning: {w.message}")
         xs = np.interp(e.t - e.t[0], r.t, r.xc_um)
@@ -553,6 +575,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--solver", default="auto", choices=["auto", "idas", "modal"],
                      help="auto: modal integration at a fixed valve state (IDAS if it does "
                           "not converge), IDAS for pumping; see docs/numerics.md")
+    sim.add_argument("--params", default=None,
+                     help="result.json of pzh fit: simulate with the identified parameters "
+                          "(every group's air, losses, transition time, ...)")
     sim.add_argument("--points-per-cycle", type=int, default=200)
     sim.add_argument("--out", default="out/simulate.csv",
                      help="CSV file (time_s, xc_um, ...); default out/simulate.csv")
@@ -615,6 +640,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "commands and print the table 5.1/5.2 comparison")
     ins.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="KEY=VALUE", help="with --simulate: override a rig value")
+    ins.add_argument("--params", default=None,
+                     help="with --simulate: result.json of pzh fit (the identified model)")
     ins.set_defaults(func=cmd_inspect)
 
     ft = sub.add_parser("fit", help="identify parameters from experiments (default: the "

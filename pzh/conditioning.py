@@ -287,7 +287,7 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float) -> Dr
     step = 4.0 * freq * A
     edges = 2 * n
     walk = math.sqrt(26.0) * (np.std(e) / step) ** 2 / edges * dt
-    t0 = float(np.mod(t0, T))
+    t0 = float(np.mod(t0 + 0.5 * T, T) - 0.5 * T)  # in [-T/2, T/2)
     return DriveEstimate(freq=freq, charge_pp=float(A), charge_pp_se=float(se[0]), delay=t0,
                          delay_se=float(max(se[2], walk)), offset=float(B),
                          noise_rms=float(np.std(e)), misfit=misfit, cycles=n)

@@ -20,7 +20,7 @@ import tempfile
 import time
 import tomllib
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,10 +29,10 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from pzh import __version__
-from pzh.conditioning import square_current_charge
+from pzh.conditioning import DriveEstimate, estimate_square_drive, square_current_charge
 from pzh.drives import Drive
 from pzh.io import Experiment, ExperimentError, load_experiment
-from pzh.metrics import comparison_table, noise_level
+from pzh.metrics import comparison_table, displacement_per_cycle, noise_level
 from pzh.model import ModelOptions, UnitModel, build_model
 from pzh.rig import load_rig
 from pzh.simulate import (
@@ -64,7 +64,7 @@ class FreeParameter:
         return math.exp(p) if self.transform == "log" else p
 
 
-DRIVES = ("recorded", "square-current")
+DRIVES = ("auto", "recorded", "current-fit", "square-current")
 
 
 def drive_gain_name(path: Path) -> str:
@@ -78,16 +78,25 @@ class ExperimentSpec:
     weight: float = 1.0
     window: tuple[float, float] | None = None
     points_per_cycle: int = 100
-    drive: str = "recorded"
-    """``"recorded"``: the conditioned charge as the DAQ gives it; ``"square-current"``: the
-    triangular charge of an ideal square-wave current fitted to it
-    (:func:`pzh.conditioning.square_current_charge`), which keeps the shunt's noise out of
-    the drive when the amplifier is a current source."""
-    drive_gain_sd: float = 0.0
+    drive: str = "auto"
+    """Where the model's charge comes from:
+
+    - ``"auto"`` (default): a recorded charge (or voltage) column as recorded; a recorded
+      current by ``"current-fit"``.
+    - ``"recorded"``: the charge conditioned from the DAQ's columns (a current integrated,
+      offset and drift removed: its random walk stays in the drive).
+    - ``"current-fit"``: the triangular charge of the square-wave current fitted to the
+      current samples themselves (:func:`pzh.conditioning.estimate_square_drive`): unbiased,
+      with a stated level error that the drive gain carries into the fit.
+    - ``"square-current"``: a triangle fitted to the integrated charge (the random walk
+      biases it; kept for comparison)."""
+    drive_gain_sd: float | None = None
     """Standard deviation of the drive's gain (1 +- sd): above 0 the fit estimates a gain on
     this experiment's charge (``drive.gain[NAME]``) with that Gaussian prior, so the error of
-    a charge rebuilt from a noisy current is in the intervals instead of in the physical
-    parameters."""
+    the drive is in the intervals instead of in the physical parameters. Unset: the level's
+    relative standard error for ``"current-fit"`` (the noise's own figure), else 0; 0 holds
+    the gain at 1."""
+    drive_estimate: DriveEstimate | None = None  # filled for "current-fit" by load_spec
 
 
 @dataclass
@@ -97,6 +106,8 @@ class FitSpec:
     rig: str
     experiments: list[ExperimentSpec]
     free: list[FreeParameter]
+    validation: list[ExperimentSpec] = field(default_factory=list)
+    """Experiments simulated with the fitted parameters and reported, not fitted."""
     fixed: dict[str, float] = field(default_factory=dict)
     priors: dict[str, tuple[float, float]] = field(default_factory=dict)
     max_nfev: int = 40
@@ -119,6 +130,34 @@ def _q(value: Any, dim: str, key: str, src: Path | None) -> float:
         raise SpecError(f"{src}: {exc}") from None
 
 
+def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
+    """One ``[[experiments]]`` (or ``[[validation]]``) entry, checked."""
+    if "file" not in e:
+        raise SpecError(f"{src}: {where}.file is required")
+    extra = set(e) - {"file", "weight", "window", "points_per_cycle", "drive", "drive_gain_sd"}
+    if extra:
+        raise SpecError(f"{src}: {where}: unknown key(s) {sorted(extra)}; allowed: file, "
+                        "weight, window, points_per_cycle, drive, drive_gain_sd")
+    w = float(e.get("weight", 1.0))
+    if not w > 0:
+        raise SpecError(f"{src}: {where}.weight must be > 0")
+    win = None
+    if "window" in e:
+        a, b = (_q(v, "time", f"{where}.window", src) for v in e["window"])
+        if not b > a:
+            raise SpecError(f"{src}: {where}.window must be [start, end], start < end")
+        win = (a, b)
+    drive = str(e.get("drive", "auto"))
+    if drive not in DRIVES:
+        raise SpecError(f"{src}: {where}.drive = {drive!r}; use one of {', '.join(DRIVES)}")
+    gain_sd = float(e["drive_gain_sd"]) if "drive_gain_sd" in e else None
+    if gain_sd is not None and not 0.0 <= gain_sd < 0.2:
+        raise SpecError(f"{src}: {where}.drive_gain_sd = {gain_sd:g}: give the drive's "
+                        "relative uncertainty in [0, 0.2), e.g. 0.01")
+    return ExperimentSpec((src.parent / e["file"]).resolve(), w, win,
+                          int(e.get("points_per_cycle", 100)), drive, gain_sd)
+
+
 def load_spec(path: str | Path) -> FitSpec:
     """Read and check a fit specification (TOML) before anything is simulated."""
     src = Path(path)
@@ -128,42 +167,20 @@ def load_spec(path: str | Path) -> FitSpec:
         raw = tomllib.loads(src.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{src}: not valid TOML ({exc})") from None
-    unknown = set(raw) - {"fit", "experiments", "parameters", "fixed", "priors", "solver"}
+    unknown = set(raw) - {"fit", "experiments", "validation", "parameters", "fixed", "priors",
+                          "solver"}
     if unknown:
         raise SpecError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: [fit], "
-                        "[[experiments]], [parameters], [fixed], [priors], [solver]")
+                        "[[experiments]], [[validation]], [parameters], [fixed], [priors], "
+                        "[solver]")
     fit = raw.get("fit", {})
     rig = fit.get("rig", "nasser2000-double-ended")
     exps = raw.get("experiments")
     if not exps:
         raise SpecError(f"{src}: no [[experiments]]; give at least one experiment description")
-    especs = []
-    for i, e in enumerate(exps):
-        if "file" not in e:
-            raise SpecError(f"{src}: experiments[{i}].file is required")
-        extra = set(e) - {"file", "weight", "window", "points_per_cycle", "drive",
-                          "drive_gain_sd"}
-        if extra:
-            raise SpecError(f"{src}: experiments[{i}]: unknown key(s) {sorted(extra)}")
-        w = float(e.get("weight", 1.0))
-        if not w > 0:
-            raise SpecError(f"{src}: experiments[{i}].weight must be > 0")
-        win = None
-        if "window" in e:
-            a, b = (_q(v, "time", f"experiments[{i}].window", src) for v in e["window"])
-            if not b > a:
-                raise SpecError(f"{src}: experiments[{i}].window must be [start, end], start < end")
-            win = (a, b)
-        drive = str(e.get("drive", "recorded"))
-        if drive not in DRIVES:
-            raise SpecError(f"{src}: experiments[{i}].drive = {drive!r}; use one of "
-                            f"{', '.join(DRIVES)}")
-        gain_sd = float(e.get("drive_gain_sd", 0.0))
-        if not 0.0 <= gain_sd < 0.2:
-            raise SpecError(f"{src}: experiments[{i}].drive_gain_sd = {gain_sd:g}: give the "
-                            "drive's relative uncertainty in [0, 0.2), e.g. 0.01")
-        especs.append(ExperimentSpec((src.parent / e["file"]).resolve(), w, win,
-                                     int(e.get("points_per_cycle", 100)), drive, gain_sd))
+    especs = [_experiment_entry(e, f"experiments[{i}]", src) for i, e in enumerate(exps)]
+    vspecs = [replace(_experiment_entry(e, f"validation[{i}]", src), drive_gain_sd=0.0)
+              for i, e in enumerate(raw.get("validation", []))]
     model = build_model(load_rig(rig))
     allowed = set(model.p_names) | set(TIMING_PARAMS)
     params = raw.get("parameters", {})
@@ -190,16 +207,6 @@ def load_spec(path: str | Path) -> FitSpec:
         if name.startswith("air.") and not (0 <= lo and hi < 1):
             raise SpecError(f"{src}: parameters.{name}: air fractions lie in [0, 1)")
         free.append(FreeParameter(name, g, lo, hi, tr))
-    gains: dict[str, tuple[float, float]] = {}
-    for e in especs:
-        if e.drive_gain_sd > 0:
-            name = drive_gain_name(e.path)
-            if name in gains:
-                raise SpecError(f"{src}: two experiments named {e.path.stem}; a drive gain "
-                                "needs unique file names")
-            free.append(FreeParameter(name, 1.0, max(0.5, 1 - 10 * e.drive_gain_sd),
-                                      1 + 10 * e.drive_gain_sd, "log"))
-            gains[name] = (1.0, e.drive_gain_sd)
     fixed = {}
     for name, v in raw.get("fixed", {}).items():
         if name not in allowed:
@@ -212,29 +219,58 @@ def load_spec(path: str | Path) -> FitSpec:
         if name not in params:
             raise SpecError(f"{src}: priors.{name}: a prior needs a free parameter of that name")
         priors[name] = (float(p["mean"]), float(p["sd"]))
-    priors.update(gains)
     sol = raw.get("solver", {})
     budget = _q(sol["time_budget"], "time", "solver.time_budget", src) \
         if "time_budget" in sol else 600.0
     spec = FitSpec(name=fit.get("name", src.stem), source=src, rig=rig, experiments=especs,
-                   free=free, fixed=fixed, priors=priors,
+                   free=free, validation=vspecs, fixed=fixed, priors=priors,
                    max_nfev=int(sol.get("max_nfev", 40)),
                    multistart=int(sol.get("multistart", 0)), seed=int(sol.get("seed", 0)),
                    profile=int(sol.get("profile", 0)),
                    time_budget=budget, raw=raw)
     # every experiment must load and be on this rig
-    for i, e in enumerate(spec.experiments):
-        try:
-            ex = load_experiment(e.path)
-        except ExperimentError as exc:
-            raise SpecError(f"{src}: experiments[{i}]: {exc}") from None
-        if ex.rig != rig:
-            raise SpecError(f"{src}: experiments[{i}] ({e.path.name}) is on rig {ex.rig!r}, "
-                            f"the fit on {rig!r}; one fit is one rig")
-        if ex.freq is None:
-            raise SpecError(f"{src}: experiments[{i}] ({e.path.name}) has no "
-                            "experiment.frequency")
+    for table, entries in (("experiments", spec.experiments), ("validation", spec.validation)):
+        for i, e in enumerate(entries):
+            try:
+                ex = load_experiment(e.path)
+            except ExperimentError as exc:
+                raise SpecError(f"{src}: {table}[{i}]: {exc}") from None
+            if ex.rig != rig:
+                raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) is on rig {ex.rig!r}, "
+                                f"the fit on {rig!r}; one fit is one rig")
+            if ex.freq is None:
+                raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) has no "
+                                "experiment.frequency")
+            entries[i] = _resolve_drive(e, ex, f"{src}: {table}[{i}]")
+    for e in spec.experiments:
+        if e.drive_gain_sd:
+            name = drive_gain_name(e.path)
+            if name in spec.priors:
+                raise SpecError(f"{src}: two experiments named {e.path.stem}; a drive gain "
+                                "needs unique file names")
+            sd = e.drive_gain_sd
+            spec.free.append(FreeParameter(name, 1.0, max(0.5, 1 - 10 * sd), 1 + 10 * sd,
+                                           "log"))
+            spec.priors[name] = (1.0, sd)
     return spec
+
+
+def _resolve_drive(e: ExperimentSpec, ex: Experiment, where: str) -> ExperimentSpec:
+    """The drive an experiment spec means for the experiment as recorded (``"auto"`` made
+    concrete, the current's square wave estimated, the gain's prior set)."""
+    drive = e.drive
+    if drive == "auto":
+        drive = "current-fit" if "current" in ex.raw else "recorded"
+    est = None
+    if drive == "current-fit":
+        if "current" not in ex.raw:
+            raise SpecError(f"{where}: drive = \"current-fit\" needs a current column "
+                            f"({e.path.name} maps none); use drive = \"recorded\"")
+        est = estimate_square_drive(ex.t - ex.t[0], ex.raw["current"], float(ex.freq))
+    sd = e.drive_gain_sd
+    if sd is None:
+        sd = est.relative_se if est is not None else 0.0
+    return replace(e, drive=drive, drive_gain_sd=sd, drive_estimate=est)
 
 
 # --------------------------------------------------------------- one experiment's model
@@ -259,7 +295,12 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
     t = exp.t[idx] - exp.t[0]
     y = exp.xc_um[idx]
     w_full = exp.charge if exp.charge is not None else exp.voltage
-    if spec.drive == "square-current":
+    if spec.drive == "current-fit":
+        est = spec.drive_estimate or estimate_square_drive(exp.t - exp.t[0],
+                                                           exp.raw["current"], exp.freq)
+        w_full = est.charge(exp.t - exp.t[0])
+        exp.report.append(f"drive: {est.describe()}")
+    elif spec.drive == "square-current":
         if exp.charge is None or not exp.freq:
             raise SpecError(f"{spec.path}: drive = \"square-current\" needs a current or "
                             "charge column and the drive frequency")
@@ -520,6 +561,7 @@ class FitResult:
     experiments: list[dict]
     traces: list[dict]
     profile: dict[str, dict] = field(default_factory=dict)
+    validation: list[dict] = field(default_factory=list)
 
     def table(self) -> str:
         lines = [f"{'parameter':28s} {'estimate':>12s} {'std error':>11s} "
@@ -641,6 +683,10 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         r, J, ys = evaluate(phi)
         result = _summarise(spec, exps, names, phi, r, J, ys, best["cost"], nfev[0],
                             time.perf_counter() - t_start, status)
+        if spec.validation:
+            result.validation = validate(spec, result.estimate, solver)
+            result.warnings += [v["warning"] for v in result.validation if v.get("warning")]
+            result.wall_s = time.perf_counter() - t_start
         if spec.profile > 0 and not status.startswith(("interrupted", "stopped at the time")):
             saved = dict(best)
             try:
@@ -653,6 +699,73 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     finally:
         simulate_all.close()
     return result
+
+
+def validate(spec: FitSpec, estimate: dict[str, float],
+             solver: SolverOptions | None = None) -> list[dict]:
+    """Simulate the ``[[validation]]`` experiments with the fitted parameters (not fitted;
+    a drive from a noisy current has its gain fitted, :func:`_validation_gain`): per
+    experiment the residual rms over its noise (the displacement offset removed, as in
+    the fit), NRMSE, and the measured and predicted displacement per cycle (pumping) or
+    peak-to-peak (oscillation). A residual over twice the noise is a warning."""
+    solver = solver or SolverOptions()
+    vals = dict(spec.fixed)
+    vals.update({k: v for k, v in estimate.items() if not k.startswith("drive.gain[")})
+    vexps = [prepare(load_experiment(e.path), e) for e in spec.validation]
+    models = _models(spec, vexps)
+    out = []
+    for i, pe in enumerate(vexps):
+        gain, g, g_se = _validation_gain(vexps, models, i, vals, solver)
+        y, _ = _evaluate_experiment(vexps, models, i, [gain], {**vals, gain: g}, solver)
+        off = float(np.mean((pe.y - y)[pe.sel]))
+        ysim = y + off
+        resid = (ysim - pe.y)[pe.sel]
+        rms = float(np.sqrt(np.mean(resid**2)))
+        row = {"name": pe.exp.name, "file": str(pe.exp.csv), "sha256": pe.exp.sha256,
+               "kind": pe.exp.kind, "freq_hz": pe.exp.freq, "samples": int(pe.sel.sum()),
+               "noise_um": pe.sigma, "rms_um": rms, "rms_over_noise": rms / pe.sigma,
+               "nrmse": rms / max(float(np.ptp(pe.y[pe.sel])), 1e-12),
+               "drive": pe.spec.drive, "drive_gain": g, "drive_gain_se": g_se,
+               "t": pe.t.tolist(), "measured": pe.y.tolist(), "predicted": ysim.tolist()}
+        if pe.exp.kind == "pumping":
+            row["dx_per_cycle_measured_um"] = float(np.mean(
+                displacement_per_cycle(pe.t, pe.y, pe.exp.freq)[1:]))
+            row["dx_per_cycle_predicted_um"] = float(np.mean(
+                displacement_per_cycle(pe.t, ysim, pe.exp.freq)[1:]))
+        else:
+            tab = comparison_table([dict(freq=pe.exp.freq, t_meas=pe.t, x_meas=pe.y,
+                                         t_sim=pe.t, x_sim=ysim)])
+            row["table_5_1_5_2"] = {k: float(v) for k, v in tab.iloc[0].items()}
+            row["pp_measured_um"] = row["table_5_1_5_2"]["pp_measured"]
+            row["pp_predicted_um"] = row["table_5_1_5_2"]["pp_simulated"]
+        if rms > 2 * pe.sigma:
+            row["warning"] = (f"validation {pe.exp.name} is predicted {rms / pe.sigma:.1f}x "
+                              "its noise: the identified model does not carry over to it")
+        out.append(row)
+    return out
+
+
+def _validation_gain(vexps, models, i: int, vals: dict[str, float], solver: SolverOptions
+                     ) -> tuple[str, float, float]:
+    """A validation test's drive is its input, not part of the identified model: where it
+    comes from a noisy current, its gain is fitted to the test (the physical parameters held
+    at the estimate; prior 1 +- the level's relative standard error; three Gauss-Newton
+    steps). Returns the gain's name, value and standard error (1, 0 where not fitted)."""
+    pe = vexps[i]
+    gain = drive_gain_name(pe.spec.path)
+    est = pe.spec.drive_estimate
+    sd = est.relative_se if est is not None else 0.0
+    g, den = 1.0, 0.0
+    if sd <= 0:
+        return gain, g, 0.0
+    for _ in range(3):
+        y, J = _evaluate_experiment(vexps, models, i, [gain], {**vals, gain: g}, solver)
+        r = (y - pe.y)[pe.sel]
+        r = r - r.mean()
+        Jg = J[pe.sel, 0] - J[pe.sel, 0].mean()
+        den = float(Jg @ Jg) / pe.sigma**2 + 1.0 / sd**2
+        g -= (float(Jg @ r) / pe.sigma**2 + (g - 1.0) / sd**2) / den
+    return gain, g, 1.0 / math.sqrt(den)
 
 
 def _profiles(spec, result, phi, n_res, evaluate, lo, hi, progress) -> dict[str, dict]:
@@ -725,15 +838,70 @@ def _profiles(spec, result, phi, n_res, evaluate, lo, hi, progress) -> dict[str,
     return out
 
 
+@dataclass(frozen=True)
+class LackOfFit:
+    """How far one experiment's residual is from the noise the fit assumes."""
+
+    name: str
+    samples: int
+    ratio: float  # residual rms over the trace's noise level (1 where the model explains it)
+    lag1: float  # lag-1 autocorrelation of the residual on the fit's grid
+    variance: float  # mean squared weighted residual (the block's share of the covariance)
+    inflation: float  # (1 + rho) / (1 - rho): samples per independent sample (AR(1))
+
+
+COVARIANCE_METHOD = ("sandwich: each experiment's Jacobian block weighted by its own "
+                     "residual variance and inflated by its AR(1) effective sample size "
+                     "(1 + rho) / (1 - rho), rho the residual's lag-1 autocorrelation "
+                     "(at most 0.95)")
+
+
+def lack_of_fit(exps: list[PreparedExperiment], r: np.ndarray, J: np.ndarray
+                ) -> list[LackOfFit]:
+    """Per experiment (rows of ``r`` in order): residual rms over the noise level, the
+    residual's lag-1 autocorrelation, and its share of the covariance.
+
+    White residuals at the noise level give a ratio near 1 and ``rho`` near 0; a model or an
+    input that does not explain the trace leaves a residual larger than the noise and
+    correlated from sample to sample, and then each sample carries less than one sample's
+    information: the covariance of :func:`fit` counts ``n (1 - rho)/(1 + rho)`` of them.
+    """
+    out, k = [], 0
+    for pe in exps:
+        m = int(pe.sel.sum())
+        rb = r[k:k + m]
+        k += m
+        scale = math.sqrt(pe.spec.weight / m)  # r = scale (y - y_meas) / sigma
+        ratio = float(np.sqrt(np.mean(rb**2)) / scale)
+        rc = rb - rb.mean()
+        rho = float(rc[1:] @ rc[:-1] / (rc @ rc)) if m > 2 and rc @ rc > 0 else 0.0
+        rho_c = min(max(rho, 0.0), 0.95)
+        out.append(LackOfFit(pe.exp.name, m, ratio, rho, float(np.mean(rb**2)),
+                             (1 + rho_c) / (1 - rho_c)))
+    return out
+
+
 def _summarise(spec, exps, names, phi, r, J, ys, cost, nfev, wall, status):
     n, p = J.shape
-    dof = max(n - p, 1)
-    s2 = 2 * cost / dof
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
     warn = []
     tol = S[0] * 1e-8 if S.size else 0
     Sinv = np.where(S > tol, 1.0 / np.where(S > 0, S, 1), 0.0)
-    cov_phi = s2 * (Vt.T * Sinv**2) @ Vt
+    bread = (Vt.T * Sinv**2) @ Vt  # (J^T J)^-1
+    fit_rows = lack_of_fit(exps, r, J)
+    dof = n / max(n - p, 1)
+    meat = sum(dof * f.variance * f.inflation * (Jb.T @ Jb) for f, Jb in
+               zip(fit_rows, np.split(J[:sum(f.samples for f in fit_rows)],
+                                      np.cumsum([f.samples for f in fit_rows])[:-1]),
+                   strict=True))
+    J_prior = J[sum(f.samples for f in fit_rows):]
+    meat = meat + J_prior.T @ J_prior  # a prior's residual has unit variance by design
+    cov_phi = bread @ meat @ bread
+    for f in fit_rows:
+        if f.ratio > 1.5:
+            warn.append(f"the model or its inputs do not explain {f.name}: residual "
+                        f"{f.ratio:.1f}x the noise (lag-1 autocorrelation {f.lag1:.2f}); "
+                        "the intervals assume they do")
     se_phi = np.sqrt(np.maximum(np.diag(cov_phi), 0))
     d = np.where(se_phi > 0, se_phi, 1)
     corr = cov_phi / np.outer(d, d)
@@ -749,9 +917,15 @@ def _summarise(spec, exps, names, phi, r, J, ys, cost, nfev, wall, status):
         else:
             se[fp.name] = se_phi[i]
             ci[fp.name] = (v - 1.96 * se_phi[i], v + 1.96 * se_phi[i])
+    # what the data alone can separate: the data rows and the physical parameters (a drive
+    # gain is held by its prior by design, and prior rows would set the scale)
+    phys = [j for j, nm in enumerate(names) if not nm.startswith("drive.gain[")]
+    n_data = sum(f.samples for f in fit_rows)
+    _, S, Vt = np.linalg.svd(J[:n_data][:, phys], full_matrices=False)
     if S.size and S[-1] < 1e-3 * S[0]:
         for k in np.flatnonzero(S < 1e-3 * S[0]):
-            v = Vt[k]
+            v = np.zeros(len(names))
+            v[phys] = Vt[k]
             top = np.argsort(-np.abs(v))[:3]
             combo = " ".join(f"{v[j]:+.2f}*{'log ' if spec.free[j].transform == 'log' else ''}"
                              f"{names[j]}" for j in top if abs(v[j]) > 0.1)
@@ -772,11 +946,17 @@ def _summarise(spec, exps, names, phi, r, J, ys, cost, nfev, wall, status):
         off = float(np.mean((pe.y - y)[pe.sel]))
         ysim = y + off
         resid = (ysim - pe.y)[pe.sel]
+        lof = next(f for f in fit_rows if f.name == pe.exp.name)
         row = {"name": pe.exp.name, "file": str(pe.exp.csv), "sha256": pe.exp.sha256,
                "kind": pe.exp.kind, "freq_hz": pe.exp.freq, "samples": int(pe.sel.sum()),
                "noise_um": pe.sigma, "offset_um": off,
                "rms_um": float(np.sqrt(np.mean(resid**2))),
-               "nrmse": float(np.sqrt(np.mean(resid**2)) / max(np.ptp(pe.y[pe.sel]), 1e-12))}
+               "nrmse": float(np.sqrt(np.mean(resid**2)) / max(np.ptp(pe.y[pe.sel]), 1e-12)),
+               "rms_over_noise": lof.ratio, "residual_lag1": lof.lag1,
+               "variance_factor": lof.ratio**2 * lof.inflation,
+               "drive": {"source": pe.spec.drive, "gain_sd": pe.spec.drive_gain_sd,
+                         "estimate": asdict(pe.spec.drive_estimate)
+                         if pe.spec.drive_estimate is not None else None}}
         if pe.exp.kind == "oscillation":
             tab = comparison_table([dict(freq=pe.exp.freq, t_meas=pe.t, x_meas=pe.y,
                                          t_sim=pe.t, x_sim=ysim)])
@@ -813,7 +993,10 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
         "singular_values_scaled": result.singular_values.tolist(),
         "profile": result.profile,
         "warnings": result.warnings,
+        "covariance": COVARIANCE_METHOD,
         "experiments": result.experiments,
+        "validation": [{k: v for k, v in row.items() if k not in ("t", "measured", "predicted")}
+                       for row in result.validation],
         "traces": result.traces,
     }
     path = out / "result.json"
@@ -874,7 +1057,8 @@ def write_report(result_json: str | Path) -> Path:
             (a, b), (c, d) = pr["interval95"], pr["gauss_newton95"]
             lines.append(f"| `{n}` | [{a:.5g}, {b:.5g}] | [{c:.5g}, {d:.5g}] |")
     lines += ["", "## Identifiability", "",
-              "Singular values of the scaled sensitivity matrix (relative to the largest): "
+              "Singular values of the scaled sensitivity matrix, data rows and physical "
+              "parameters (relative to the largest): "
               + ", ".join(f"{s:.3g}" for s in doc["singular_values_scaled"])]
     names = doc["correlation"]["names"]
     C = np.array(doc["correlation"]["matrix"])
@@ -885,11 +1069,15 @@ def write_report(result_json: str | Path) -> Path:
                      + " |")
     lines += ["", "## Warnings", ""] + ([f"- {w}" for w in doc["warnings"]] or ["- none"])
     lines += ["", "## Experiments", "",
-              "| experiment | kind | f [Hz] | samples | noise [um] | rms [um] | NRMSE |",
-              "|---|---|---|---|---|---|---|"]
+              "| experiment | kind | f [Hz] | samples | noise [um] | rms [um] | rms / noise "
+              "| lag-1 | NRMSE |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for e in doc["experiments"]:
         lines.append(f"| {e['name']} | {e['kind']} | {e['freq_hz']:g} | {e['samples']} | "
-                     f"{e['noise_um']:.3g} | {e['rms_um']:.3g} | {e['nrmse']:.4f} |")
+                     f"{e['noise_um']:.3g} | {e['rms_um']:.3g} | "
+                     f"{e.get('rms_over_noise', float('nan')):.2f} | "
+                     f"{e.get('residual_lag1', float('nan')):+.2f} | {e['nrmse']:.4f} |")
+    lines += ["", f"Covariance: {doc.get('covariance', 'Gauss-Newton')}."]
     osc = [e for e in doc["experiments"] if "table_5_1_5_2" in e]
     if osc:
         lines += ["", "Oscillation tests in the layout of tables 5.1 and 5.2 "
@@ -901,6 +1089,18 @@ def write_report(result_json: str | Path) -> Path:
             lines.append(f"| {e['name']} | {t['fund_pct']:+.2f} | {t['h3_pct']:+.2f} | "
                          f"{t['h5_pct']:+.2f} | {t['h2_pct']:+.2f} | {t['pp_measured']:.2f} | "
                          f"{t['pp_simulated']:.2f} | {t['pp_pct']:+.2f} |")
+    if doc.get("validation"):
+        lines += ["", "## Validation (simulated with the fitted parameters, not fitted)", "",
+                  "| experiment | kind | f [Hz] | drive gain | noise [um] | rms [um] | "
+                  "rms / noise | measured | predicted |", "|---|---|---|---|---|---|---|---|---|"]
+        for v in doc["validation"]:
+            unit = "um/cycle" if v["kind"] == "pumping" else "um p-p"
+            meas = v.get("dx_per_cycle_measured_um", v.get("pp_measured_um"))
+            pred = v.get("dx_per_cycle_predicted_um", v.get("pp_predicted_um"))
+            lines.append(f"| {v['name']} | {v['kind']} | {v['freq_hz']:g} | "
+                         f"{v['drive_gain']:.4f} +- {v['drive_gain_se']:.2g} | "
+                         f"{v['noise_um']:.3g} | {v['rms_um']:.3g} | {v['rms_over_noise']:.2f} "
+                         f"| {meas:.2f} {unit} | {pred:.2f} {unit} |")
     lines += ["", "## Traces", ""] + [f"![{n}]({f})" for n, f in figs]
     rep = out / "report.md"
     rep.write_text("\n".join(lines) + "\n")

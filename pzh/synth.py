@@ -24,7 +24,10 @@ from pzh.drives import triangular_charge
 from pzh.io import experiment_csv_text
 from pzh.model import ModelOptions, build_model
 from pzh.rig import load_rig
-from pzh.simulate import make_schedule, simulate
+from pzh.simulate import SolverOptions, make_schedule, simulate
+
+REFERENCE = SolverOptions(method="idas", rtol=1e-7, atol=1e-6, max_order=5)
+"""The integrator of data made on a finer network: 100-1000 times tighter than a fit's."""
 
 
 @dataclass(frozen=True)
@@ -35,10 +38,15 @@ class SynthSettings:
     current_noise: float = 0.01  # standard deviation of the shunt current noise [A]
     current_offset: float = 0.015  # [A]
     displacement_noise: float = 0.01  # standard deviation, as a fraction of the trace's range
+    displacement_noise_abs: float | None = None  # [m]; replaces the relative one when given
     vibrometer_half_range: float = 2500e-6  # [m]; output wraps outside +-this
     adc_bits: int = 16  # over +-half range (displacement) and +-5 A (current)
     valve_noise: float = 0.05  # [V]
     seed: int = 0
+    lump_factor: int = 1
+    """Lumps per segment times the rig's: above 1 the data come from a finer network than
+    the one a fit uses (a different discretisation of the same rig), integrated by IDAS at
+    tight tolerances, so that a fit is judged on data its own model did not make."""
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -72,10 +80,12 @@ def synthesize(
     out.mkdir(parents=True, exist_ok=True)
     r = load_rig(rig, rig_overrides)
     schedule = make_schedule(pattern, r, freq, cycles / freq, transition_time)
-    model = build_model(r, ModelOptions(pumping=schedule.is_pumping))
+    model = build_model(r, ModelOptions(pumping=schedule.is_pumping,
+                                        lump_factor=s.lump_factor))
     ppc = max(4, int(round(s.rate / freq / 2.0)) * 2)
     drive = triangular_charge(freq, amplitude, cycles=cycles, points_per_cycle=ppc)
-    res = simulate(model, drive, valves=schedule, params=params)
+    res = simulate(model, drive, valves=schedule, params=params,
+                   solver=REFERENCE if s.lump_factor > 1 else None)
     t = drive.t  # the DAQ samples on the drive grid (a subset of the simulation's grid)
     rng = np.random.default_rng(s.seed)
 
@@ -91,7 +101,8 @@ def synthesize(
     i_meas = np.round(i_meas / lsb_i) * lsb_i
     # displacement: noise, wrap, quantisation
     x_true = np.interp(t, res.t, res.xc_um) * 1e-6
-    sigma_x = s.displacement_noise * max(np.ptp(x_true), 1e-9)
+    sigma_x = s.displacement_noise_abs if s.displacement_noise_abs is not None else \
+        s.displacement_noise * max(np.ptp(x_true), 1e-9)
     x = x_true + rng.normal(0.0, sigma_x, t.size)
     hr = s.vibrometer_half_range
     x = (x + hr) % (2 * hr) - hr

@@ -142,3 +142,22 @@ def test_bad_experiment_file(tmp_path, capsys):
                  'displacement = { column = "x", unit = "um" }\n')
     assert main(["inspect", str(f)]) == 2
     assert "nope.csv: no such file" in capsys.readouterr().err
+
+
+def test_simulate_and_inspect_take_the_fitted_parameters(tmp_path, capsys):
+    """--params result.json reaches every fitted value (per-group air, losses, the transition
+    time), which --set cannot: the recorded default fit's pumping differs from the rig's."""
+    res = "identification/results/caseII-default.result.json"
+    outs = []
+    for extra in ([], ["--params", res]):
+        out = tmp_path / f"s{len(outs)}.csv"
+        assert main(["simulate", "--pattern", "offset25", "--freq", "3", "--cycles", "2",
+                     "--out", str(out), "--plot", str(tmp_path / "s.png"), *extra]) == 0
+        df = pd.read_csv(out)
+        outs.append(np.interp(np.linspace(0, 2 / 3, 401), df.time_s, df.xc_um))
+    assert np.abs(outs[0] - outs[1]).max() > 5  # 0.001 % air against the fitted 0.9-2.4 %
+    assert main(["inspect", "measurements/caseII/osc-B-30Hz.toml", "--simulate",
+                 "--params", res, "--plot", str(tmp_path / "i.png")]) == 0
+    capsys.readouterr()
+    assert main(["simulate", "--params", str(tmp_path / "none.json")]) == 2
+    assert "no such file" in capsys.readouterr().err

@@ -81,8 +81,14 @@ def test_default_spec_loads():
     from pathlib import Path
 
     spec = load_spec(Path(__file__).resolve().parents[1] / "identification" / "caseII.toml")
-    assert len(spec.experiments) == 4 and len(spec.free) == 6
+    physical = [p for p in spec.free if not p.name.startswith("drive.gain[")]
+    assert len(spec.experiments) == 4 and len(physical) == 6
     assert {p.transform for p in spec.free} == {"log"}
+    # the drive from each recorded current: one gain per experiment, its prior the level's
+    # standard error (10 mA rms of noise: 0.05-0.6 %)
+    assert {e.drive for e in spec.experiments} == {"current-fit"}
+    assert len(spec.free) == 10 and all(0.0003 < spec.priors[p.name][1] < 0.01
+                                        for p in spec.free if p not in physical)
 
 
 TRUTH_AIR = {"air.pump": 0.009, "air.valves": 0.009, "air.connectors": 0.009,
@@ -132,6 +138,7 @@ def test_synthetic_recovery_from_a_factor_3_start(tmp_path):
     r = fit(load_spec(tmp_path / "spec.toml"), progress=False, jobs=2)
     truth = {**TRUTH_AIR, "valves.transition_time": 0.05, "loss.valves": 1.0,
              "loss.pipe_B": 1.0}
+    truth.update({n: 1.0 for n in r.names if n.startswith("drive.gain[")})  # exact drives
     assert r.status == "converged"
     sharp = []
     for n in r.names:
@@ -208,3 +215,82 @@ profile = 2
         inner, outer = dc[[1, 3]] / pr["threshold"], dc[[0, 4]] / pr["threshold"]
         assert np.all((0.3 < inner) & (inner < 1.3)), inner
         assert np.all(outer > 1.0), outer
+
+
+def test_random_walk_of_the_integrated_current_does_not_reach_the_model(tmp_path):
+    """Thesis fig. 5.3-5.5: 400 mA rms of shunt noise at 10 kHz on a 10 Hz test. By default
+    the drive is the square wave fitted to the current: within its stated level error of the
+    true charge, where the integrated current (offset and drift removed) wanders by
+    several percent of the stroke."""
+    from pzh.conditioning import triangle
+
+    p = synthesize(tmp_path, "noisy", pattern="one-sided-B", freq=10.0, cycles=6,
+                   settings=SynthSettings(rate=10e3, seed=4, current_noise=0.4))
+    f = tmp_path / "s.toml"
+    f.write_text(SPEC.format(exp=p["toml"].name,
+                             params='"air.cylinder" = { guess = 0.01, min = 1e-5, max = 0.2 }'))
+    spec = load_spec(f)
+    e = spec.experiments[0]
+    assert e.drive == "current-fit" and e.drive_gain_sd == e.drive_estimate.relative_se
+    assert "drive.gain[noisy]" in spec.priors
+    ex = load_experiment(p["toml"])
+    pe = prepare(ex, e)
+    truth = 6.5e-3 * triangle(10.0 * pe.t)
+    integrated = ex.charge[::max(1, int(round(ex.rate / (10.0 * 100))))][:pe.t.size]
+    walk = np.abs(integrated - truth).max() / 6.5e-3
+    used = np.abs(pe.w - truth).max() / 6.5e-3
+    assert walk > 0.02
+    assert used < 3 * e.drive_estimate.relative_se + 0.005
+    assert used < walk / 3
+
+
+@pytest.mark.parametrize("mass, warned", [(None, False), (0.65, True)])
+def test_a_fit_says_when_the_model_does_not_explain_the_data(tmp_path, mass, warned):
+    """A one-sided test fitted with a wrong output-piston mass (10x) leaves a residual 1.8x
+    the noise, correlated from sample to sample: the fit warns and names the experiment;
+    with the true mass the residual is at the noise (1.1x) and there is no such warning."""
+    from pzh.identify import fit
+
+    p = synthesize(tmp_path, "osc50", pattern="one-sided-B", freq=50.0, cycles=6,
+                   params={"air.cylinder": 0.005}, settings=SynthSettings(rate=10e3, seed=3))
+    f = tmp_path / "s.toml"
+    fixed = f'[fixed]\n"mechanics.output_piston_mass" = {mass}\n' if mass else ""
+    f.write_text(SPEC.format(exp=p["toml"].name, params='"air.cylinder" = { guess = 0.01, '
+                             'min = 1e-5, max = 0.2 }').replace(
+                                 "[parameters]", "points_per_cycle = 40\n[parameters]")
+                 + fixed)
+    r = fit(load_spec(f), progress=False)
+    lof = [w for w in r.warnings if "do not explain" in w]
+    ratio = r.experiments[0]["rms_over_noise"]
+    if warned:
+        assert ratio > 1.5 and len(lof) == 1 and "osc50" in lof[0]
+    else:
+        assert ratio < 1.3 and not lof
+
+
+def test_validation_experiments_are_predicted_not_fitted(tmp_path):
+    """A [[validation]] test is simulated with the fitted parameters and reported with the
+    fit's metrics; its drive gain (from its noisy current) is fitted to it alone. Valve A's
+    one-sided test, held out of a fit of valve B's, is predicted at its noise level."""
+    from pzh.identify import fit, write_report, write_result
+
+    for name, pat, seed in (("oB", "one-sided-B", 5), ("oA", "one-sided-A", 6)):
+        synthesize(tmp_path, name, pattern=pat, freq=50.0, cycles=6,
+                   params={"air.cylinder": 0.005},
+                   settings=SynthSettings(rate=10e3, seed=seed, current_noise=0.2))
+    f = tmp_path / "s.toml"
+    f.write_text(SPEC.format(exp="oB.toml", params='"air.cylinder" = { guess = 0.01, '
+                             'min = 1e-5, max = 0.2 }').replace(
+                                 "[parameters]", "points_per_cycle = 40\n[[validation]]\n"
+                                 "file = \"oA.toml\"\npoints_per_cycle = 40\n[parameters]"))
+    spec = load_spec(f)
+    assert [p.name for p in spec.free] == ["air.cylinder", "drive.gain[oB]"]  # not oA's
+    r = fit(spec, progress=False)
+    (v,) = r.validation
+    assert v["name"] == "oA" and v["kind"] == "oscillation"
+    assert v["rms_over_noise"] < 1.5 and not any("validation" in w for w in r.warnings)
+    # the gain takes up the drive's error and what the fitted air does to this test's stroke
+    assert abs(v["drive_gain"] - 1) < 0.05 and v["drive_gain_se"] > 0
+    assert abs(v["table_5_1_5_2"]["fund_pct"]) < 1.0  # the fundamental within 1 %
+    out = tmp_path / "out"
+    assert "## Validation" in write_report(write_result(r, out)).read_text()
