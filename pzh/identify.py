@@ -715,8 +715,14 @@ def validate(spec: FitSpec, estimate: dict[str, float],
     models = _models(spec, vexps)
     out = []
     for i, pe in enumerate(vexps):
-        gain, g, g_se = _validation_gain(vexps, models, i, vals, solver)
-        y, _ = _evaluate_experiment(vexps, models, i, [gain], {**vals, gain: g}, solver)
+        try:
+            gain, g, g_se = _validation_gain(vexps, models, i, vals, solver)
+            y, _ = _evaluate_experiment(vexps, models, i, [gain], {**vals, gain: g}, solver)
+        except RuntimeError as exc:  # the fit stands; say what could not be predicted
+            out.append({"name": pe.exp.name, "kind": pe.exp.kind, "freq_hz": pe.exp.freq,
+                        "warning": f"validation {pe.exp.name} could not be simulated "
+                                   f"({str(exc).splitlines()[-1][:200]})"})
+            continue
         off = float(np.mean((pe.y - y)[pe.sel]))
         ysim = y + off
         resid = (ysim - pe.y)[pe.sel]
@@ -1094,6 +1100,8 @@ def write_report(result_json: str | Path) -> Path:
                   "| experiment | kind | f [Hz] | drive gain | noise [um] | rms [um] | "
                   "rms / noise | measured | predicted |", "|---|---|---|---|---|---|---|---|---|"]
         for v in doc["validation"]:
+            if "rms_um" not in v:  # could not be simulated: in the warnings
+                continue
             unit = "um/cycle" if v["kind"] == "pumping" else "um p-p"
             meas = v.get("dx_per_cycle_measured_um", v.get("pp_measured_um"))
             pred = v.get("dx_per_cycle_predicted_um", v.get("pp_predicted_um"))
