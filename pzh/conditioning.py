@@ -197,7 +197,7 @@ class DriveEstimate:
         return self.charge_pp * triangle(self.freq * (np.asarray(t, float) - self.delay))
 
     def describe(self) -> str:
-        return (f"square current fitted to the recorded current: {self.charge_pp * 1e3:.4g} "
+        return (f"square-current drive {self.charge_pp * 1e3:.4g} "
                 f"+- {self.charge_pp_se * 1e3:.2g} mC p-p ({self.relative_se * 100:.2g} %), "
                 f"delay {self.delay * 1e3:.3f} +- {self.delay_se * 1e3:.2g} ms, offset "
                 f"{self.offset * 1e3:.3g} mA, residual {self.noise_rms * 1e3:.3g} mA rms, "

@@ -64,7 +64,7 @@ class FreeParameter:
         return math.exp(p) if self.transform == "log" else p
 
 
-DRIVES = ("auto", "recorded", "current-fit", "square-current")
+DRIVES = ("auto", "recorded", "current-fit", "commanded", "square-current")
 
 
 def drive_gain_name(path: Path) -> str:
@@ -82,7 +82,10 @@ class ExperimentSpec:
     """Where the model's charge comes from:
 
     - ``"auto"`` (default): a recorded charge (or voltage) column as recorded; a recorded
-      current by ``"current-fit"``.
+      current by ``"commanded"`` where the experiment file states the amplifier's setting
+      (``[drive]``), else by ``"current-fit"``.
+    - ``"commanded"``: the stated setting and the current's estimate combined (inverse
+      variance), the phase from the current.
     - ``"recorded"``: the charge conditioned from the DAQ's columns (a current integrated,
       offset and drift removed: its random walk stays in the drive).
     - ``"current-fit"``: the triangular charge of the square-wave current fitted to the
@@ -260,13 +263,22 @@ def _resolve_drive(e: ExperimentSpec, ex: Experiment, where: str) -> ExperimentS
     concrete, the current's square wave estimated, the gain's prior set)."""
     drive = e.drive
     if drive == "auto":
-        drive = "current-fit" if "current" in ex.raw else "recorded"
+        drive = ("commanded" if ex.commanded is not None else "current-fit") \
+            if "current" in ex.raw else "recorded"
     est = None
-    if drive == "current-fit":
+    if drive in ("current-fit", "commanded"):
         if "current" not in ex.raw:
-            raise SpecError(f"{where}: drive = \"current-fit\" needs a current column "
+            raise SpecError(f"{where}: drive = \"{drive}\" needs a current column "
                             f"({e.path.name} maps none); use drive = \"recorded\"")
         est = estimate_square_drive(ex.t - ex.t[0], ex.raw["current"], float(ex.freq))
+    if drive == "commanded":
+        c = ex.commanded
+        if c is None:
+            raise SpecError(f"{where}: drive = \"commanded\" needs a [drive] table in "
+                            f"{e.path.name} (e.g. charge = \"6.5 mC\", tolerance = \"2 %\")")
+        w_c, w_e = 1.0 / (c.tolerance * c.charge_pp) ** 2, 1.0 / est.charge_pp_se**2
+        q = (w_c * c.charge_pp + w_e * est.charge_pp) / (w_c + w_e)
+        est = replace(est, charge_pp=q, charge_pp_se=1.0 / math.sqrt(w_c + w_e))
     sd = e.drive_gain_sd
     if sd is None:
         sd = est.relative_se if est is not None else 0.0
@@ -295,11 +307,11 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
     t = exp.t[idx] - exp.t[0]
     y = exp.xc_um[idx]
     w_full = exp.charge if exp.charge is not None else exp.voltage
-    if spec.drive == "current-fit":
+    if spec.drive in ("current-fit", "commanded"):
         est = spec.drive_estimate or estimate_square_drive(exp.t - exp.t[0],
                                                            exp.raw["current"], exp.freq)
         w_full = est.charge(exp.t - exp.t[0])
-        exp.report.append(f"drive: {est.describe()}")
+        exp.report.append(f"drive ({spec.drive}): {est.describe()}")
     elif spec.drive == "square-current":
         if exp.charge is None or not exp.freq:
             raise SpecError(f"{spec.path}: drive = \"square-current\" needs a current or "

@@ -24,6 +24,16 @@ and says which rig and which test it is::
     resample = "2 kHz"
     gaps = "error"                       # or "interpolate"
 
+    [drive]                              # optional: what the amplifier was set to
+    waveform = "square-current"          # a current amplifier with a square command
+    charge = "6.5 mC"                    # peak to peak (or level = "195 mA")
+    tolerance = "2 %"                    # the setting's accuracy (one standard deviation)
+    phase = "current"                    # the phase from the recorded current
+
+A fit combines a stated setting with the estimate from the recorded current
+(:func:`pzh.conditioning.estimate_square_drive`) by inverse variance
+(``drive = "commanded"``, the default where ``[drive]`` is given).
+
 Every error names the file, the line or column, and the fix. A CSV may start with a block of
 metadata lines beginning with ``#`` (``# key: value`` or ``# key = value``).
 """
@@ -60,6 +70,59 @@ class ExperimentError(ValueError):
     """An experiment description or its CSV is not usable; the message says where and how."""
 
 
+@dataclass(frozen=True)
+class CommandedDrive:
+    """What the amplifier was set to (the experiment file's ``[drive]``): a square-wave
+    current whose triangular charge has ``charge_pp`` [C] peak to peak, known to
+    ``tolerance`` (relative standard deviation); the phase from the recorded ``current``."""
+
+    charge_pp: float
+    tolerance: float
+    phase: str = "current"
+
+
+def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDrive | None:
+    """``[drive] waveform = "square-current", charge = "6.5 mC"`` (or ``level = "195 mA"``,
+    the current's amplitude: ``charge = level / (2 f)``), ``tolerance = "2 %"``,
+    ``phase = "current"``."""
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise ExperimentError(f"{src}: [drive] must be a table, e.g. [drive] waveform = "
+                              "\"square-current\", charge = \"6.5 mC\", tolerance = \"2 %\"")
+    allowed = {"waveform", "charge", "level", "tolerance", "phase"}
+    if set(table) - allowed:
+        raise ExperimentError(f"{src}: unknown key(s) drive.{sorted(set(table) - allowed)}; "
+                              f"allowed: {sorted(allowed)}")
+    if table.get("waveform", "square-current") != "square-current":
+        raise ExperimentError(f"{src}: drive.waveform = {table['waveform']!r}; pzh knows "
+                              "\"square-current\" (a current amplifier with a square command)")
+    if ("charge" in table) == ("level" in table):
+        raise ExperimentError(f"{src}: [drive] needs one of charge (peak-to-peak, e.g. "
+                              "\"6.5 mC\") or level (the current's amplitude, e.g. \"195 mA\")")
+    if "charge" in table:
+        q = _q(table["charge"], "charge", "drive.charge", src)
+    else:
+        if not freq:
+            raise ExperimentError(f"{src}: drive.level needs experiment.frequency")
+        q = _q(table["level"], "current", "drive.level", src) / (2.0 * freq)
+    if not q > 0:
+        raise ExperimentError(f"{src}: the drive's charge must be > 0")
+    tol = str(table.get("tolerance", "2 %")).strip()
+    try:
+        tolerance = float(tol[:-1]) / 100 if tol.endswith("%") else float(tol)
+    except ValueError:
+        raise ExperimentError(f"{src}: drive.tolerance = {tol!r}; write e.g. \"2 %\" or "
+                              "0.02") from None
+    if not 0 < tolerance < 0.5:
+        raise ExperimentError(f"{src}: drive.tolerance must lie in (0, 50 %), e.g. \"2 %\"")
+    phase = str(table.get("phase", "current"))
+    if phase != "current":
+        raise ExperimentError(f"{src}: drive.phase = {phase!r}; pzh takes the phase from the "
+                              "recorded current (phase = \"current\")")
+    return CommandedDrive(q, tolerance, phase)
+
+
 @dataclass
 class Experiment:
     """A measured (or synthetic) test, conditioned and ready to compare with the model.
@@ -85,6 +148,7 @@ class Experiment:
     metadata: dict[str, str] = field(default_factory=dict)
     report: list[str] = field(default_factory=list)
     sha256: str = ""
+    commanded: CommandedDrive | None = None
 
     @property
     def rate(self) -> float:
@@ -221,10 +285,10 @@ def load_experiment(path: str | Path) -> Experiment:
         spec = tomllib.loads(src.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ExperimentError(f"{src}: not valid TOML ({exc})") from None
-    unknown = set(spec) - {"experiment", "columns", "conditioning"}
+    unknown = set(spec) - {"experiment", "columns", "conditioning", "drive"}
     if unknown:
         raise ExperimentError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: "
-                              "[experiment], [columns], [conditioning]")
+                              "[experiment], [columns], [conditioning], [drive]")
     exp = spec.get("experiment")
     if not isinstance(exp, dict):
         raise ExperimentError(f"{src}: missing [experiment] table (name, csv, rig, kind)")
@@ -389,7 +453,13 @@ def load_experiment(path: str | Path) -> Experiment:
                       f"{len(windows['B'])} open window(s)")
     pressures = {k[len(PRESSURE_PREFIX):]: v for k, v in sig.items()
                  if k.startswith(PRESSURE_PREFIX)}
+    commanded = _commanded_drive(spec.get("drive"), freq, src)
+    if commanded is not None:
+        report.append(f"amplifier set to a square current of {commanded.charge_pp * 1e3:.4g} "
+                      f"mC p-p +- {commanded.tolerance * 100:.3g} % (phase from "
+                      f"{commanded.phase})")
     return Experiment(
+        commanded=commanded,
         name=str(exp.get("name", src.stem)), source=src, csv=csv,
         rig=str(exp.get("rig", "nasser2000-double-ended")), kind=kind, freq=freq,
         pattern=exp.get("pattern"), t=t, displacement=x, charge=charge, voltage=voltage,

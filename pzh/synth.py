@@ -43,6 +43,9 @@ class SynthSettings:
     adc_bits: int = 16  # over +-half range (displacement) and +-5 A (current)
     valve_noise: float = 0.05  # [V]
     seed: int = 0
+    commanded_tolerance: float | None = None
+    """Write the amplifier's setting into the description (``[drive]``: the true charge,
+    this relative tolerance), as a lab that notes it would."""
     lump_factor: int = 1
     """Lumps per segment times the rig's: above 1 the data come from a finer network than
     the one a fit uses (a different discretisation of the same rig), integrated by IDAS at
@@ -145,6 +148,10 @@ displacement = {{ column = "x_um", unit = "um" }}
 [conditioning]
 vibrometer_half_range = "{hr * 1e6:g} um"
 '''
+    if s.commanded_tolerance is not None:
+        toml += (f'\n[drive]                  # what the amplifier was set to\n'
+                 f'waveform = "square-current"\ncharge = "{amplitude * 1e3:g} mC"\n'
+                 f'tolerance = "{s.commanded_tolerance * 100:g} %"\nphase = "current"\n')
     truth = {
         "synthetic": True,
         "pzh_version": __version__,

@@ -294,3 +294,46 @@ def test_validation_experiments_are_predicted_not_fitted(tmp_path):
     assert abs(v["table_5_1_5_2"]["fund_pct"]) < 1.0  # the fundamental within 1 %
     out = tmp_path / "out"
     assert "## Validation" in write_report(write_result(r, out)).read_text()
+
+
+def test_a_stated_amplifier_setting_joins_the_current_estimate(tmp_path):
+    """offset25 at 3 Hz, 3 cycles, 400 mA rms: the current alone gives the level to about
+    11 %; with the setting stated to 2 % (``[drive]``) the drive is their inverse-variance
+    combination, its error below both, and the gain's prior that error."""
+    import math
+
+    p = synthesize(tmp_path, "p3", pattern="offset25", freq=3.0, cycles=3,
+                   transition_time=0.05,
+                   settings=SynthSettings(rate=10e3, seed=8, current_noise=0.4,
+                                          commanded_tolerance=0.02))
+    ex = load_experiment(p["toml"])
+    assert ex.commanded.charge_pp == pytest.approx(6.5e-3) and ex.commanded.tolerance == 0.02
+    f = tmp_path / "s.toml"
+    f.write_text(SPEC.format(exp="p3.toml", params='"air.cylinder" = { guess = 0.01, '
+                             'min = 1e-5, max = 0.2 }'))
+    e = load_spec(f).experiments[0]
+    assert e.drive == "commanded"
+    from pzh.conditioning import estimate_square_drive
+
+    alone = estimate_square_drive(ex.t - ex.t[0], ex.raw["current"], 3.0)
+    assert alone.relative_se > 0.06
+    expect = 1 / math.sqrt(1 / (0.02 * 6.5e-3) ** 2 + 1 / alone.charge_pp_se**2)
+    assert e.drive_estimate.charge_pp_se == pytest.approx(expect)
+    assert e.drive_gain_sd == pytest.approx(expect / e.drive_estimate.charge_pp)
+    assert abs(e.drive_estimate.charge_pp / 6.5e-3 - 1) < 3 * e.drive_gain_sd
+    assert e.drive_estimate.delay == alone.delay  # the phase from the current
+
+
+def test_bad_drive_tables_are_refused(tmp_path):
+    from pzh.io import ExperimentError
+
+    p = synthesize(tmp_path, "o", pattern="one-sided-B", freq=50.0, cycles=2,
+                   settings=SynthSettings(rate=5e3, seed=1))
+    base = p["toml"].read_text()
+    for table, match in (('[drive]\ncharge = "6.5 mC"\nslew = 3\n', "unknown key"),
+                         ('[drive]\ntolerance = "2 %"\n', "needs one of charge"),
+                         ('[drive]\ncharge = "6.5 mC"\nphase = "valves"\n', "phase"),
+                         ('[drive]\ncharge = "6.5 V"\n', "drive.charge")):
+        p["toml"].write_text(base + table)
+        with pytest.raises(ExperimentError, match=match):
+            load_experiment(p["toml"])
