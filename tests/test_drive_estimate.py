@@ -35,7 +35,9 @@ def test_standard_errors_match_the_spread_of_repeated_recordings(freq, cycles):
         amp_se.append(d.charge_pp_se)
         dly.append(d.delay)
         dly_se.append(d.delay_se)
-    amp, dly = np.array(amp), np.array(dly)
+    T = 1.0 / freq
+    amp = np.array(amp)
+    dly = np.mod(np.array(dly) - 0.0123 + 0.5 * T, T) - 0.5 * T + 0.0123  # one period
     theory = 0.4 / (2 * freq * Q_PP * np.sqrt(t.size))
     assert np.mean(amp_se) / Q_PP == pytest.approx(theory, rel=0.2)
     assert 0.6 < np.std(amp) / np.mean(amp_se) < 1.6
