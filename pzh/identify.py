@@ -1047,6 +1047,12 @@ def write_report(result_json: str | Path) -> Path:
         a.legend(loc="best")
         a.set_title(tr["name"], fontsize=10)
         b.plot(t, m - f, ".", ms=2, color="C3")
+        sigma = next((e["noise_um"] for e in doc["experiments"] if e["name"] == tr["name"]),
+                     None)
+        if sigma:
+            b.axhspan(-2 * sigma, 2 * sigma, color="0.85", zorder=0,
+                      label="+-2 x noise level")
+            b.legend(loc="upper right", fontsize=8)
         b.set_ylabel("residual [um]")
         b.set_xlabel("time [s]")
         for ax in (a, b):
