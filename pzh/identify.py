@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from pzh import __version__
+from pzh import __version__, modal
 from pzh.conditioning import DriveEstimate, estimate_square_drive, square_current_charge
 from pzh.drives import Drive
 from pzh.io import Experiment, ExperimentError, load_experiment
@@ -41,6 +41,7 @@ from pzh.simulate import (
     input_grid,
     recorded_schedule,
     timing_symbols,
+    uses_modal,
     valve_times,
 )
 
@@ -397,11 +398,103 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
     """``f(theta) -> (x_c [um] at the fit samples, d x_c / d theta)`` for one experiment.
 
     Built for the numeric values in ``values`` (they decide the split grid: ramp ends move
-    with the transition times); ``theta`` are the ``free`` parameters in SI.
+    with the transition times); ``theta`` are the ``free`` parameters in SI. Only the
+    directions the experiment depends on are integrated (its own drive gain, the model's
+    parameters, the transition times where its valves move); the others are zero columns.
+
+    At a fixed valve state (the one-sided tests) under ``method = "auto"`` the trace comes
+    from the modal integrator and its Jacobian from central differences on one step plan
+    (:func:`modal_sensitivities`); otherwise from IDAS with the variational equations
+    (:func:`sensitivity_dae`).
     """
-    timing_names = [n for n in free if n in TIMING_PARAMS]
     timing_vals = {n: values[n] for n in TIMING_PARAMS if n in values}
     sched = _schedule(model, pe, timing_vals)
+    gain = drive_gain_name(pe.spec.path)
+    timing_names = [n for n in free if n in TIMING_PARAMS and sched.windows]
+    active = [n for n in free if n in model.p_names or n == gain or n in timing_names]
+    if uses_modal(solver, sched):
+        return _zero_padded(modal_sensitivities(model, pe, active, values, solver, sched),
+                            free, active)
+    return _zero_padded(_idas_sensitivities(model, pe, active, values, solver, sched),
+                        free, active)
+
+
+def _zero_padded(f, free: list[str], active: list[str]):
+    """``f`` of the ``active`` directions as a function of all ``free`` ones (zero columns)."""
+    cols = [free.index(n) for n in active]
+
+    def evaluate(theta):
+        y, Ja = f(np.asarray(theta, float)[cols])
+        J = np.zeros((y.size, len(free)))
+        J[:, cols] = Ja
+        return y, J
+
+    return evaluate
+
+
+FD_STEP = 1e-4
+"""Relative step of :func:`modal_sensitivities`' central differences."""
+
+
+def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str],
+                        values: dict[str, float], solver: SolverOptions, sched):
+    """``f(theta) -> (x_c [um], d x_c / d theta)`` of a fixed-valve experiment by the modal
+    integrator, the Jacobian by central differences (relative step :data:`FD_STEP`).
+
+    Every perturbed run takes the steps of the run at ``theta`` (``modal.integrate``'s
+    ``plan``), so the trace is a smooth function of the parameters and the quotient's error
+    is its truncation, O(step^2): on the lab set's osc-B-50Hz test the Jacobian agrees with
+    IDAS's variational equations at rtol 1e-8 to 1e-5 relative (the gain's column 4e-4, the
+    drive's start), at 0.8-1.5 s for five directions against 7 s for IDAS at its default
+    tolerances, which must resolve every lump's ringing after every drive corner
+    (``tests/test_identify.py``; docs/identification.md). Falls back to IDAS where the modal
+    iteration does not converge.
+    """
+    drive = Drive(t=pe.t, w=pe.w, kind="charge" if model.control != "voltage" else "voltage")
+    t_grid, U, _ = input_grid(drive, sched)
+    U = np.asarray(U, dtype=float)
+    gain = drive_gain_name(pe.spec.path)
+    rows = np.searchsorted(t_grid, pe.t - 1e-12)
+    ix = model.index["x_c"]
+    scale = model.x_scale[ix] * 1e6
+    fallback = []
+
+    def trace(v: dict[str, float], plan=None):
+        g = v.get(gain, 1.0)
+        Ug = U.copy()
+        Ug[0] *= g
+        x0, _ = model.rest_state(w0=g * float(pe.w[0]))
+        p = model.params({k: x for k, x in v.items() if k in model.p_names})
+        run = modal.integrate(model, t_grid, Ug, x0, p, tol=solver.atol, rtol=solver.rtol,
+                              plan=plan)
+        return run.X[ix, rows] * scale, run.plan
+
+    def evaluate(theta):
+        if fallback:
+            return fallback[0](theta)
+        v = dict(values)
+        v.update(zip(free, map(float, theta), strict=True))
+        try:
+            y, plan = trace(v)
+            J = np.zeros((y.size, len(free)))
+            for j, n in enumerate(free):
+                h = FD_STEP * (abs(v[n]) or 1.0)
+                up, down = dict(v), dict(v)
+                up[n] += h
+                down[n] -= h
+                J[:, j] = (trace(up, plan)[0] - trace(down, plan)[0]) / (2 * h)
+        except modal.ModalError:
+            fallback.append(_idas_sensitivities(model, pe, free, values, solver, sched))
+            return fallback[0](theta)
+        return y, J
+
+    return evaluate
+
+
+def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str],
+                        values: dict[str, float], solver: SolverOptions, sched):
+    """``f(theta) -> (x_c [um], d x_c / d theta)`` by IDAS on :func:`sensitivity_dae`."""
+    timing_names = [n for n in free if n in TIMING_PARAMS]
     drive = Drive(t=pe.t, w=pe.w, kind="charge" if model.control != "voltage" else "voltage")
     th_t = ca.MX.sym("th", len(timing_names))
     t_grid, U, _ = input_grid(drive, sched, timing_symbols(timing_names, sched, th_t)
@@ -498,17 +591,22 @@ def _worker_init(spec: FitSpec) -> None:
 
 
 def _worker_evaluate(i: int, names: list[str], vals: dict[str, float],
-                     solver: SolverOptions) -> tuple[np.ndarray, np.ndarray]:
-    return _evaluate_experiment(_WORKER["exps"], _WORKER["models"], i, names, vals, solver)
+                     solver: SolverOptions) -> tuple[tuple[np.ndarray, np.ndarray], float]:
+    """``(y, J)`` of experiment ``i`` and the seconds it took."""
+    t0 = time.perf_counter()
+    out = _evaluate_experiment(_WORKER["exps"], _WORKER["models"], i, names, vals, solver)
+    return out, time.perf_counter() - t0
 
 
 class _Evaluator:
     """Simulates every experiment with sensitivities, in this process or in ``jobs`` worker
     processes (each builds its models once; experiments are independent, so they run in
-    parallel and come back in order)."""
+    parallel and come back in order). The longest experiments of the last evaluation are
+    submitted first, so that the short ones fill the gaps (longest-processing-time order)."""
 
     def __init__(self, spec: FitSpec, exps, jobs: int) -> None:
         self.exps, self.models = exps, {}
+        self.seconds = [0.0] * len(exps)
         self.pool = None
         if not (jobs > 1 and len(exps) > 1):
             self.models = _models(spec, exps)  # workers build their own otherwise
@@ -534,11 +632,13 @@ class _Evaluator:
         from concurrent.futures.process import BrokenProcessPool
 
         try:
-            futs = [self.pool.submit(_worker_evaluate, i, names, vals, solver)
-                    for i in range(len(self.exps))]
-            for f in futs:
+            order = sorted(range(len(self.exps)), key=lambda i: -self.seconds[i])
+            futs = {i: self.pool.submit(_worker_evaluate, i, names, vals, solver)
+                    for i in order}
+            for i in range(len(self.exps)):
                 try:
-                    out.append(f.result())
+                    result, self.seconds[i] = futs[i].result()
+                    out.append(result)
                 except BrokenProcessPool:
                     raise
                 except RuntimeError as exc:

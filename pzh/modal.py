@@ -519,6 +519,7 @@ class ModalRun:
     refinements: int = 0
     need: np.ndarray | None = None  # the states the remainder reads (full-x indices)
     trace: np.ndarray | None = None  # those states at the run's end after every pass
+    plan: tuple[np.ndarray, np.ndarray] | None = None  # the accepted steps (integrate's plan)
 
 
 class _Scratch:
@@ -604,7 +605,8 @@ _ONE_THREAD_BLAS = _OneThreadBLAS()
 
 
 def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p: np.ndarray,
-              tol: float, rtol: float = 0.0, options: ModalOptions | None = None) -> ModalRun:
+              tol: float, rtol: float = 0.0, options: ModalOptions | None = None,
+              plan: tuple[np.ndarray, np.ndarray] | None = None) -> ModalRun:
     """Scaled states on the grid ``t`` from ``x0`` for inputs ``U`` constant on each interval
     (drive rate, valve openings ``a + b t``); the openings must be fixed (``b = 0``).
 
@@ -617,12 +619,16 @@ def integrate(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray, p:
     for the next run on the same grid. Raises :class:`ModalError` if that is not enough or
     the iteration does not converge.
 
+    ``plan`` (a run's ``plan``) takes exactly those steps, unrefined: runs at nearby
+    parameters on one plan are a smooth function of the parameters, which is what a
+    difference quotient needs (the step choice would otherwise jump between them).
+
     The loops over modes run on all cores (numba); BLAS is held to one thread meanwhile, as
     its idle threads spin on the cores the loops need (measured: 25 % slower on two
     cores)."""
     # a diverging iteration is detected and raised; numpy need not warn on its way there
     with _ONE_THREAD_BLAS, np.errstate(over="ignore", invalid="ignore"):
-        return _integrate_run(model, t, U, x0, p, tol, rtol, options or ModalOptions())
+        return _integrate_run(model, t, U, x0, p, tol, rtol, options or ModalOptions(), plan)
 
 
 def unrefined_runs(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray,
@@ -644,7 +650,8 @@ def unrefined_runs(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarra
 
 
 def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray,
-                   p: np.ndarray, tol: float, rtol: float, opts: ModalOptions) -> ModalRun:
+                   p: np.ndarray, tol: float, rtol: float, opts: ModalOptions,
+                   given: tuple[np.ndarray, np.ndarray] | None = None) -> ModalRun:
     if U.shape[0] > 1 and (np.ptp(U[1:], axis=1).max() > 0 or np.abs(U[[2, 4]]).max() > 0):
         raise ValueError("modal integration needs fixed valve openings (no valve switching)")
     x0 = np.asarray(x0, float)
@@ -653,7 +660,7 @@ def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarra
     form = modal_form(model, x0, u_ref, p)
     h = np.diff(t)
     key = (t.tobytes(), U[0].tobytes(), x0.tobytes(), tol, rtol, opts.h_max)
-    plan = form.memo.get("plan", {}).get(key)
+    plan = given or form.memo.get("plan", {}).get(key)
     if plan is None:
         sub = np.maximum(1, np.ceil(h / opts.h_max - 1e-9).astype(int))
         plan = sub, _groups(h, U[0], sub, opts.h_max)
@@ -666,6 +673,9 @@ def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarra
     for k in range(opts.max_refinements + 1):
         run = _integrate(model, form, t, U, x0, plan, tol, rtol, opts.max_passes,
                          opts.error_factor, opts.output_share)
+        run.plan = plan
+        if given is not None:
+            return run
         if run.error <= opts.error_factor:
             run.refinements = k
             remember(start.memo, "plan", key, lambda plan=plan: plan, keep=16)

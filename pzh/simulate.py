@@ -91,6 +91,13 @@ TIGHT = SolverOptions(method="idas", rtol=1e-8, atol=1e-8, max_order=5)
 """Tolerances for references and conservation checks."""
 
 
+def uses_modal(solver: SolverOptions, schedule: ValveSchedule) -> bool:
+    """Whether ``method = "auto"`` takes the modal integrator: a fixed valve state (no
+    switching), the ODE form, and a tolerance the modal fixed point reaches cheaply."""
+    return (solver.method == "auto" and not schedule.windows and not solver.keep_algebraic
+            and solver.atol >= 1e-4)
+
+
 @dataclass
 class SimResult:
     """Time traces of one simulation, in physical units."""
@@ -427,7 +434,7 @@ def simulate(
         x0, _ = model.rest_state(w0=float(drive.w[0]))
     X, used = None, ""
     fixed = not schedule.windows and not solver.keep_algebraic
-    if solver.method == "modal" or (solver.method == "auto" and fixed and solver.atol >= 1e-4):
+    if solver.method == "modal" or uses_modal(solver, schedule):
         if not fixed:
             raise ValueError("method='modal' needs a fixed valve state (no switching) and "
                              "keep_algebraic=False; use method='idas' or 'auto'")
@@ -604,7 +611,12 @@ def recorded_schedule(
     fixed: dict[str, float] | None = None,
 ) -> ValveSchedule:
     """The schedule of a recording: its command windows shifted to start at ``t0``, or fixed
-    openings (valve B open by default) when no commands were recorded."""
+    openings (valve B open by default) when no commands were recorded. Commands that hold
+    every valve in one state for the whole record (a one-sided test) are that fixed state,
+    so that such a run takes the fixed-state integrator."""
+    if windows and all(w in ([], [(-np.inf, np.inf)]) for w in windows.values()):
+        return ValveSchedule({}, times, "recorded commands (fixed)",
+                             fixed={v: 1.0 if windows.get(v) else 0.0 for v in ("A", "B")})
     if windows:
         wins = {v: [(a - t0, b - t0) for a, b in windows.get(v, [])] for v in ("A", "B")}
         return ValveSchedule(wins, times, "recorded commands")

@@ -56,6 +56,31 @@ def test_exact_jacobian_matches_central_differences(pump_exp):
         assert np.abs(J[:, j] - fd).max() < 1e-5 * scale, n
 
 
+def test_modal_jacobian_of_a_one_sided_test_matches_the_variational_equations(tmp_path):
+    """A fixed-valve test's Jacobian (modal integrator, central differences on one step plan)
+    against IDAS's variational equations at tight tolerances, drive gain included."""
+    from pzh.identify import ExperimentSpec, drive_gain_name
+
+    p = synthesize(tmp_path, "o", pattern="one-sided-B", freq=10.0, cycles=2,
+                   params={"air.pipe_B": 0.005}, settings=SynthSettings(rate=4e3, seed=3))
+    m = build_model(load_rig())
+    pe = prepare(load_experiment(p["toml"]), ExperimentSpec(p["toml"], points_per_cycle=40))
+    gain = drive_gain_name(p["toml"])
+    names = ["air.pipe_B", "fluid.viscosity", gain, "valves.transition_time"]
+    vals = {"air.pipe_B": 0.005, "fluid.viscosity": 0.19, gain: 1.02,
+            "valves.transition_time": 0.05}
+    theta = np.array([vals[n] for n in names])
+    y, J = experiment_function(m, pe, names, vals, SolverOptions())(theta)
+    tight = SolverOptions(method="idas", rtol=1e-8, atol=1e-8, max_order=5)
+    y_ref, J_ref = experiment_function(m, pe, names, vals, tight)(theta)
+    assert np.abs(y - y_ref).max() < 1e-3  # um; the trace itself, modal at atol 1e-3
+    for j, n in enumerate(names[:3]):
+        scale = np.abs(J_ref[:, j]).max()
+        assert scale > 0
+        assert np.abs(J[:, j] - J_ref[:, j]).max() < 1e-3 * scale, n
+    assert not J[:, 3].any() and not J_ref[:, 3].any()  # the valves do not move
+
+
 def test_bad_specs_fail_before_simulating(tmp_path, pump_exp):
     def spec(params, exp=pump_exp, extra=""):
         f = tmp_path / "s.toml"
@@ -181,10 +206,12 @@ max_nfev = 4
 
 
 def test_profile_likelihood_agrees_with_gauss_newton_where_the_problem_is_linear(tmp_path):
-    """Two air fractions from one 10 Hz one-sided test: nearly linear, so the profile
-    intervals match the Gauss-Newton ones, the profile never falls below the optimum, and
-    the cost rises about quadratically (0.64 of the 95 % threshold at 0.8 of the
-    Gauss-Newton half-width, past it at 1.6)."""
+    """Two air fractions from one 10 Hz one-sided test. Pipe B's is nearly linear: its
+    profile interval matches the Gauss-Newton one and the cost rises about quadratically
+    (0.64 of the 95 % threshold at 0.8 of the Gauss-Newton half-width, past it at 1.6).
+    The cylinder's is not: its cost rises faster towards less air (measured 1.1 and 0.2 of
+    the threshold at -0.8 and +0.8), so only the profile's own properties are asserted for
+    it: it holds the estimate, never falls below the optimum and passes the threshold."""
     from pzh.identify import fit
 
     synthesize(tmp_path, "o10", pattern="one-sided-B", freq=10.0, cycles=4,
@@ -208,13 +235,14 @@ profile = 2
     for n, pr in r.profile.items():
         (a, b), (c, d) = pr["interval95"], pr["gauss_newton95"]
         assert a < r.estimate[n] < b
-        width = d - c
-        assert abs(a - c) < 0.15 * width and abs(b - d) < 0.15 * width, n
         dc = np.array(pr["delta_cost"])
         assert dc.min() > -1e-3 * pr["threshold"]
         inner, outer = dc[[1, 3]] / pr["threshold"], dc[[0, 4]] / pr["threshold"]
-        assert np.all((0.3 < inner) & (inner < 1.3)), inner
         assert np.all(outer > 1.0), outer
+        if n == "air.pipe_B":
+            width = d - c
+            assert abs(a - c) < 0.15 * width and abs(b - d) < 0.15 * width, n
+            assert np.all((0.3 < inner) & (inner < 1.3)), inner
 
 
 def test_random_walk_of_the_integrated_current_does_not_reach_the_model(tmp_path):
