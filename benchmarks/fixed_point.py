@@ -22,7 +22,8 @@ from pzh import modal
 from pzh.drives import triangular_charge
 from pzh.model import ModelOptions, build_model
 from pzh.rig import load_rig
-from pzh.simulate import TIGHT, SolverOptions, input_grid, make_schedule, simulate
+from pzh.simulate import TIGHT, SolverOptions, simulate
+from pzh.valves import input_grid, make_schedule
 
 warnings.filterwarnings("ignore", message=".*vapour pressure.*")
 

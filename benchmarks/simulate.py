@@ -26,7 +26,8 @@ from scipy.integrate import solve_ivp
 from pzh.drives import triangular_charge
 from pzh.model import ModelOptions, build_model
 from pzh.rig import load_rig
-from pzh.simulate import SolverOptions, input_grid, make_schedule, simulate
+from pzh.simulate import SolverOptions, simulate
+from pzh.valves import input_grid, make_schedule
 
 warnings.filterwarnings("ignore", message=".*vapour pressure.*")
 REF = SolverOptions(method="idas", rtol=1e-10, atol=1e-10, max_order=5)

@@ -91,7 +91,8 @@ def _fitted_params(path: str | None) -> tuple[dict[str, float], float | None]:
     without one. A file that is not a fit result is one clear error."""
     if not path:
         return {}, None
-    from pzh.predict import _split_params, params_from_result
+    from pzh.predict import params_from_result
+    from pzh.valves import split_timing
 
     try:
         values = params_from_result(path)
@@ -101,7 +102,8 @@ def _fitted_params(path: str | None) -> tuple[dict[str, float], float | None]:
     except (ValueError, KeyError, TypeError) as exc:
         raise RigError(f"--params {path}: not a result.json of pzh fit ({exc}); give the "
                        "file pzh fit wrote") from None
-    return _split_params(values, None)
+    model, timing = split_timing(values)
+    return model, timing.get("valves.transition_time")
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -109,8 +111,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     from pzh.metrics import displacement_per_cycle, return_per_cycle
     from pzh.model import ModelOptions, build_model
-    from pzh.simulate import SolverOptions, make_schedule, simulate
+    from pzh.simulate import SolverOptions, simulate
     from pzh.twostage import simulate_two_stage
+    from pzh.valves import make_schedule
 
     rig = load_rig(args.rig, parse_set(args.overrides))
     drive = _drive_from_args(args)
@@ -245,15 +248,16 @@ def cmd_poles(args: argparse.Namespace) -> int:
 def cmd_convergence(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from pzh.linear import chain_convergence, first_converged, rig_convergence
+    from pzh.linear import TABLE_3_3, chain_convergence, first_converged, rig_convergence
     from pzh.simulate import write_atomic_csv
 
     if args.chain:
         if args.chain != "thesis-table-3.3":
             raise RigError(f"--chain {args.chain!r}: the only chain is thesis-table-3.3")
         rows = chain_convergence(args.max_lumps)
-        print("generic chain of sec. 3.6.3 (table 3.3: k_o 1.26e4 N/m, b_o 48.9 kg/s, "
-              "m_o 8.74e-3 kg, k_in 1e4 N/m)")
+        c = TABLE_3_3
+        print(f"generic chain of sec. 3.6.3 (table 3.3: k_o {c['k_o']:g} N/m, b_o "
+              f"{c['b_o']:g} kg/s, m_o {c['m_o']:g} kg, k_in {c['k_in']:g} N/m)")
         print(f"  {'lumps':>5s} {'slowest pole [Hz]':>18s} {'change [%]':>11s}")
         for r in rows:
             print(f"  {r['lumps']:5d} {r['slowest_pole_hz']:18.3f} {r['change_pct']:11.3f}")
@@ -390,16 +394,17 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
-DEFAULT_SPEC = Path(__file__).resolve().parents[1] / "identification" / "caseII.toml"
+DEFAULT_SPEC = Path(__file__).resolve().parents[1] / "identification" / "lab.toml"
+"""The README's main job: the lab-like recordings of measurements/lab."""
 
 
 def _default_spec() -> Path:
-    here = Path("identification/caseII.toml")
+    here = Path("identification/lab.toml")
     if here.exists():
         return here
     if DEFAULT_SPEC.exists():
         return DEFAULT_SPEC
-    raise RigError("no fit specification given and the bundled identification/caseII.toml "
+    raise RigError("no fit specification given and the bundled identification/lab.toml "
                    "is not found (run pzh fit from a checkout, or give SPEC.toml)")
 
 

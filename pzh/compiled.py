@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from pzh.fastcall import call
+from pzh.files import write_text
 from pzh.model import remember
 
 _BINARY = {
@@ -122,9 +123,7 @@ def _load(source: str):
         return scope["kernel"]
     path = d / f"{name}.py"
     if not path.exists():
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(source)
-        os.replace(tmp, path)
+        write_text(path, source)
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -91,20 +91,6 @@ def triangular_charge(
                  label=f"triangular charge {amplitude*1e3:.3g} mC p-p at {freq:g} Hz")
 
 
-def square_current(
-    freq: float,
-    amplitude: float,
-    cycles: float | None = None,
-    duration: float | None = None,
-    points_per_cycle: int = 200,
-) -> Drive:
-    """Square-wave current of ``+-amplitude`` [A], positive during the first half period."""
-    pp = amplitude / (2.0 * freq) * 1.0  # charge gained in a half period
-    d = triangular_charge(freq, pp, cycles, duration, points_per_cycle)
-    return Drive(t=d.t, w=d.w, kind="charge", freq=freq,
-                 label=f"square current +-{amplitude:.3g} A at {freq:g} Hz")
-
-
 def sampled(t: np.ndarray, values: np.ndarray, kind: DriveKind) -> Drive:
     """A drive from samples: charge [C] or voltage [V] (linear in between) or current [A].
 

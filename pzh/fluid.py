@@ -264,10 +264,3 @@ def mechanical_analogue(R: float, I: float, C: float, A: float) -> dict[str, flo
     w_n = math.sqrt(k / m)
     return {"k": k, "b": b, "m": m, "f_n": w_n / (2.0 * math.pi), "zeta": b * w_n / (2.0 * k)}
 
-
-def laminar_conductance(mu: Num, length: float, D: float, A: float, ld: Num = 0.0) -> Num:
-    r"""Conductance of an open valve orifice, :math:`G = A^2 / (8\pi\mu(L + D\,(l/d)_{eq}))`.
-
-    MODEL.md sec. 4: the reciprocal of :func:`resistance` [m^3/(s Pa)].
-    """
-    return 1.0 / resistance(mu, length, D, A, ld)

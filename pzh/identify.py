@@ -16,7 +16,6 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import time
 import tomllib
 import warnings
@@ -31,18 +30,20 @@ from scipy.optimize import least_squares
 from pzh import __version__, modal
 from pzh.conditioning import DriveEstimate, estimate_square_drive, square_current_charge
 from pzh.drives import Drive
+from pzh.files import save_figure, write_text
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.metrics import comparison_table, displacement_per_cycle, noise_level
 from pzh.model import ModelOptions, UnitModel, build_model
 from pzh.rig import load_rig
-from pzh.simulate import (
+from pzh.simulate import SolverOptions, uses_modal
+from pzh.valves import (
     TIMING_PARAMS,
-    SolverOptions,
     input_grid,
     recorded_schedule,
     timing_symbols,
-    uses_modal,
+    timing_value,
     valve_times,
+    with_timing,
 )
 
 
@@ -330,15 +331,7 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
 
 
 def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]):
-    times = valve_times(model.rig)
-    from pzh.valves import ValveTimes
-
-    for v in ("A", "B"):
-        o = timing.get(f"valves.{v}.opening_time", timing.get("valves.transition_time",
-                                                              times[v].opening))
-        c = timing.get(f"valves.{v}.closing_time", timing.get("valves.transition_time",
-                                                              times[v].closing))
-        times[v] = ValveTimes(o, c, times[v].motion)
+    times = with_timing(valve_times(model.rig), timing)
     return recorded_schedule(times, pe.exp.valve_windows, float(pe.exp.t[0]),
                              pe.exp.fixed_openings)
 
@@ -502,7 +495,7 @@ def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
     nu = model.u.numel()
     if timing_names:
         Uf = ca.Function("U", [th_t], [U, ca.jacobian(ca.vec(U), th_t)])
-        th_vals = [values.get(n, sched.times["A"].opening) for n in timing_names]
+        th_vals = [values.get(n, timing_value(n, sched.times)) for n in timing_names]
         Uv, dUv = (np.asarray(a) for a in Uf(th_vals))
         dUv = dUv.reshape(nu, -1, len(timing_names), order="F")  # nu x N x n_timing
     else:
@@ -828,8 +821,7 @@ def validate(spec: FitSpec, estimate: dict[str, float],
     out = []
     for i, pe in enumerate(vexps):
         try:
-            gain, g, g_se = _validation_gain(vexps, models, i, vals, solver)
-            y, _ = _evaluate_experiment(vexps, models, i, [gain], {**vals, gain: g}, solver)
+            gain, g, g_se, y = _validation_gain(vexps, models, i, vals, solver)
         except RuntimeError as exc:  # the fit stands; say what could not be predicted
             out.append({"name": pe.exp.name, "kind": pe.exp.kind, "freq_hz": pe.exp.freq,
                         "warning": f"validation {pe.exp.name} could not be simulated "
@@ -864,26 +856,31 @@ def validate(spec: FitSpec, estimate: dict[str, float],
 
 
 def _validation_gain(vexps, models, i: int, vals: dict[str, float], solver: SolverOptions
-                     ) -> tuple[str, float, float]:
+                     ) -> tuple[str, float, float, np.ndarray]:
     """A validation test's drive is its input, not part of the identified model: where it
     comes from a noisy current, its gain is fitted to the test (the physical parameters held
-    at the estimate; prior 1 +- the level's relative standard error; three Gauss-Newton
-    steps). Returns the gain's name, value and standard error (1, 0 where not fitted)."""
+    at the estimate; prior 1 +- the level's relative standard error; Gauss-Newton until the
+    step is below a tenth of the gain's standard error, at most four simulations). Returns
+    the gain's name, value and standard error (1, 0 where not fitted) and the trace there."""
     pe = vexps[i]
     gain = drive_gain_name(pe.spec.path)
     est = pe.spec.drive_estimate
     sd = est.relative_se if est is not None else 0.0
-    g, den = 1.0, 0.0
-    if sd <= 0:
-        return gain, g, 0.0
-    for _ in range(3):
+    g, se = 1.0, 0.0
+    for k in range(4):
         y, J = _evaluate_experiment(vexps, models, i, [gain], {**vals, gain: g}, solver)
+        if sd <= 0:
+            break
         r = (y - pe.y)[pe.sel]
         r = r - r.mean()
         Jg = J[pe.sel, 0] - J[pe.sel, 0].mean()
         den = float(Jg @ Jg) / pe.sigma**2 + 1.0 / sd**2
-        g -= (float(Jg @ r) / pe.sigma**2 + (g - 1.0) / sd**2) / den
-    return gain, g, 1.0 / math.sqrt(den)
+        step = (float(Jg @ r) / pe.sigma**2 + (g - 1.0) / sd**2) / den
+        se = 1.0 / math.sqrt(den)
+        if abs(step) < 0.1 * se or k == 3:  # the trace at g is the prediction
+            break
+        g -= step
+    return gain, g, se, y
 
 
 def _profiles(spec, result, phi, n_res, evaluate, lo, hi, progress) -> dict[str, dict]:
@@ -1117,16 +1114,7 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
                        for row in result.validation],
         "traces": result.traces,
     }
-    path = out / "result.json"
-    fd, tmp = tempfile.mkstemp(prefix=".result.json.", dir=out)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text(out / "result.json", json.dumps(doc, indent=1))
 
 
 def write_report(result_json: str | Path) -> Path:
@@ -1159,7 +1147,7 @@ def write_report(result_json: str | Path) -> Path:
             ax.grid(True, alpha=0.3)
         fig.tight_layout()
         name = f"trace_{k}.png"
-        fig.savefig(out / name, dpi=110)
+        save_figure(fig, out / name, dpi=110)
         figs.append((tr["name"], name))
     lines = [f"# Fit report: {doc['spec'].get('fit', {}).get('name', '')}", "",
              f"pzh {doc['pzh_version']}, rig `{doc['rig']}`, status: {doc['status']}, "
@@ -1229,5 +1217,5 @@ def write_report(result_json: str | Path) -> Path:
                          f"| {meas:.2f} {unit} | {pred:.2f} {unit} |")
     lines += ["", "## Traces", ""] + [f"![{n}]({f})" for n, f in figs]
     rep = out / "report.md"
-    rep.write_text("\n".join(lines) + "\n")
+    write_text(rep, "\n".join(lines) + "\n")
     return rep

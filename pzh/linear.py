@@ -15,9 +15,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pzh.model import ModelOptions, UnitModel, build_model
+from pzh.model import INPUT_ROWS, U_ROW, ModelOptions, UnitModel, build_model
 from pzh.rig import Rig
-from pzh.simulate import VALVE_STATES
+from pzh.valves import VALVE_STATES
 
 INPUT_UNITS = {"charge": "mC", "current": "A", "voltage": "V"}
 
@@ -121,7 +121,8 @@ def linearize(
                          f"{'voltage' if input == 'voltage' else 'charge'}; use linear_model()")
     outputs = outputs or ["xc_um"]
     s_A, s_B = VALVE_STATES[valves]
-    u0 = np.array([0.0, s_A, 0.0, s_B, 0.0])
+    u0 = np.zeros(len(INPUT_ROWS))
+    u0[U_ROW["a_A"]], u0[U_ROW["a_B"]] = s_A, s_B
     p = model.params(params)
     x0 = np.zeros(model.nx)
     f = ca.substitute(model.ode, model.z, model.z_explicit)
@@ -227,10 +228,12 @@ def bode_summary(freqs: np.ndarray, H: np.ndarray) -> BodeSummary:
 # lump convergence (sec. 3.6.3, table 3.3, appendix C thesis_convergence.m)
 
 TABLE_3_3 = {"k_o": 1.26e4, "b_o": 48.9, "m_o": 8.74e-3, "k_in": 1e4}
+"""Table 3.3's generic chain: k_o [N/m], b_o [kg/s], m_o [kg], k_in [N/m]."""
 
 
-def thesis_chain(n: int, k_o: float = 1.26e4, b_o: float = 48.9, m_o: float = 8.74e-3,
-                 k_in: float = 1e4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def thesis_chain(n: int, k_o: float = TABLE_3_3["k_o"], b_o: float = TABLE_3_3["b_o"],
+                 m_o: float = TABLE_3_3["m_o"], k_in: float = TABLE_3_3["k_in"]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """State matrices of the generic chain of ``thesis_convergence.m`` with ``n`` lumps.
 
     Each lump has ``m = m_o/n``, ``k = k_o n``, ``b = b_o/n`` (damper to ground); the input

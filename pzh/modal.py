@@ -66,7 +66,7 @@ from threadpoolctl import ThreadpoolController
 
 from pzh.compiled import evaluate
 from pzh.fastcall import call
-from pzh.model import UnitModel, remember
+from pzh.model import U_ROW, UnitModel, remember
 
 
 class ModalError(RuntimeError):
@@ -652,7 +652,8 @@ def unrefined_runs(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarra
 def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarray,
                    p: np.ndarray, tol: float, rtol: float, opts: ModalOptions,
                    given: tuple[np.ndarray, np.ndarray] | None = None) -> ModalRun:
-    if U.shape[0] > 1 and (np.ptp(U[1:], axis=1).max() > 0 or np.abs(U[[2, 4]]).max() > 0):
+    slopes = U[[U_ROW["b_A"], U_ROW["b_B"]]]
+    if U.shape[0] > 1 and (np.ptp(U[1:], axis=1).max() > 0 or np.abs(slopes).max() > 0):
         raise ValueError("modal integration needs fixed valve openings (no valve switching)")
     x0 = np.asarray(x0, float)
     u_ref = U[:, 0].copy()

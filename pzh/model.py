@@ -64,6 +64,12 @@ SCALAR_PARAMETERS: dict[str, tuple[str, ...]] = {
 }
 
 
+INPUT_ROWS = ("rate", "a_A", "b_A", "a_B", "b_B")
+"""The model's inputs: the drive rate (charge or voltage per second) and each valve's
+opening ``s = a + b t`` on the current interval."""
+U_ROW = {n: i for i, n in enumerate(INPUT_ROWS)}
+
+
 @dataclass(frozen=True)
 class ModelOptions:
     """Choices made when the DAE is built (they change its structure, not just numbers)."""
@@ -254,10 +260,10 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     z_scale = np.full(len(algebraic), SCALES["q"])
     Z = ca.SX.sym("z", len(algebraic))
     Zp = Z * z_scale
-    u_names = ["rate", "a_A", "b_A", "a_B", "b_B"]
-    U = ca.SX.sym("u", 5)
+    u_names = list(INPUT_ROWS)
+    U = ca.SX.sym("u", len(INPUT_ROWS))
     tt = ca.SX.sym("t")
-    opening = {"A": U[1] + U[2] * tt, "B": U[3] + U[4] * tt}
+    opening = {v: U[U_ROW[f"a_{v}"]] + U[U_ROW[f"b_{v}"]] * tt for v in ("A", "B")}
 
     q = {id(b): Xp[k] for k, b in enumerate(branches)}
     q.update({id(b): Zp[k] for k, b in enumerate(algebraic)})

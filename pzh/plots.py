@@ -6,6 +6,8 @@ import os
 
 import numpy as np
 
+from pzh.files import save_figure
+
 
 def subplots(nrows: int = 1, ncols: int = 1, **kw):
     """A figure and its axes without pyplot: library plots never switch the user's backend
@@ -32,7 +34,7 @@ def bode_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: str | os.P
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     return path
 
 
@@ -66,5 +68,5 @@ def experiment_plot(e, path: str | os.PathLike):
     ax[-1].set_xlabel("time [s]")
     fig.suptitle(f"{e.name}: {e.kind}, {e.freq} Hz", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     return path

@@ -27,11 +27,19 @@ import pandas as pd
 from scipy.optimize import minimize
 
 from pzh.drives import triangular_charge
+from pzh.files import save_figure
 from pzh.metrics import displacement_per_cycle, return_per_cycle
 from pzh.model import ModelOptions, UnitModel, build_model
 from pzh.rig import Rig
-from pzh.simulate import TIMING_PARAMS, SimulationError, make_schedule, simulate
-from pzh.valves import Pattern, PatternError, overlap_free_limit, parse_pattern
+from pzh.simulate import SimulationError, simulate
+from pzh.valves import (
+    Pattern,
+    PatternError,
+    make_schedule,
+    overlap_free_limit,
+    parse_pattern,
+    split_timing,
+)
 
 
 def params_from_result(path: str | Path) -> dict[str, float]:
@@ -98,15 +106,6 @@ def pumping_model(rig: Rig) -> UnitModel:
     return _MODELS[key]
 
 
-def _split_params(params: dict[str, float] | None, t_tr: float | None):
-    """Model parameters, and the transition time (the other timing keys are not used here)."""
-    model_params = dict(params or {})
-    t = model_params.pop("valves.transition_time", t_tr)
-    for k in TIMING_PARAMS:
-        model_params.pop(k, None)
-    return model_params, t
-
-
 def _cycle_integral(t: np.ndarray, y: np.ndarray, t0: float) -> float:
     m = t >= t0 - 1e-12
     return float(np.trapezoid(y[m], t[m]))
@@ -143,7 +142,8 @@ def pumping_point(
     passed.
     """
     pattern = pattern if isinstance(pattern, Pattern) else parse_pattern(pattern)
-    model_params, t_tr = _split_params(params, transition_time)
+    model_params, timing = split_timing(params)
+    t_tr = timing.get("valves.transition_time", transition_time)
     sign = 1.0 if pattern.direction != "AB" else -1.0
     if load_force:
         model_params["load.force"] = sign * load_force
@@ -409,5 +409,5 @@ def plot_performance(df: pd.DataFrame, path: str | Path) -> Path:
     a.legend(fontsize=8)
     a.set_title("performance (dotted: overlap-free limit, table 5.3)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     return Path(path)

@@ -8,7 +8,6 @@ IDAS restarts only at the grid points.
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -22,27 +21,27 @@ from pzh import modal
 from pzh.compiled import evaluate
 from pzh.drives import Drive
 from pzh.fastcall import call
+from pzh.files import save_figure, write_atomic
 from pzh.model import UnitModel, remember
 from pzh.valves import (
+    TIMING_PARAMS,
+    VALVE_STATES,
     Pattern,
-    Piece,
+    ValveSchedule,
     ValveTimes,
-    check_timing,
-    opening_pieces,
-    parse_pattern,
-    piece_at,
+    input_grid,
+    make_schedule,
+    recorded_schedule,
+    timing_symbols,
+    timing_value,
+    valve_modes,
+    valve_pieces,
+    valve_times,
 )
 
-VALVE_STATES: dict[str, tuple[float, float]] = {
-    # name: (s_A, s_B)
-    "one-sided-B": (0.0, 1.0),
-    "one-sided-A": (1.0, 0.0),
-    "B-open": (0.0, 1.0),
-    "A-open": (1.0, 0.0),
-    "both": (1.0, 1.0),
-    "none": (0.0, 0.0),
-}
-
+__all__ = ["TIMING_PARAMS", "VALVE_STATES", "ValveSchedule", "ValveTimes", "input_grid",
+           "make_schedule", "recorded_schedule", "timing_symbols", "valve_modes",
+           "valve_pieces", "valve_times"]  # the schedules live in pzh.valves
 
 class SimulationError(RuntimeError):
     """The integrator failed; the message says where and what to try."""
@@ -219,156 +218,13 @@ class SimResult:
         fig.suptitle(title or self.label, fontsize=10)
         fig.tight_layout()
         if path is not None:
-            fig.savefig(path, dpi=120)
+            save_figure(fig, path, dpi=120)
         return fig
 
 
 def write_atomic_csv(df: pd.DataFrame, path: str | os.PathLike) -> Path:
-    """Write a CSV so that a reader never sees a half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            df.to_csv(fh, index=False, float_format="%.9g")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-@dataclass(frozen=True)
-class ValveSchedule:
-    """Command windows of both valves with their transition times: what the valves do.
-
-    ``fixed`` holds constant openings for valves held in one state (one-sided operation, or a
-    partial opening); the other valves follow their ``windows``.
-    """
-
-    windows: dict[str, list[tuple[float, float]]]
-    times: dict[str, ValveTimes]
-    label: str = ""
-    fixed: dict[str, float] = field(default_factory=dict)
-    pattern: Pattern | None = None
-    freq: float | None = None
-
-    @property
-    def is_pumping(self) -> bool:
-        return self.pattern is not None and self.pattern.is_pumping
-
-
-def valve_times(rig, transition_time: float | None = None) -> dict[str, ValveTimes]:
-    """Opening and closing times of both valves from the rig (or one value for all)."""
-    t = rig.valves.transition_time if transition_time is None else transition_time
-    return {v: ValveTimes(opening=t, closing=t, motion=rig.valves.motion) for v in ("A", "B")}
-
-
-def make_schedule(
-    valves: str | tuple[float, float] | Pattern | ValveSchedule,
-    rig,
-    freq: float | None = None,
-    t_end: float = 0.0,
-    transition_time: float | None = None,
-) -> ValveSchedule:
-    """A :class:`ValveSchedule` from a fixed state name, a pair ``(s_A, s_B)``, a pattern
-    (name or :class:`Pattern`, needing the drive frequency) or a schedule (returned as is)."""
-    if isinstance(valves, ValveSchedule):
-        return valves
-    times = valve_times(rig, transition_time)
-    if isinstance(valves, tuple):
-        s_A, s_B = (float(v) for v in valves)
-        if not (0.0 <= s_A <= 1.0 and 0.0 <= s_B <= 1.0):
-            raise ValueError(f"valve openings must be in [0, 1] (got {valves})")
-        return ValveSchedule({}, times, f"s_A={s_A:g}, s_B={s_B:g}", fixed={"A": s_A, "B": s_B})
-    if isinstance(valves, str) and valves in VALVE_STATES:
-        s_A, s_B = VALVE_STATES[valves]
-        return ValveSchedule({}, times, valves, fixed={"A": s_A, "B": s_B})
-    pattern = valves if isinstance(valves, Pattern) else parse_pattern(valves)
-    if pattern.always_open:
-        fixed = {v: (1.0 if v in pattern.always_open else 0.0) for v in ("A", "B")}
-        return ValveSchedule({}, times, pattern.name, fixed=fixed, pattern=pattern)
-    if freq is None:
-        raise ValueError(f"pattern {pattern.name} needs the drive frequency")
-    check_timing(pattern, freq, times)
-    return ValveSchedule(pattern.command_windows(freq, t_end), times,
-                         f"{pattern.name} at {freq:g} Hz", pattern=pattern, freq=freq)
-
-
-def valve_pieces(schedule: ValveSchedule, t_end: float, timing: dict | None = None):
-    """Opening pieces of both valves; ``timing`` may replace the transition times by symbols:
-    ``{"A": (t_open, t_close), "B": (...)}``."""
-    out = {}
-    for v in ("A", "B"):
-        if v in schedule.fixed:
-            out[v] = [Piece(0.0, t_end, schedule.fixed[v], 0.0,
-                            "open" if schedule.fixed[v] > 0 else "closed")]
-            continue
-        tv = schedule.times[v]
-        to, tc = timing[v] if timing and v in timing else (tv.opening, tv.closing)
-        out[v] = opening_pieces(schedule.windows.get(v, []), t_end, to, tc,
-                                tv.opening, tv.closing, tv.motion)
-    return out
-
-
-def input_grid(drive: Drive, schedule: ValveSchedule, timing: dict | None = None):
-    """The time grid (drive grid plus every command edge and ramp end) and the inputs on it.
-
-    Returns ``(t, U, pieces)``: ``U`` has one column per interval ``(t_k, t_k+1]`` with rows
-    ``rate, a_A, b_A, a_B, b_B``; numeric, or a CasADi MX matrix when ``timing`` is symbolic.
-    """
-    t0, t_end = float(drive.t[0]), float(drive.t[-1])
-    pieces = valve_pieces(schedule, t_end, timing)
-    cuts = [p.t0 for ps in pieces.values() for p in ps] + [p.t1 for ps in pieces.values()
-                                                           for p in ps]
-    t = np.union1d(drive.t, [c for c in cuts if t0 < c < t_end])
-    tol = 1e-9 * max(t_end - t0, 1.0)
-    keep = np.concatenate([[True], np.diff(t) > tol])
-    t = t[keep]
-    t[-1] = t_end
-    mids = 0.5 * (t[1:] + t[:-1])
-    k = np.clip(np.searchsorted(drive.t, mids) - 1, 0, drive.rate.size - 1)
-    rate = drive.rate[k]
-    # the piece of every interval: the first whose end is not before the interval's middle
-    which = {v: np.minimum(np.searchsorted([p.t1 for p in pieces[v]], mids),
-                           len(pieces[v]) - 1) for v in ("A", "B")}
-    symbolic = timing is not None and any(
-        isinstance(x, (ca.MX, ca.SX)) for v in pieces for p in pieces[v] for x in (p.a, p.b))
-    if not symbolic:
-        U = np.vstack([rate] + [np.array([getattr(p, c) for p in pieces[v]], float)[which[v]]
-                                for v in ("A", "B") for c in ("a", "b")])
-        return t, U, pieces
-    rows = {v: [(pieces[v][j].a, pieces[v][j].b) for j in which[v]] for v in ("A", "B")}
-    cols = [ca.vertcat(float(rate[i]), rows["A"][i][0], rows["A"][i][1], rows["B"][i][0],
-                       rows["B"][i][1]) for i in range(mids.size)]
-    return t, ca.horzcat(*cols), pieces
-
-
-def valve_modes(pieces: dict, t_end: float) -> list[tuple[float, float, str]]:
-    """Mode segments: both closed, A open, B open, opening/closing, both open (overlap)."""
-    cuts = sorted({0.0, t_end, *(p.t0 for ps in pieces.values() for p in ps),
-                   *(p.t1 for ps in pieces.values() for p in ps)})
-    out: list[tuple[float, float, str]] = []
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-        if b - a <= 1e-12:
-            continue
-        m = 0.5 * (a + b)
-        kind = {v: piece_at(pieces[v], m).kind for v in ("A", "B")}
-        moving = [v for v in kind if kind[v] in ("opening", "closing")]
-        not_closed = [v for v in kind if kind[v] != "closed"]
-        if len(not_closed) == 2:
-            mode = "overlap"
-        elif moving:
-            mode = f"{moving[0]} {kind[moving[0]]}"
-        elif not_closed:
-            mode = f"{not_closed[0]} open"
-        else:
-            mode = "both closed"
-        if out and out[-1][2] == mode:
-            out[-1] = (out[-1][0], b, mode)
-        else:
-            out.append((a, b, mode))
-    return out
+    """Write a CSV so that a reader never sees a half-written file (:mod:`pzh.files`)."""
+    return write_atomic(path, lambda p: df.to_csv(p, index=False, float_format="%.9g"))
 
 
 def _check_drive(model: UnitModel, drive: Drive) -> None:
@@ -505,29 +361,6 @@ def _pressure_warnings(model: UnitModel, result: SimResult) -> None:
         warnings.warn(msg, stacklevel=3)
 
 
-TIMING_PARAMS = (
-    "valves.transition_time",
-    "valves.A.opening_time", "valves.A.closing_time",
-    "valves.B.opening_time", "valves.B.closing_time",
-)
-
-
-def timing_symbols(names: list[str], schedule: ValveSchedule, th: ca.MX) -> dict:
-    """Map timing parameter names to the (t_open, t_close) of each valve, as symbols in ``th``
-    where named and as the schedule's numbers otherwise."""
-    timing = {v: [schedule.times[v].opening, schedule.times[v].closing] for v in ("A", "B")}
-    for i, n in enumerate(names):
-        if n not in TIMING_PARAMS:
-            raise KeyError(f"unknown timing parameter {n!r}; use one of {', '.join(TIMING_PARAMS)}")
-        if n == "valves.transition_time":
-            for v in ("A", "B"):
-                timing[v] = [th[i], th[i]]
-        else:
-            _, v, kind = n.split(".")
-            timing[v][0 if kind == "opening_time" else 1] = th[i]
-    return {v: tuple(timing[v]) for v in timing}
-
-
 def final_output_gradient(
     model: UnitModel,
     drive: Drive,
@@ -569,13 +402,7 @@ def final_output_gradient(
     y = model.outputs(t[-1], xf, zf, U[:, -1], P)[model.output(output)]
     f = ca.Function("grad", [S, TH], [y, ca.jacobian(y, S), ca.jacobian(y, TH)],
                     {"ad_weight": 0, "ad_weight_sp": 0})
-    th_val = []
-    for n in timing_names:
-        if n == "valves.transition_time":
-            th_val.append(schedule.times["A"].opening)
-        else:
-            _, v, kind = n.split(".")
-            th_val.append(getattr(schedule.times[v], kind.removesuffix("_time")))
+    th_val = [timing_value(n, schedule.times) for n in timing_names]
     s_val = [p[model.p_names.index(n)] for n in model_names]
     val, jp, jt = (np.asarray(a).ravel() for a in f(s_val, th_val))
     grad = {n: float(jt[timing_names.index(n)]) if n in TIMING_PARAMS
@@ -602,22 +429,3 @@ def simulate_recorded(
     sched = recorded_schedule(valve_times(model.rig, transition_time), windows, float(t[0]),
                               fixed)
     return simulate(model, drive, valves=sched, params=params, solver=solver)
-
-
-def recorded_schedule(
-    times: dict[str, ValveTimes],
-    windows: dict[str, list[tuple[float, float]]] | None,
-    t0: float,
-    fixed: dict[str, float] | None = None,
-) -> ValveSchedule:
-    """The schedule of a recording: its command windows shifted to start at ``t0``, or fixed
-    openings (valve B open by default) when no commands were recorded. Commands that hold
-    every valve in one state for the whole record (a one-sided test) are that fixed state,
-    so that such a run takes the fixed-state integrator."""
-    if windows and all(w in ([], [(-np.inf, np.inf)]) for w in windows.values()):
-        return ValveSchedule({}, times, "recorded commands (fixed)",
-                             fixed={v: 1.0 if windows.get(v) else 0.0 for v in ("A", "B")})
-    if windows:
-        wins = {v: [(a - t0, b - t0) for a, b in windows.get(v, [])] for v in ("A", "B")}
-        return ValveSchedule(wins, times, "recorded commands")
-    return ValveSchedule({}, times, "fixed", fixed=fixed or {"A": 0.0, "B": 1.0})

@@ -49,7 +49,6 @@ import itertools
 import json
 import math
 import os
-import tempfile
 import time
 import tomllib
 from collections.abc import Callable, Iterator
@@ -62,6 +61,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
+from pzh.files import write_atomic
 from pzh.units import registry
 
 Backend = Literal["serial", "local", "dask"]
@@ -438,17 +438,6 @@ def _read_journal(path: Path) -> dict[int, dict]:
     return done
 
 
-def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def run_sweep(
     spec: SweepSpec,
     out_dir: str | Path | None = None,
@@ -482,7 +471,7 @@ def run_sweep(
                                  f"{old.get('digest')}, this one {spec.digest}); use another "
                                  "--out or delete the directory")
         else:
-            _write_atomic(meta, lambda p: p.write_text(json.dumps(
+            write_atomic(meta, lambda p: p.write_text(json.dumps(
                 {"digest": spec.digest, "spec": spec.raw, "cases": len(all_cases)}, indent=1)))
         journal = out / "results.jsonl"
         done = _read_journal(journal)
@@ -525,10 +514,10 @@ def run_sweep(
     table = pd.DataFrame([done[k] for k in sorted(done)])
     indices = analyse(spec, table) if spec.method in ("sobol", "morris") else None
     if out is not None:
-        _write_atomic(out / "results.csv", lambda p: table.to_csv(p, index=False))
-        _write_atomic(out / "results.parquet", lambda p: table.to_parquet(p, index=False))
+        write_atomic(out / "results.csv", lambda p: table.to_csv(p, index=False))
+        write_atomic(out / "results.parquet", lambda p: table.to_parquet(p, index=False))
         if indices is not None:
-            _write_atomic(out / "indices.csv", lambda p: indices.to_csv(p, index=False))
+            write_atomic(out / "indices.csv", lambda p: indices.to_csv(p, index=False))
     return SweepRun(table=table, ran=ran, resumed=resumed, wall_s=time.perf_counter() - t0,
                     backend=backend, out_dir=out, indices=indices)
 

@@ -10,10 +10,8 @@ true parameters, the settings and the command that made it, so every file can be
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import sys
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -21,10 +19,12 @@ import numpy as np
 
 from pzh import __version__
 from pzh.drives import triangular_charge
+from pzh.files import write_text
 from pzh.io import experiment_csv_text
 from pzh.model import ModelOptions, build_model
 from pzh.rig import load_rig
-from pzh.simulate import SolverOptions, make_schedule, simulate
+from pzh.simulate import SolverOptions, simulate
+from pzh.valves import make_schedule
 
 REFERENCE = SolverOptions(method="idas", rtol=1e-7, atol=1e-6, max_order=5)
 """The integrator of data made on a finer network: 100-1000 times tighter than a fit's."""
@@ -50,17 +50,6 @@ class SynthSettings:
     """Lumps per segment times the rig's: above 1 the data come from a finer network than
     the one a fit uses (a different discretisation of the same rig), integrated by IDAS at
     tight tolerances, so that a fit is judged on data its own model did not make."""
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def synthesize(
@@ -167,7 +156,7 @@ vibrometer_half_range = "{hr * 1e6:g} um"
     }
     paths = {"csv": out / f"{name}.csv", "toml": out / f"{name}.toml",
              "truth": out / f"{name}.truth.json"}
-    _write_atomic(paths["csv"], csv_text)
-    _write_atomic(paths["toml"], toml)
-    _write_atomic(paths["truth"], json.dumps(truth, indent=2) + "\n")
+    write_text(paths["csv"], csv_text)
+    write_text(paths["toml"], toml)
+    write_text(paths["truth"], json.dumps(truth, indent=2) + "\n")
     return paths

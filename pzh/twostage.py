@@ -15,7 +15,8 @@ import numpy as np
 
 from pzh.drives import Drive
 from pzh.model import UnitModel
-from pzh.simulate import SimResult, SolverOptions, make_schedule, simulate
+from pzh.simulate import SimResult, SolverOptions, simulate
+from pzh.valves import make_schedule
 
 
 def simulate_two_stage(

@@ -113,7 +113,3 @@ def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
         raise UnitError(f"{key}: {value!r} is not finite")
     return out
 
-
-def format_si(value: float, dimension: str) -> str:
-    """Write an SI float back as a string with its SI unit (for `pzh rig show` and dumps)."""
-    return f"{value:.6g} {SI_UNIT[dimension]}"

@@ -1,5 +1,8 @@
 """Identification: exact Jacobian against central differences, and spec validation."""
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -103,12 +106,31 @@ def test_bad_specs_fail_before_simulating(tmp_path, pump_exp):
 
 
 def test_default_spec_loads():
+    """pzh fit's default: the lab-like set, every drive from its noisy current with the
+    level's standard error as its gain's prior (450 mA rms: 1 % at 50 Hz over 20 cycles,
+    6-9 % for the pumping tests' 6 cycles at 3-5 Hz)."""
+
+    from pzh.cli import DEFAULT_SPEC
+
+    assert DEFAULT_SPEC.name == "lab.toml"
+    spec = load_spec(DEFAULT_SPEC)
+    physical = [p for p in spec.free if not p.name.startswith("drive.gain[")]
+    kinds = [e.path.stem.split("-")[0] for e in spec.experiments]
+    assert kinds.count("osc") >= 3 and len(kinds) - kinds.count("osc") >= 2
+    assert len(physical) == 5 and len(spec.validation) == 1
+    assert {p.transform for p in spec.free} == {"log"}
+    assert {e.drive for e in spec.experiments} == {"current-fit"}
+    sd = {p.name: spec.priors[p.name][1] for p in spec.free if p not in physical}
+    assert len(sd) == 5 and all(0.005 < v < 0.12 for v in sd.values()), sd
+    assert max(sd.values()) > 0.05  # a pumping test's level is genuinely uncertain
+
+
+def test_clean_spec_loads():
     from pathlib import Path
 
     spec = load_spec(Path(__file__).resolve().parents[1] / "identification" / "caseII.toml")
     physical = [p for p in spec.free if not p.name.startswith("drive.gain[")]
     assert len(spec.experiments) == 4 and len(physical) == 6
-    assert {p.transform for p in spec.free} == {"log"}
     # the drive from each recorded current: one gain per experiment, its prior the level's
     # standard error (10 mA rms of noise: 0.05-0.6 %)
     assert {e.drive for e in spec.experiments} == {"current-fit"}
@@ -365,3 +387,65 @@ def test_bad_drive_tables_are_refused(tmp_path):
         p["toml"].write_text(base + table)
         with pytest.raises(ExperimentError, match=match):
             load_experiment(p["toml"])
+
+
+LAB = Path(__file__).resolve().parents[1] / "measurements" / "lab"
+
+
+def test_lab_recordings_the_default_way(tmp_path):
+    """The lab-like recordings (450 mA rms of shunt-current noise, 0.3 um of vibrometer
+    noise, made on a network twice as fine as the fit's by IDAS at rtol 1e-7), fitted the
+    default way (every drive from its current, its gain a nuisance parameter): every truth
+    inside its 95 % interval, the transition time and the viscosity within 5 %, no warning
+    but the one that pipe B's air is poorly determined, and the opposite pumping direction,
+    held out, predicted within twice its noise.
+
+    In CI two one-sided tests and one pumping test (three air fractions, the transition
+    time and the viscosity free, started at the rig's nominal values); ``PZH_FULL=1`` fits
+    identification/lab.toml itself (five tests from a factor-3 start)."""
+    import json
+
+    from pzh.identify import fit
+
+    if os.environ.get("PZH_FULL") == "1":
+        spec = load_spec(Path(__file__).resolve().parents[1] / "identification" / "lab.toml")
+    else:
+        exps = "".join(f'[[experiments]]\nfile = "{LAB / n}.toml"\npoints_per_cycle = {k}\n'
+                       for n, k in (("osc-B-50Hz", 40), ("osc-A-50Hz", 40),
+                                    ("offset25-BA-3Hz", 60)))
+        (tmp_path / "lab.toml").write_text(f"""
+[fit]
+rig = "nasser2000-double-ended"
+{exps}
+[[validation]]
+file = "{LAB / 'offset25-AB-3Hz'}.toml"
+points_per_cycle = 60
+[parameters]
+"air.pipe_A" = {{ guess = 0.005, min = 1e-6, max = 0.2 }}
+"air.pipe_B" = {{ guess = 0.005, min = 1e-6, max = 0.2 }}
+"air.cylinder" = {{ guess = 0.005, min = 1e-6, max = 0.2 }}
+"valves.transition_time" = {{ guess = 0.05, min = 0.002, max = 0.09 }}
+"fluid.viscosity" = {{ guess = 0.38, min = 0.005, max = 2.0 }}
+[fixed]
+"air.pump" = 0.004
+"air.valves" = 0.004
+"air.connectors" = 0.004
+[solver]
+max_nfev = 30
+""")
+        spec = load_spec(tmp_path / "lab.toml")
+    truth = json.loads((LAB / "osc-B-50Hz.truth.json").read_text())["params"]
+    truth["valves.transition_time"] = json.loads(
+        (LAB / "offset25-BA-3Hz.truth.json").read_text())["transition_time_s"]
+    r = fit(spec, progress=False, jobs=2)
+    # pipe B's air is poorly determined from these tests (and says so); nothing else warns
+    assert not [w for w in r.warnings if "pipe_B is poorly determined" not in w], r.warnings
+    for p in spec.free:
+        if p.name.startswith("drive.gain["):
+            continue
+        lo, hi = r.interval95[p.name]
+        assert lo < truth[p.name] < hi, (p.name, lo, truth[p.name], hi)
+    for n in ("valves.transition_time", "fluid.viscosity"):
+        assert abs(r.estimate[n] / truth[n] - 1) < 0.05, (n, r.estimate[n], truth[n])
+    (v,) = r.validation
+    assert v["rms_over_noise"] < 2.0, v
