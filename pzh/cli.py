@@ -203,8 +203,8 @@ def cmd_bode(args: argparse.Namespace) -> int:
     import numpy as np
     import pandas as pd
 
+    from pzh.files import write_csv
     from pzh.linear import bode_summary, linear_model
-    from pzh.simulate import write_atomic_csv
 
     rig = load_rig(args.rig, parse_set(args.overrides))
     freqs = _range(args.freqs, log=True)
@@ -224,7 +224,7 @@ def cmd_bode(args: argparse.Namespace) -> int:
     df = pd.DataFrame({"freq_hz": freqs, f"mag_{unit}": np.abs(H),
                        "phase_deg": np.degrees(np.unwrap(np.angle(H)))})
     if args.out:
-        print(f"  wrote {write_atomic_csv(df, args.out)}")
+        print(f"  wrote {write_csv(df, args.out)}")
     if args.plot:
         from pzh.plots import bode_plot
 
@@ -248,8 +248,8 @@ def cmd_poles(args: argparse.Namespace) -> int:
 def cmd_convergence(args: argparse.Namespace) -> int:
     import pandas as pd
 
+    from pzh.files import write_csv
     from pzh.linear import TABLE_3_3, chain_convergence, first_converged, rig_convergence
-    from pzh.simulate import write_atomic_csv
 
     if args.chain:
         if args.chain != "thesis-table-3.3":
@@ -281,7 +281,7 @@ def cmd_convergence(args: argparse.Namespace) -> int:
         rows = [{k: (" ".join(f"{x:.3f}" for x in v) if isinstance(v, list) else v)
                  for k, v in r.items()} for r in rows]
     if args.out:
-        print(f"  wrote {write_atomic_csv(pd.DataFrame(rows), args.out)}")
+        print(f"  wrote {write_csv(pd.DataFrame(rows), args.out)}")
     return 0
 
 
@@ -449,13 +449,13 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
+    from pzh.files import write_csv
     from pzh.predict import (
         params_from_result,
         performance_bands,
         performance_curve,
         plot_performance,
     )
-    from pzh.simulate import write_atomic_csv
 
     rig = load_rig(args.rig, parse_set(args.overrides))
     freqs = _range(args.freqs)
@@ -479,7 +479,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
               "see limits_exceeded")
     if args.out:
         df = df[cols + [c for c in df.columns if c not in cols]]
-        print(f"wrote {write_atomic_csv(df, args.out)}")
+        print(f"wrote {write_csv(df, args.out)}")
     if args.plot:
         print(f"wrote {plot_performance(df, args.plot)}")
     return 0
@@ -501,8 +501,8 @@ def cmd_timing(args: argparse.Namespace) -> int:
 
 
 def cmd_force(args: argparse.Namespace) -> int:
+    from pzh.files import write_csv
     from pzh.predict import blocked_force, force_curve, params_from_result
-    from pzh.simulate import write_atomic_csv
 
     rig = load_rig(args.rig, parse_set(args.overrides))
     params = params_from_result(args.params) if args.params else None
@@ -515,7 +515,7 @@ def cmd_force(args: argparse.Namespace) -> int:
             "hydraulic_work_mJ", "electrical_energy_mJ", "efficiency"]
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     if args.out:
-        print(f"wrote {write_atomic_csv(df, args.out)}")
+        print(f"wrote {write_csv(df, args.out)}")
     return 0
 
 

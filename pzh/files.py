@@ -36,6 +36,11 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
     return write_atomic(path, lambda p: p.write_text(text))
 
 
+def write_csv(df: Any, path: str | os.PathLike) -> Path:
+    """A pandas DataFrame to ``path`` as CSV (no index, 9 significant digits), atomically."""
+    return write_atomic(path, lambda p: df.to_csv(p, index=False, float_format="%.9g"))
+
+
 def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:
     """A matplotlib figure to ``path``, atomically (the format from its suffix, PNG if none)."""
     fmt = Path(path).suffix.lstrip(".").lower() or "png"

@@ -23,7 +23,6 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -35,13 +34,12 @@ from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.metrics import comparison_table, displacement_per_cycle, noise_level
 from pzh.model import ModelOptions, UnitModel, build_model
 from pzh.rig import load_rig
+from pzh.sensitivity import forward_sensitivities
 from pzh.simulate import SolverOptions, uses_modal
 from pzh.valves import (
     TIMING_PARAMS,
     input_grid,
     recorded_schedule,
-    timing_symbols,
-    timing_value,
     valve_times,
     with_timing,
 )
@@ -336,56 +334,6 @@ def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]
                              pe.exp.fixed_openings)
 
 
-def sensitivity_dae(model: UnitModel, free: list[str],
-                    drive: tuple[np.ndarray, np.ndarray] | None = None,
-                    scale: np.ndarray | None = None, gain: str | None = None) -> dict:
-    """The DAE augmented with its forward variational equations for the ``free`` parameters.
-
-    ``S' = (df/dx) S + (df/dp_free + (df/du) dU/dtheta) c``: one IDAS run gives the trajectory
-    and its exact sensitivities (error-controlled like the states). Transition times act
-    through the inputs (``dU/dtheta``, constant on each interval of the split grid).
-
-    ``scale`` (``c``, default 1) makes the integrated sensitivities ``dx/dtheta * c``; with
-    ``c = theta`` they are relative (``dx/d ln theta``), of the size of the (scaled) states,
-    so that IDAS's absolute tolerance means the same for both. Unscaled, the sensitivity to a
-    1 % air fraction is 100 times the states and its error test forced 35x more steps on the
-    pumping tests (docs/identification.md).
-
-    With a recorded ``drive``, the charge is ``g Q(t)``: ``g`` (the drive gain, 1 unless
-    fitted) is one more parameter after the model's, and the free name ``gain`` is its
-    sensitivity; other experiments' gains (``drive.gain[...]``) get zero columns.
-    """
-    f = ca.substitute(model.ode, model.z, model.z_explicit)
-    g = ca.SX.sym("drive_gain")
-    if drive is not None:
-        # the recorded drive as a function of time (linear between samples) instead of a
-        # rate input that changes at every sample: IDAS then restarts only at valve events
-        iw = model.index["w"]
-        Q = g * ca.interpolant("drive", "linear", [np.asarray(drive[0], float)],
-                               np.asarray(drive[1], float))(model.t) / model.x_scale[iw]
-        f = ca.substitute(f, model.x[iw], Q)
-        f = ca.vertcat(f[:iw], ca.jacobian(Q, model.t), f[iw + 1:])
-    n = len(free)
-    S = ca.SX.sym("S", model.nx, n)
-    dU = ca.SX.sym("dU", model.u.numel(), n)
-    cols = []
-    fp = ca.jacobian(f, model.p)
-    for name in free:
-        if name == gain:
-            cols.append(ca.jacobian(f, g))
-        elif name in TIMING_PARAMS or name.startswith("drive.gain["):
-            cols.append(ca.SX.zeros(model.nx, 1))
-        else:
-            cols.append(fp[:, model.p_names.index(name)])
-    forcing = ca.horzcat(*cols) + ca.mtimes(ca.jacobian(f, model.u), dU)
-    if scale is not None:
-        forcing = ca.mtimes(forcing, ca.diag(ca.DM(np.asarray(scale, dtype=float))))
-    rhs = ca.mtimes(ca.jacobian(f, model.x), S) + forcing
-    return {"t": model.t, "x": ca.vertcat(model.x, ca.vec(S)),
-            "u": ca.vertcat(model.u, ca.vec(dU)), "p": ca.vertcat(model.p, g),
-            "ode": ca.vertcat(f, ca.vec(rhs))}
-
-
 def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str],
                         values: dict[str, float], solver: SolverOptions):
     """``f(theta) -> (x_c [um] at the fit samples, d x_c / d theta)`` for one experiment.
@@ -398,7 +346,7 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
     At a fixed valve state (the one-sided tests) under ``method = "auto"`` the trace comes
     from the modal integrator and its Jacobian from central differences on one step plan
     (:func:`modal_sensitivities`); otherwise from IDAS with the variational equations
-    (:func:`sensitivity_dae`).
+    (:mod:`pzh.sensitivity`).
     """
     timing_vals = {n: values[n] for n in TIMING_PARAMS if n in values}
     sched = _schedule(model, pe, timing_vals)
@@ -486,53 +434,18 @@ def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
 
 def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str],
                         values: dict[str, float], solver: SolverOptions, sched):
-    """``f(theta) -> (x_c [um], d x_c / d theta)`` by IDAS on :func:`sensitivity_dae`."""
-    timing_names = [n for n in free if n in TIMING_PARAMS]
+    """``f(theta) -> (x_c [um], d x_c / d theta)`` at the fit samples, from
+    :func:`pzh.sensitivity.forward_sensitivities` (the recorded drive scaled by its gain)."""
     drive = Drive(t=pe.t, w=pe.w, kind="charge" if model.control != "voltage" else "voltage")
-    th_t = ca.MX.sym("th", len(timing_names))
-    t_grid, U, _ = input_grid(drive, sched, timing_symbols(timing_names, sched, th_t)
-                              if timing_names else None)
-    nu = model.u.numel()
-    if timing_names:
-        Uf = ca.Function("U", [th_t], [U, ca.jacobian(ca.vec(U), th_t)])
-        th_vals = [values.get(n, timing_value(n, sched.times)) for n in timing_names]
-        Uv, dUv = (np.asarray(a) for a in Uf(th_vals))
-        dUv = dUv.reshape(nu, -1, len(timing_names), order="F")  # nu x N x n_timing
-    else:
-        Uv, dUv = np.asarray(U, dtype=float), None
-    N = Uv.shape[1]
-    dU_all = np.zeros((nu, len(free), N))
-    for j, n in enumerate(free):
-        if n in timing_names:
-            dU_all[:, j, :] = dUv[:, :, timing_names.index(n)]
-    Uv = Uv.copy()
-    Uv[0, :] = 0.0  # the drive enters as a function of time (sensitivity_dae)
-    U_aug = np.vstack([Uv, dU_all.reshape(nu * len(free), N, order="F")])
-    # relative sensitivities (see sensitivity_dae), at the values the function is built for
-    c = np.array([abs(values[n]) if values.get(n) else 1.0 for n in free])
-    gain = drive_gain_name(pe.spec.path)
-    dae = sensitivity_dae(model, free, (pe.t, pe.w), c, gain)
-    F = ca.integrator("sens", "idas", dae, float(t_grid[0]), t_grid[1:], solver.casadi())
-    p = model.params({k: v for k, v in values.items() if k in model.p_names})
-    x0, _ = model.rest_state(w0=float(pe.w[0]))
-    rows = np.searchsorted(t_grid, pe.t - 1e-12)  # column of X at each sample
+    f = forward_sensitivities(model, drive, sched, free, values, solver,
+                              gain=drive_gain_name(pe.spec.path))
+    ix = model.index["x_c"]
+    scale = model.x_scale[ix] * 1e6
 
     def evaluate(theta):
-        pv = np.append(p, values.get(gain, 1.0))
-        for j, n in enumerate(free):
-            if n in model.p_names:
-                pv[model.p_names.index(n)] = theta[j]
-            elif n == gain:
-                pv[-1] = theta[j]
-        X = np.asarray(F(x0=np.concatenate([x0, np.zeros(model.nx * len(free))]), p=pv,
-                         u=U_aug)["xf"])
-        X = np.hstack([np.concatenate([x0, np.zeros(model.nx * len(free))])[:, None], X])
-        ix = model.index["x_c"]
-        scale = model.x_scale[ix] * 1e6
-        y = X[ix, rows] * scale
-        J = np.stack([X[model.nx + j * model.nx + ix, rows] * scale / c[j]
-                      for j in range(len(free))], axis=1)
-        return y, J
+        tr = f(theta)
+        rows = np.searchsorted(tr.t, pe.t - 1e-12)  # column of the trajectory at each sample
+        return tr.x[ix, rows] * scale, tr.dx[ix][:, rows].T * scale
 
     return evaluate
 

@@ -7,41 +7,31 @@ IDAS restarts only at the grid points.
 
 from __future__ import annotations
 
-import os
 import warnings
-from dataclasses import dataclass, field, replace
-from pathlib import Path
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import casadi as ca
 import numpy as np
-import pandas as pd
 
 from pzh import modal
 from pzh.compiled import evaluate
 from pzh.drives import Drive
 from pzh.fastcall import call
-from pzh.files import save_figure, write_atomic
 from pzh.model import UnitModel, remember
+from pzh.results import SimResult
 from pzh.valves import (
     TIMING_PARAMS,
-    VALVE_STATES,
     Pattern,
     ValveSchedule,
-    ValveTimes,
     input_grid,
     make_schedule,
     recorded_schedule,
-    timing_symbols,
     timing_value,
     valve_modes,
-    valve_pieces,
     valve_times,
 )
 
-__all__ = ["TIMING_PARAMS", "VALVE_STATES", "ValveSchedule", "ValveTimes", "input_grid",
-           "make_schedule", "recorded_schedule", "timing_symbols", "valve_modes",
-           "valve_pieces", "valve_times"]  # the schedules live in pzh.valves
 
 class SimulationError(RuntimeError):
     """The integrator failed; the message says where and what to try."""
@@ -97,136 +87,6 @@ def uses_modal(solver: SolverOptions, schedule: ValveSchedule) -> bool:
             and solver.atol >= 1e-4)
 
 
-@dataclass
-class SimResult:
-    """Time traces of one simulation, in physical units."""
-
-    t: np.ndarray
-    y: np.ndarray  # outputs x time
-    x: np.ndarray  # scaled states x time
-    z: np.ndarray  # scaled algebraic states x time
-    output_names: list[str]
-    output_units: list[str]
-    params: dict[str, float]
-    x_names: list[str] = field(default_factory=list)
-    x_scale: np.ndarray | None = None
-    label: str = ""
-    warnings: list[str] = field(default_factory=list)
-    modes: list[tuple[float, float, str]] = field(default_factory=list)
-    solver: str = ""  # which integrator ran, e.g. "IDAS (BDF <= 2)" or "modal, 4 passes"
-    regions: dict[str, tuple[str, ...]] = field(default_factory=dict)
-    """The fluid regions the valves separate (:meth:`pzh.network.Network.regions`), each
-    with the valves that bound it (and ``"reservoir"`` where a line joins it to one)."""
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        try:
-            return self.y[self.output_names.index(name)]
-        except ValueError:
-            raise KeyError(f"no output {name!r}; outputs are {self.output_names}") from None
-
-    def state(self, name: str) -> np.ndarray:
-        """A differential state in SI units (pressures relative to the fill pressure)."""
-        try:
-            i = self.x_names.index(name)
-        except ValueError:
-            raise KeyError(f"no state {name!r}; states are {self.x_names}") from None
-        return self.x[i] * self.x_scale[i]
-
-    @property
-    def xc_um(self) -> np.ndarray:
-        """Output piston displacement [um], positive towards side A."""
-        return self["xc_um"]
-
-    def _pressure_rows(self) -> dict[str, int]:
-        """Output row of every node's pressure, by node name."""
-        return {n[2:]: i for i, n in enumerate(self.output_names) if n.startswith("p:")}
-
-    def node_pressures(self) -> dict[str, np.ndarray]:
-        """Absolute pressure of every node [Pa]."""
-        return {k: self.y[i] for k, i in self._pressure_rows().items()}
-
-    def min_pressures(self) -> dict[str, float]:
-        """Lowest absolute pressure reached in every node [Pa]."""
-        # one reduction over the whole array (row by row it strides through a column-major
-        # one: 24 ms instead of 2 with 8x lumps)
-        low = self.y.min(axis=1)
-        return {k: float(low[i]) for k, i in self._pressure_rows().items()}
-
-    def fluid_mass(self) -> pd.DataFrame:
-        """Fluid mass of every region and of all of them (``total``) [kg], by time [s]."""
-        cols = {n[2:]: self.y[i] for i, n in enumerate(self.output_names) if n.startswith("m:")}
-        return pd.DataFrame(cols, index=pd.Index(self.t, name="time_s"))
-
-    def trapped_mass(self) -> pd.DataFrame:
-        """:meth:`fluid_mass` where it cannot change, NaN elsewhere [kg].
-
-        A region's mass is trapped while every valve bounding it is fully closed (opening
-        exactly 0) and leak-free (``valves.leakage = 0``) and no reservoir joins it; the total
-        wherever no region meets a reservoir. The equations conserve it exactly, so what it
-        changes by in a trapped stretch is the integrator's error.
-        """
-        mass = self.fluid_mass()
-        tight = self.params.get("valves.leakage", 0.0) == 0.0
-        closed = {v: self[f"s_{v}"] == 0.0 for v in ("A", "B")}
-        for name, bounds in self.regions.items():
-            trapped = np.full(self.t.size, tight and "reservoir" not in bounds)
-            for v in bounds:
-                if v in closed:
-                    trapped &= closed[v]
-            mass.loc[~trapped, name] = np.nan
-        if any("reservoir" in b for b in self.regions.values()):
-            mass["total"] = np.nan
-        return mass
-
-    def to_dataframe(self) -> pd.DataFrame:
-        """One row per time point; pressures as ``p_<node>_Pa``, region masses as
-        ``mass_<region>_kg``."""
-        cols: dict[str, np.ndarray] = {"time_s": self.t}
-        for name, row in zip(self.output_names, self.y, strict=True):
-            if name.startswith("p:"):
-                name = "p_" + name[2:].replace("/", "_").replace("[", "_").replace("]", "") + "_Pa"
-            elif name.startswith("m:"):
-                name = "mass_" + name[2:].replace(".", "_") + "_kg"
-            cols[name] = row
-        return pd.DataFrame(cols)
-
-    def to_csv(self, path: str | os.PathLike) -> Path:
-        """Write :meth:`to_dataframe` atomically (temporary file, then rename)."""
-        return write_atomic_csv(self.to_dataframe(), path)
-
-    def plot(self, path: str | os.PathLike | None = None, title: str | None = None):
-        """Displacement, valve openings and stack stroke on a shared time axis (fig. 5.47)."""
-        from pzh.plots import subplots
-
-        panels = [("xc_um", "piston x_c [um]")]
-        panels.append(("valves", "valve opening s [-]"))
-        if "xr_um" in self.output_names:
-            panels.append(("xr_um", "stack stroke x_r [um]"))
-        panels.append(("charge_mC", "stack charge [mC]"))
-        fig, ax = subplots(len(panels), 1, sharex=True, figsize=(8, 2.0 * len(panels) + 1))
-        for a, (name, ylabel) in zip(ax, panels, strict=True):
-            if name == "valves":
-                a.plot(self.t, self["s_A"], label="valve A")
-                a.plot(self.t, self["s_B"], "--", label="valve B")
-                a.set_ylim(-0.05, 1.05)
-                a.legend(loc="upper right")
-            else:
-                a.plot(self.t, self[name], color="k" if name == "xc_um" else "C2")
-            a.set_ylabel(ylabel)
-            a.grid(True, alpha=0.3)
-        ax[-1].set_xlabel("time [s]")
-        fig.suptitle(title or self.label, fontsize=10)
-        fig.tight_layout()
-        if path is not None:
-            save_figure(fig, path, dpi=120)
-        return fig
-
-
-def write_atomic_csv(df: pd.DataFrame, path: str | os.PathLike) -> Path:
-    """Write a CSV so that a reader never sees a half-written file (:mod:`pzh.files`)."""
-    return write_atomic(path, lambda p: df.to_csv(p, index=False, float_format="%.9g"))
-
-
 def _check_drive(model: UnitModel, drive: Drive) -> None:
     want = "voltage" if model.control == "voltage" else "charge"
     if drive.kind != want:
@@ -234,6 +94,13 @@ def _check_drive(model: UnitModel, drive: Drive) -> None:
             f"the model is {model.control}-controlled, so it needs a {want} drive "
             f"(got a {drive.kind} drive); build the model with ModelOptions(control=...)"
         )
+
+
+def idas(name: str, dae: dict, t: np.ndarray, solver: SolverOptions) -> ca.Function:
+    """The IDAS integrator of a CasADi DAE dict with outputs at ``t[1:]``: the one factory
+    for simulation (:func:`integrator`) and sensitivities (:mod:`pzh.sensitivity`)."""
+    return ca.integrator(name, "idas", dae, float(t[0]), np.asarray(t, float)[1:],
+                         solver.casadi())
 
 
 def integrator(model: UnitModel, t: np.ndarray, solver: SolverOptions,
@@ -253,7 +120,7 @@ def integrator(model: UnitModel, t: np.ndarray, solver: SolverOptions,
                 if k in dae:
                     dae[k] = ca.substitute(dae[k], model.p, ca.DM(np.asarray(params, float)))
             del dae["p"]
-        return ca.integrator("sim", "idas", dae, float(t[0]), t[1:], solver.casadi())
+        return idas("sim", dae, t, solver)
 
     key = (t.tobytes(), solver, None if params is None else np.asarray(params).tobytes())
     return remember(model._cache, "integrators", key, build, keep=4)
@@ -372,42 +239,45 @@ def final_output_gradient(
     freq: float | None = None,
     transition_time: float | None = None,
 ) -> tuple[float, dict[str, float]]:
-    """An output at the end of a run and its exact derivatives (IDAS forward sensitivities).
+    """An output at the end of a run and its exact derivatives (the variational equations of
+    :mod:`pzh.sensitivity`, integrated by IDAS with the run).
 
     ``wrt`` may name model parameters and the timing parameters of :data:`TIMING_PARAMS`. The
     transition times move the ramp ends; the opening is continuous in time, so the
     derivative needs no jump terms and is exact up to the integrator's tolerance.
     """
+    from pzh.sensitivity import forward_sensitivities
+
     freq = freq if freq is not None else drive.freq
     schedule = make_schedule(valves, model.rig, freq, float(drive.t[-1]), transition_time)
     solver = solver or SolverOptions()
-    timing_names = [n for n in wrt if n in TIMING_PARAMS]
-    model_names = [n for n in wrt if n not in TIMING_PARAMS]
-    for n in model_names:
-        if n not in model.p_names:
+    wrt = list(wrt)
+    for n in wrt:
+        if n not in model.p_names and n not in TIMING_PARAMS:
             raise KeyError(f"unknown parameter {n!r}; model parameters are "
                            f"{', '.join(model.p_names)}; timing: {', '.join(TIMING_PARAMS)}")
     p = model.params(params)
-    S = ca.MX.sym("s", len(model_names))  # the free model parameters only (forward mode)
-    P = ca.vertcat(*[S[model_names.index(n)] if n in model_names else p[i]
-                     for i, n in enumerate(model.p_names)])
-    TH = ca.MX.sym("th", len(timing_names))
-    t, U, _ = input_grid(drive, schedule, timing_symbols(timing_names, schedule, TH))
-    if not isinstance(U, ca.MX):
-        U = ca.MX(U)
-    x0, _ = model.rest_state(w0=float(drive.w[0]))
-    res = integrator(model, t, replace(solver, keep_algebraic=False))(x0=x0, p=P, u=U)
-    xf = res["xf"][:, -1]
-    zf = model.algebraic_function()(t[-1], xf, U[:, -1], P)
-    y = model.outputs(t[-1], xf, zf, U[:, -1], P)[model.output(output)]
-    f = ca.Function("grad", [S, TH], [y, ca.jacobian(y, S), ca.jacobian(y, TH)],
-                    {"ad_weight": 0, "ad_weight_sp": 0})
-    th_val = [timing_value(n, schedule.times) for n in timing_names]
-    s_val = [p[model.p_names.index(n)] for n in model_names]
-    val, jp, jt = (np.asarray(a).ravel() for a in f(s_val, th_val))
-    grad = {n: float(jt[timing_names.index(n)]) if n in TIMING_PARAMS
-            else float(jp[model_names.index(n)]) for n in wrt}
-    return float(val[0]), grad
+    values = dict(zip(model.p_names, map(float, p), strict=True))
+    values.update({n: timing_value(n, schedule.times) for n in wrt if n in TIMING_PARAMS})
+    tr = forward_sensitivities(model, drive, schedule, wrt, values,
+                               replace(solver, keep_algebraic=False))(
+        np.array([values[n] for n in wrt]))
+    # the output's own derivative at the end: through the states, the parameters and the
+    # inputs of the last interval (the valve flows eliminated)
+    U = ca.SX.sym("u", model.u.numel())
+    z = ca.substitute(model.z_explicit, model.u, U)
+    y = ca.substitute(model.outputs(model.t, model.x, model.z, U, model.p)[model.output(output)],
+                      model.z, z)
+    fy = ca.Function("y", [model.t, model.x, U, model.p],
+                     [y, ca.jacobian(y, model.x), ca.jacobian(y, model.p), ca.jacobian(y, U)])
+    Uend = np.asarray(input_grid(drive, schedule)[1], float)[:, -1]
+    val, yx, yp, yu = (np.asarray(a) for a in fy(tr.t[-1], tr.x[:, -1], Uend, p))
+    dy = yx @ tr.dx[:, :, -1] + yu @ tr.du_end
+    grad = {}
+    for j, n in enumerate(wrt):
+        grad[n] = float(dy[0, j] + (yp[0, model.p_names.index(n)] if n in model.p_names
+                                    else 0.0))
+    return float(val.ravel()[0]), grad
 
 
 def simulate_recorded(

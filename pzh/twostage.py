@@ -15,7 +15,8 @@ import numpy as np
 
 from pzh.drives import Drive
 from pzh.model import UnitModel
-from pzh.simulate import SimResult, SolverOptions, simulate
+from pzh.results import SimResult
+from pzh.simulate import SolverOptions, simulate
 from pzh.valves import make_schedule
 
 

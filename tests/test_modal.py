@@ -223,7 +223,7 @@ def test_error_estimate_is_honest(rig, freq, valves):
     reference) on steps of up to 800 us (the default), 200 us and single 100 us intervals:
     never below half the truth (measured 0.61-2.3, docs/numerics.md; at 1.6 ms it falls to
     0.24 at 30 Hz), and the accepted run's true error within twice the bound."""
-    from pzh.simulate import input_grid, make_schedule
+    from pzh.valves import input_grid, make_schedule
 
     m = build_model(rig)
     d = triangular_charge(freq, 6.5e-3, cycles=4)
@@ -271,7 +271,7 @@ def test_steps_group_equal_intervals_up_to_the_drive_corners():
 def test_points_inside_a_step_are_as_good_as_its_ends(rig):
     """Eight grid intervals taken as one step (800 us): the grid points inside it (part
     steps of the same integrator) are no less accurate than the steps' ends."""
-    from pzh.simulate import input_grid, make_schedule
+    from pzh.valves import input_grid, make_schedule
 
     m = build_model(rig)
     d = triangular_charge(50.0, 6.5e-3, cycles=4)
@@ -354,7 +354,7 @@ def test_modes_left_out_of_the_output_stay_within_their_share(rig, monkeypatch):
     """The weakest modes are left out of the states on the grid only as far as their bound
     allows: with 2x lumps some are (the lines' fast modes), and every state stays within
     output_share x atol of the states built from every mode."""
-    from pzh.simulate import input_grid, make_schedule
+    from pzh.valves import input_grid, make_schedule
 
     m = build_model(rig, ModelOptions(lump_factor=2))
     d = triangular_charge(50.0, 6.5e-3, cycles=4)
@@ -385,7 +385,7 @@ def test_run_traces_the_fixed_point_pass_by_pass(rig):
     """ModalRun.trace holds the states the remainder reads at the run's end after every pass:
     one row per pass, the last pass's change there no larger than its largest change over the
     run, and the last row the returned states."""
-    from pzh.simulate import input_grid, make_schedule
+    from pzh.valves import input_grid, make_schedule
 
     m = build_model(rig)
     d = triangular_charge(50.0, 6.5e-3, cycles=4)

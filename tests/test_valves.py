@@ -54,7 +54,7 @@ def test_short_window_leaves_valve_partly_open():
 def test_stroke_motion_makes_offset25_overlap_above_table_5_3():
     """Table 5.3: with 25 % offset windows, the closing valve is still moving when the other
     opens once 0.25 T < t_tr (stroke motion); with rate motion it never is."""
-    from pzh.simulate import valve_modes
+    from pzh.valves import valve_modes
     t_tr = 0.05
     for f, motion, overlaps in [(4.5, "stroke", False), (5.5, "stroke", True),
                                 (5.5, "rate", False), (9.0, "rate", False)]:

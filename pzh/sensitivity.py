@@ -1,0 +1,147 @@
+"""Forward sensitivities of a run: the DAE with its variational equations, one IDAS run.
+
+``S = dx/dtheta`` obeys ``S' = f_x S + f_p + f_u dU/dtheta`` along the trajectory; appended to
+the states, IDAS integrates both in one run with one error test (:func:`sensitivity_dae`).
+Model parameters act through ``f_p``, the valve transition times through the inputs (the
+opening ramps' ends move with them; ``dU/dtheta`` per interval from CasADi AD of the same
+piecewise-linear opening the simulation uses, :func:`pzh.valves.timing_symbols`), a drive
+gain through the drive. The opening is continuous in time, so no jump terms are needed.
+
+This is the one sensitivity path: :func:`forward_sensitivities` serves the fit
+(:mod:`pzh.identify`) and :func:`pzh.simulate.final_output_gradient`. CasADi's own forward
+derivative of the integrator (the ``jacobian`` of an MX graph through it) gives the same
+numbers but cost 28-42 s per evaluation of a pumping test of the default fit, against
+0.5-0.7 s for the variational equations here (docs/identification.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from pzh.drives import Drive
+from pzh.model import UnitModel
+from pzh.simulate import SimulationError, SolverOptions, idas
+from pzh.valves import TIMING_PARAMS, ValveSchedule, input_grid, timing_symbols, timing_value
+
+
+def sensitivity_dae(model: UnitModel, free: list[str],
+                    drive: tuple[np.ndarray, np.ndarray] | None = None,
+                    scale: np.ndarray | None = None, gain: str | None = None) -> dict:
+    """The DAE augmented with its forward variational equations for the ``free`` parameters.
+
+    ``S' = (df/dx) S + (df/dp_free + (df/du) dU/dtheta) c``: one IDAS run gives the trajectory
+    and its exact sensitivities (error-controlled like the states). Transition times act
+    through the inputs (``dU/dtheta``, constant on each interval of the split grid).
+
+    ``scale`` (``c``, default 1) makes the integrated sensitivities ``dx/dtheta * c``; with
+    ``c = theta`` they are relative (``dx/d ln theta``), of the size of the (scaled) states,
+    so that IDAS's absolute tolerance means the same for both. Unscaled, the sensitivity to a
+    1 % air fraction is 100 times the states and its error test forced 35x more steps on the
+    pumping tests (docs/identification.md).
+
+    With a recorded ``drive``, the charge is ``g Q(t)``: ``g`` (the drive gain, 1 unless
+    fitted) is one more parameter after the model's, and the free name ``gain`` is its
+    sensitivity; other experiments' gains (``drive.gain[...]``) get zero columns.
+    """
+    f = ca.substitute(model.ode, model.z, model.z_explicit)
+    g = ca.SX.sym("drive_gain")
+    if drive is not None:
+        # the recorded drive as a function of time (linear between samples) instead of a
+        # rate input that changes at every sample: IDAS then restarts only at valve events
+        iw = model.index["w"]
+        Q = g * ca.interpolant("drive", "linear", [np.asarray(drive[0], float)],
+                               np.asarray(drive[1], float))(model.t) / model.x_scale[iw]
+        f = ca.substitute(f, model.x[iw], Q)
+        f = ca.vertcat(f[:iw], ca.jacobian(Q, model.t), f[iw + 1:])
+    n = len(free)
+    S = ca.SX.sym("S", model.nx, n)
+    dU = ca.SX.sym("dU", model.u.numel(), n)
+    cols = []
+    fp = ca.jacobian(f, model.p)
+    for name in free:
+        if name == gain:
+            cols.append(ca.jacobian(f, g))
+        elif name in TIMING_PARAMS or name.startswith("drive.gain["):
+            cols.append(ca.SX.zeros(model.nx, 1))
+        else:
+            cols.append(fp[:, model.p_names.index(name)])
+    forcing = ca.horzcat(*cols) + ca.mtimes(ca.jacobian(f, model.u), dU)
+    if scale is not None:
+        forcing = ca.mtimes(forcing, ca.diag(ca.DM(np.asarray(scale, dtype=float))))
+    rhs = ca.mtimes(ca.jacobian(f, model.x), S) + forcing
+    return {"t": model.t, "x": ca.vertcat(model.x, ca.vec(S)),
+            "u": ca.vertcat(model.u, ca.vec(dU)), "p": ca.vertcat(model.p, g),
+            "ode": ca.vertcat(f, ca.vec(rhs))}
+
+
+@dataclass
+class Trajectory:
+    """A run and its sensitivities on the split grid ``t`` (the start included)."""
+
+    t: np.ndarray  # [s]
+    x: np.ndarray  # scaled states, nx x len(t)
+    dx: np.ndarray  # d x / d theta (scaled states per SI unit of theta), nx x n x len(t)
+    du_end: np.ndarray  # d U / d theta on the last interval, nu x n
+
+
+def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedule,
+                          free: list[str], values: dict[str, float], solver: SolverOptions,
+                          gain: str | None = None):
+    """``f(theta) -> Trajectory`` of ``model`` on ``drive`` and ``schedule``, differentiated
+    with respect to the ``free`` parameters (model parameters, :data:`TIMING_PARAMS`, and
+    ``gain``, the name of a factor on the drive).
+
+    Built for the numeric ``values`` (they decide the split grid: ramp ends move with the
+    transition times); ``theta`` are the ``free`` parameters in SI. The drive enters as a
+    function of time (linear between its samples), so IDAS restarts only at valve events.
+    The sensitivities are integrated relative (``S theta``, :func:`sensitivity_dae`) and
+    returned absolute."""
+    timing_names = [n for n in free if n in TIMING_PARAMS]
+    th_t = ca.MX.sym("th", len(timing_names))
+    t_grid, U, _ = input_grid(drive, schedule, timing_symbols(timing_names, schedule, th_t)
+                              if timing_names else None)
+    nu = model.u.numel()
+    if timing_names:
+        Uf = ca.Function("U", [th_t], [U, ca.jacobian(ca.vec(U), th_t)])
+        th_vals = [values.get(n, timing_value(n, schedule.times)) for n in timing_names]
+        Uv, dUv = (np.asarray(a) for a in Uf(th_vals))
+        dUv = dUv.reshape(nu, -1, len(timing_names), order="F")  # nu x N x n_timing
+    else:
+        Uv, dUv = np.asarray(U, dtype=float), None
+    N = Uv.shape[1]
+    dU_all = np.zeros((nu, len(free), N))
+    for j, n in enumerate(free):
+        if n in timing_names:
+            dU_all[:, j, :] = dUv[:, :, timing_names.index(n)]
+    Uv = Uv.copy()
+    Uv[0, :] = 0.0  # the drive enters as a function of time (sensitivity_dae)
+    U_aug = np.vstack([Uv, dU_all.reshape(nu * len(free), N, order="F")])
+    # relative sensitivities (see sensitivity_dae), at the values the function is built for
+    c = np.array([abs(values[n]) if values.get(n) else 1.0 for n in free])
+    dae = sensitivity_dae(model, free, (drive.t, drive.w), c, gain)
+    F = idas("sens", dae, t_grid, solver)
+    p = model.params({k: v for k, v in values.items() if k in model.p_names})
+    x0, _ = model.rest_state(w0=float(drive.w[0]))
+    s0 = np.concatenate([x0, np.zeros(model.nx * len(free))])
+
+    def evaluate(theta) -> Trajectory:
+        pv = np.append(p, values.get(gain, 1.0) if gain else 1.0)
+        for j, n in enumerate(free):
+            if n in model.p_names:
+                pv[model.p_names.index(n)] = theta[j]
+            elif n == gain:
+                pv[-1] = theta[j]
+        try:
+            X = np.asarray(F(x0=s0, p=pv, u=U_aug)["xf"])
+        except RuntimeError as exc:
+            what = drive.label or "the drive"
+            raise SimulationError(f"IDAS failed with sensitivities on {what} with valves "
+                                  f"{schedule.label}: {exc}") from None
+        X = np.hstack([s0[:, None], X])
+        S = X[model.nx:].reshape(len(free), model.nx, -1).transpose(1, 0, 2) / c[None, :, None]
+        return Trajectory(t=t_grid, x=X[:model.nx], dx=S, du_end=dU_all[:, :, -1])
+
+    return evaluate
