@@ -36,7 +36,7 @@ class BudgetError(Exception):
 
 def baseline(spec, budget_s: float) -> dict:
     from pzh.drives import Drive
-    from pzh.identify import _load_experiments, _schedule
+    from pzh.identify.experiments import _load_experiments, _schedule
     from pzh.valves import input_grid
 
     exps, models = _load_experiments(spec)

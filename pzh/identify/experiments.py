@@ -1,0 +1,225 @@
+"""One experiment in a fit: its samples cut to the fit grid, and the model's trace there with
+its Jacobian (:func:`experiment_function`).
+
+Fixed-valve tests (one-sided) take the modal integrator and central differences on one step
+plan; tests with moving valves take IDAS with the variational equations
+(:mod:`pzh.sensitivity`). Only the directions an experiment depends on are integrated.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from pzh import modal
+from pzh.conditioning import estimate_square_drive, square_current_charge
+from pzh.drives import Drive
+from pzh.identify.spec import ExperimentSpec, FitSpec, SpecError, drive_gain_name
+from pzh.io import Experiment, load_experiment
+from pzh.metrics import noise_level
+from pzh.model import ModelOptions, UnitModel, build_model
+from pzh.rig import load_rig
+from pzh.sensitivity import forward_sensitivities
+from pzh.simulate import SolverOptions, uses_modal
+from pzh.valves import (
+    TIMING_PARAMS,
+    input_grid,
+    recorded_schedule,
+    valve_times,
+    with_timing,
+)
+
+
+@dataclass
+class PreparedExperiment:
+    """An experiment cut to the samples the fit uses, with its noise estimate."""
+
+    exp: Experiment
+    spec: ExperimentSpec
+    t: np.ndarray  # fit samples [s], from 0
+    y: np.ndarray  # measured displacement [um] at t
+    w: np.ndarray  # drive (charge [C]) on t
+    sigma: float  # noise standard deviation [um]
+    sel: np.ndarray  # samples inside the window
+
+
+def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
+    step = max(1, int(round(exp.rate / (exp.freq * spec.points_per_cycle))))
+    idx = np.arange(0, exp.t.size, step)
+    t = exp.t[idx] - exp.t[0]
+    y = exp.xc_um[idx]
+    w_full = exp.charge if exp.charge is not None else exp.voltage
+    if spec.drive in ("current-fit", "commanded"):
+        est = spec.drive_estimate or estimate_square_drive(exp.t - exp.t[0],
+                                                           exp.raw["current"], exp.freq)
+        w_full = est.charge(exp.t - exp.t[0])
+        exp.report.append(f"drive ({spec.drive}): {est.describe()}")
+    elif spec.drive == "square-current":
+        if exp.charge is None or not exp.freq:
+            raise SpecError(f"{spec.path}: drive = \"square-current\" needs a current or "
+                            "charge column and the drive frequency")
+        w_full, (A, t0, _, rms) = square_current_charge(exp.t - exp.t[0], exp.charge,
+                                                          exp.freq)
+        exp.report.append(f"drive: ideal square-current charge fitted ({A * 1e3:.4g} mC p-p, "
+                          f"delay {t0 * 1e3:.3f} ms, rms misfit {rms / A * 100:.2f} % of p-p)")
+    w = w_full[idx]
+    sel = np.ones(t.size, dtype=bool)
+    if spec.window:
+        sel = (t >= spec.window[0]) & (t <= spec.window[1])
+    sigma = max(noise_level(exp.xc_um), 1e-6)
+    return PreparedExperiment(exp, spec, t, y, w, sigma, sel)
+
+
+def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]):
+    times = with_timing(valve_times(model.rig), timing)
+    return recorded_schedule(times, pe.exp.valve_windows, float(pe.exp.t[0]),
+                             pe.exp.fixed_openings)
+
+
+def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str],
+                        values: dict[str, float], solver: SolverOptions):
+    """``f(theta) -> (x_c [um] at the fit samples, d x_c / d theta)`` for one experiment.
+
+    Built for the numeric values in ``values`` (they decide the split grid: ramp ends move
+    with the transition times); ``theta`` are the ``free`` parameters in SI. Only the
+    directions the experiment depends on are integrated (its own drive gain, the model's
+    parameters, the transition times where its valves move); the others are zero columns.
+
+    At a fixed valve state (the one-sided tests) under ``method = "auto"`` the trace comes
+    from the modal integrator and its Jacobian from central differences on one step plan
+    (:func:`modal_sensitivities`); otherwise from IDAS with the variational equations
+    (:mod:`pzh.sensitivity`).
+    """
+    timing_vals = {n: values[n] for n in TIMING_PARAMS if n in values}
+    sched = _schedule(model, pe, timing_vals)
+    gain = drive_gain_name(pe.spec.path)
+    timing_names = [n for n in free if n in TIMING_PARAMS and sched.windows]
+    active = [n for n in free if n in model.p_names or n == gain or n in timing_names]
+    if uses_modal(solver, sched):
+        return _zero_padded(modal_sensitivities(model, pe, active, values, solver, sched),
+                            free, active)
+    return _zero_padded(_idas_sensitivities(model, pe, active, values, solver, sched),
+                        free, active)
+
+
+def _zero_padded(f, free: list[str], active: list[str]):
+    """``f`` of the ``active`` directions as a function of all ``free`` ones (zero columns)."""
+    cols = [free.index(n) for n in active]
+
+    def evaluate(theta):
+        y, Ja = f(np.asarray(theta, float)[cols])
+        J = np.zeros((y.size, len(free)))
+        J[:, cols] = Ja
+        return y, J
+
+    return evaluate
+
+
+FD_STEP = 1e-4
+"""Relative step of :func:`modal_sensitivities`' central differences."""
+
+
+def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str],
+                        values: dict[str, float], solver: SolverOptions, sched):
+    """``f(theta) -> (x_c [um], d x_c / d theta)`` of a fixed-valve experiment by the modal
+    integrator, the Jacobian by central differences (relative step :data:`FD_STEP`).
+
+    Every perturbed run takes the steps of the run at ``theta`` (``modal.integrate``'s
+    ``plan``), so the trace is a smooth function of the parameters and the quotient's error
+    is its truncation, O(step^2): on the lab set's osc-B-50Hz test the Jacobian agrees with
+    IDAS's variational equations at rtol 1e-8 to 1e-5 relative (the gain's column 4e-4, the
+    drive's start), at 0.8-1.5 s for five directions against 7 s for IDAS at its default
+    tolerances, which must resolve every lump's ringing after every drive corner
+    (``tests/test_identify.py``; docs/identification.md). Falls back to IDAS where the modal
+    iteration does not converge.
+    """
+    drive = Drive(t=pe.t, w=pe.w, kind="charge" if model.control != "voltage" else "voltage")
+    t_grid, U, _ = input_grid(drive, sched)
+    U = np.asarray(U, dtype=float)
+    gain = drive_gain_name(pe.spec.path)
+    rows = np.searchsorted(t_grid, pe.t - 1e-12)
+    ix = model.index["x_c"]
+    scale = model.x_scale[ix] * 1e6
+    fallback = []
+
+    def trace(v: dict[str, float], plan=None):
+        g = v.get(gain, 1.0)
+        Ug = U.copy()
+        Ug[0] *= g
+        x0, _ = model.rest_state(w0=g * float(pe.w[0]))
+        p = model.params({k: x for k, x in v.items() if k in model.p_names})
+        run = modal.integrate(model, t_grid, Ug, x0, p, tol=solver.atol, rtol=solver.rtol,
+                              plan=plan)
+        return run.X[ix, rows] * scale, run.plan
+
+    def evaluate(theta):
+        if fallback:
+            return fallback[0](theta)
+        v = dict(values)
+        v.update(zip(free, map(float, theta), strict=True))
+        try:
+            y, plan = trace(v)
+            J = np.zeros((y.size, len(free)))
+            for j, n in enumerate(free):
+                h = FD_STEP * (abs(v[n]) or 1.0)
+                up, down = dict(v), dict(v)
+                up[n] += h
+                down[n] -= h
+                J[:, j] = (trace(up, plan)[0] - trace(down, plan)[0]) / (2 * h)
+        except modal.ModalError:
+            fallback.append(_idas_sensitivities(model, pe, free, values, solver, sched))
+            return fallback[0](theta)
+        return y, J
+
+    return evaluate
+
+
+def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str],
+                        values: dict[str, float], solver: SolverOptions, sched):
+    """``f(theta) -> (x_c [um], d x_c / d theta)`` at the fit samples, from
+    :func:`pzh.sensitivity.forward_sensitivities` (the recorded drive scaled by its gain)."""
+    drive = Drive(t=pe.t, w=pe.w, kind="charge" if model.control != "voltage" else "voltage")
+    f = forward_sensitivities(model, drive, sched, free, values, solver,
+                              gain=drive_gain_name(pe.spec.path))
+    ix = model.index["x_c"]
+    scale = model.x_scale[ix] * 1e6
+
+    def evaluate(theta):
+        tr = f(theta)
+        rows = np.searchsorted(tr.t, pe.t - 1e-12)  # column of the trajectory at each sample
+        return tr.x[ix, rows] * scale, tr.dx[ix][:, rows].T * scale
+
+    return evaluate
+
+
+
+
+def _models(spec: FitSpec, exps: list[PreparedExperiment]) -> dict[str, UnitModel]:
+    """One model per kind of test (same air-law rule as pzh simulate and pzh synth:
+    fluid.air_law = "auto" is linear for oscillation, polytropic for pumping)."""
+    rig = load_rig(spec.rig)
+    return {k: build_model(rig, ModelOptions(pumping=k == "pumping"))
+            for k in {pe.exp.kind for pe in exps}}
+
+
+def _prepared(spec: FitSpec) -> list[PreparedExperiment]:
+    """Every experiment of ``spec``, loaded and prepared for the fit."""
+    return [prepare(load_experiment(e.path), e) for e in spec.experiments]
+
+
+def _load_experiments(spec: FitSpec) -> tuple[list[PreparedExperiment], dict[str, UnitModel]]:
+    """The prepared experiments of ``spec`` and their models (:func:`_models`)."""
+    exps = _prepared(spec)
+    return exps, _models(spec, exps)
+
+
+def _evaluate_experiment(exps, models, i: int, names: list[str], vals: dict[str, float],
+                         solver: SolverOptions) -> tuple[np.ndarray, np.ndarray]:
+    pe = exps[i]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        f = experiment_function(models[pe.exp.kind], pe, names, vals, solver)
+        y, J = f(np.array([vals[n] for n in names]))
+    return np.asarray(y).ravel(), np.asarray(J)

@@ -1,0 +1,572 @@
+"""The fit: weighted least squares over every experiment at once, its statistics (sandwich
+covariance, lack of fit, identifiability, profiles) and the validation experiments.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from pzh.identify.experiments import (
+    PreparedExperiment,
+    _evaluate_experiment,
+    _load_experiments,
+    _models,
+    _prepared,
+    prepare,
+)
+from pzh.identify.spec import FitSpec, drive_gain_name
+from pzh.io import load_experiment
+from pzh.metrics import comparison_table, displacement_per_cycle
+from pzh.simulate import SolverOptions
+
+_WORKER: dict[str, Any] = {}
+"""In a worker process of a parallel fit: its own prepared experiments and models."""
+
+
+def _worker_init(spec: FitSpec) -> None:
+    import signal
+
+    import numba
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the coordinator's to handle
+    numba.set_num_threads(1)  # the workers share the cores already
+    _WORKER["exps"], _WORKER["models"] = _load_experiments(spec)
+
+
+def _worker_evaluate(i: int, names: list[str], vals: dict[str, float],
+                     solver: SolverOptions) -> tuple[tuple[np.ndarray, np.ndarray], float]:
+    """``(y, J)`` of experiment ``i`` and the seconds it took."""
+    t0 = time.perf_counter()
+    out = _evaluate_experiment(_WORKER["exps"], _WORKER["models"], i, names, vals, solver)
+    return out, time.perf_counter() - t0
+
+
+class _Evaluator:
+    """Simulates every experiment with sensitivities, in this process or in ``jobs`` worker
+    processes (each builds its models once; experiments are independent, so they run in
+    parallel and come back in order). The longest experiments of the last evaluation are
+    submitted first, so that the short ones fill the gaps (longest-processing-time order)."""
+
+    def __init__(self, spec: FitSpec, exps, jobs: int) -> None:
+        self.exps, self.models = exps, {}
+        self.seconds = [0.0] * len(exps)
+        self.pool = None
+        if not (jobs > 1 and len(exps) > 1):
+            self.models = _models(spec, exps)  # workers build their own otherwise
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(max_workers=min(jobs, len(exps)),
+                                            mp_context=mp.get_context("spawn"),
+                                            initializer=_worker_init, initargs=(spec,))
+
+    def __call__(self, names, vals, solver) -> list[tuple[np.ndarray, np.ndarray] | Exception]:
+        """``(y, J)`` per experiment, or the exception its integration raised."""
+        out: list = []
+        if self.pool is None:
+            for i in range(len(self.exps)):
+                try:
+                    out.append(_evaluate_experiment(self.exps, self.models, i, names, vals,
+                                                    solver))
+                except RuntimeError as exc:
+                    out.append(exc)
+            return out
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            order = sorted(range(len(self.exps)), key=lambda i: -self.seconds[i])
+            futs = {i: self.pool.submit(_worker_evaluate, i, names, vals, solver)
+                    for i in order}
+            for i in range(len(self.exps)):
+                try:
+                    result, self.seconds[i] = futs[i].result()
+                    out.append(result)
+                except BrokenProcessPool:
+                    raise
+                except RuntimeError as exc:
+                    out.append(exc)
+        except BrokenProcessPool:
+            raise RuntimeError(
+                "a worker process of the parallel fit died before answering (out of memory, "
+                "or a script without an `if __name__ == \"__main__\":` guard, which spawned "
+                "workers need); rerun with jobs=1 (--jobs 1) to see the cause") from None
+        return out
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+
+@dataclass
+class FitResult:
+    spec: FitSpec
+    names: list[str]
+    estimate: dict[str, float]
+    std_error: dict[str, float]
+    interval95: dict[str, tuple[float, float]]
+    correlation: np.ndarray
+    singular_values: np.ndarray
+    warnings: list[str]
+    cost: float
+    nfev: int
+    wall_s: float
+    status: str
+    experiments: list[dict]
+    traces: list[dict]
+    profile: dict[str, dict] = field(default_factory=dict)
+    validation: list[dict] = field(default_factory=list)
+
+    def table(self) -> str:
+        lines = [f"{'parameter':28s} {'estimate':>12s} {'std error':>11s} "
+                 f"{'95 % interval':>27s}"]
+        for n in self.names:
+            lo, hi = self.interval95[n]
+            lines.append(f"{n:28s} {self.estimate[n]:12.5g} {self.std_error[n]:11.3g} "
+                         f"[{lo:11.5g}, {hi:11.5g}]")
+        for n, pr in self.profile.items():
+            lo, hi = pr["interval95"]
+            lines.append(f"{n:28s} profile likelihood 95 %:  [{lo:11.5g}, {hi:11.5g}]")
+        return "\n".join(lines)
+
+
+class _BudgetError(Exception):
+    pass
+
+
+@dataclass
+class _Point:
+    """The weighted residuals of every experiment (priors appended), their Jacobian in the
+    transformed parameters, and the simulated traces (None where a simulation failed)."""
+
+    r: np.ndarray
+    J: np.ndarray
+    ys: list[np.ndarray] | None
+
+
+class _Objective:
+    """The fit's residual function of the transformed parameters ``phi``: simulates every
+    experiment once per point (residual and Jacobian together, kept for the solver's
+    Jacobian call), keeps the best point, counts evaluations and holds the time budget."""
+
+    def __init__(self, spec: FitSpec, exps: list[PreparedExperiment], simulate_all: _Evaluator,
+                 solver: SolverOptions, progress: bool, t_start: float) -> None:
+        self.spec, self.exps, self.simulate_all = spec, exps, simulate_all
+        self.solver, self.progress, self.t_start = solver, progress, t_start
+        self.names = [p.name for p in spec.free]
+        self.points: dict[bytes, _Point] = {}
+        self.nfev = 0
+        self.best_cost, self.best_phi = np.inf, None
+
+    def values(self, phi: np.ndarray) -> dict[str, float]:
+        """Every parameter in SI: the held ones and the free ones at ``phi``."""
+        v = dict(self.spec.fixed)
+        v.update({p.name: p.from_phi(x) for p, x in zip(self.spec.free, phi, strict=True)})
+        return v
+
+    def __call__(self, phi: np.ndarray) -> _Point:
+        key = np.asarray(phi).tobytes()
+        if key in self.points:
+            return self.points[key]
+        if time.perf_counter() - self.t_start > self.spec.time_budget:
+            raise _BudgetError()
+        spec, names = self.spec, self.names
+        vals = self.values(phi)
+        theta = np.array([vals[n] for n in names])
+        dtheta = np.array([p.from_phi(x) if p.transform == "log" else 1.0
+                           for p, x in zip(spec.free, phi, strict=True)])
+        res, jac, ys = [], [], []
+        for pe, out in zip(self.exps, self.simulate_all(names, vals, self.solver), strict=True):
+            if isinstance(out, Exception):  # reject the step, not the fit
+                n = sum(int(q.sel.sum()) for q in self.exps)
+                if self.progress:
+                    print(f"  integrator failed at a trial point ({pe.exp.name}: "
+                          f"{str(out).splitlines()[-1][:200]}); step rejected")
+                self.points[key] = _Point(np.full(n, 1e3), np.zeros((n, len(names))), None)
+                return self.points[key]
+            y, J = out
+            ys.append(y)
+            r = (y - pe.y)[pe.sel]
+            Jr = (J * dtheta)[pe.sel]
+            r = r - r.mean()  # displacement offset eliminated (variable projection)
+            Jr = Jr - Jr.mean(axis=0)
+            s = math.sqrt(pe.spec.weight / r.size) / pe.sigma
+            res.append(r * s)
+            jac.append(Jr * s)
+        for i, p in enumerate(spec.free):  # Gaussian priors as extra residuals
+            if p.name in spec.priors:
+                m, sd = spec.priors[p.name]
+                res.append(np.array([(theta[i] - m) / sd]))
+                row = np.zeros((1, len(names)))
+                row[0, i] = dtheta[i] / sd
+                jac.append(row)
+        point = _Point(np.concatenate(res), np.vstack(jac), ys)
+        cost = 0.5 * float(point.r @ point.r)
+        self.nfev += 1
+        if cost < self.best_cost:
+            self.best_cost, self.best_phi = cost, np.array(phi, dtype=float)
+        if self.progress:
+            print(f"  eval {self.nfev:3d}  cost {cost:12.6g}  worst |r| "
+                  f"{np.abs(point.r).max():9.3g}  "
+                  + "  ".join(f"{n}={vals[n]:.4g}" for n in names), flush=True)
+        self.points[key] = point
+        return point
+
+
+def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = True,
+        jobs: int = 1) -> FitResult:
+    """Run the fit of ``spec``; interruptible with Ctrl-C (keeps the best point so far)."""
+    solver = solver or SolverOptions()
+    t_start = time.perf_counter()
+    exps = _prepared(spec)
+    jobs = jobs if jobs > 0 else (os.cpu_count() or 1)
+    simulate_all = _Evaluator(spec, exps, jobs)
+    objective = _Objective(spec, exps, simulate_all, solver, progress, t_start)
+    names = objective.names
+    lo = np.array([p.to_phi(p.lower) for p in spec.free])
+    hi = np.array([p.to_phi(p.upper) for p in spec.free])
+    starts = [np.array([p.to_phi(p.guess) for p in spec.free])]
+    if spec.multistart > 0:
+        from scipy.stats import qmc
+
+        lhs = qmc.LatinHypercube(d=len(names), seed=spec.seed).random(spec.multistart)
+        starts += [lo + (hi - lo) * (0.05 + 0.9 * u) for u in lhs]
+    # stopping tolerances match the integration error: the cost carries ~1e-3 relative noise
+    # from IDAS's adaptive steps (rtol 1e-5); xtol 3e-4 in the log space is far below every
+    # relative standard error of the default fit (1-8 %)
+    status = "converged"
+    for k, x0 in enumerate(starts):
+        if progress and len(starts) > 1:
+            print(f" start {k + 1}/{len(starts)}")
+        try:
+            sol = least_squares(lambda p: objective(p).r, x0, jac=lambda p: objective(p).J,
+                                bounds=(lo, hi), method="trf", x_scale="jac",
+                                max_nfev=spec.max_nfev, xtol=3e-4, ftol=1e-4, gtol=1e-8)
+            if sol.status == 0:
+                status = "stopped at max_nfev"
+        except _BudgetError:
+            status = "stopped at the time budget (best point kept)"
+            break
+        except KeyboardInterrupt:
+            status = "interrupted (best point kept)"
+            break
+    try:
+        phi = objective.best_phi
+        if phi is None:
+            raise RuntimeError("no trial point could be simulated; see the messages above")
+        point = objective(phi)
+        result = _summarise(spec, exps, names, phi, point, objective.best_cost, objective.nfev,
+                            time.perf_counter() - t_start, status)
+        if spec.validation:
+            result.validation = validate(spec, result.estimate, solver)
+            result.warnings += [v["warning"] for v in result.validation if v.get("warning")]
+            result.wall_s = time.perf_counter() - t_start
+        if spec.profile > 0 and not status.startswith(("interrupted", "stopped at the time")):
+            saved = (objective.best_cost, objective.best_phi)
+            try:
+                result.profile = _profiles(spec, result, phi, point.r.size, objective, lo, hi,
+                                           progress)
+            except (_BudgetError, KeyboardInterrupt):
+                result.warnings.append("profile likelihood stopped (time budget or Ctrl-C)")
+            objective.best_cost, objective.best_phi = saved
+            result.wall_s = time.perf_counter() - t_start
+    finally:
+        simulate_all.close()
+    return result
+
+
+def validate(spec: FitSpec, estimate: dict[str, float],
+             solver: SolverOptions | None = None) -> list[dict]:
+    """Simulate the ``[[validation]]`` experiments with the fitted parameters (not fitted;
+    a drive from a noisy current has its gain fitted, :func:`_validation_gain`): per
+    experiment the residual rms over its noise (the displacement offset removed, as in
+    the fit), NRMSE, and the measured and predicted displacement per cycle (pumping) or
+    peak-to-peak (oscillation). A residual over twice the noise is a warning."""
+    solver = solver or SolverOptions()
+    vals = dict(spec.fixed)
+    vals.update({k: v for k, v in estimate.items() if not k.startswith("drive.gain[")})
+    vexps = [prepare(load_experiment(e.path), e) for e in spec.validation]
+    models = _models(spec, vexps)
+    out = []
+    for i, pe in enumerate(vexps):
+        try:
+            gain, g, g_se, y = _validation_gain(vexps, models, i, vals, solver)
+        except RuntimeError as exc:  # the fit stands; say what could not be predicted
+            out.append({"name": pe.exp.name, "kind": pe.exp.kind, "freq_hz": pe.exp.freq,
+                        "warning": f"validation {pe.exp.name} could not be simulated "
+                                   f"({str(exc).splitlines()[-1][:200]})"})
+            continue
+        off = float(np.mean((pe.y - y)[pe.sel]))
+        ysim = y + off
+        resid = (ysim - pe.y)[pe.sel]
+        rms = float(np.sqrt(np.mean(resid**2)))
+        row = {"name": pe.exp.name, "file": str(pe.exp.csv), "sha256": pe.exp.sha256,
+               "kind": pe.exp.kind, "freq_hz": pe.exp.freq, "samples": int(pe.sel.sum()),
+               "noise_um": pe.sigma, "rms_um": rms, "rms_over_noise": rms / pe.sigma,
+               "nrmse": rms / max(float(np.ptp(pe.y[pe.sel])), 1e-12),
+               "drive": pe.spec.drive, "drive_gain": g, "drive_gain_se": g_se,
+               "t": pe.t.tolist(), "measured": pe.y.tolist(), "predicted": ysim.tolist()}
+        if pe.exp.kind == "pumping":
+            row["dx_per_cycle_measured_um"] = float(np.mean(
+                displacement_per_cycle(pe.t, pe.y, pe.exp.freq)[1:]))
+            row["dx_per_cycle_predicted_um"] = float(np.mean(
+                displacement_per_cycle(pe.t, ysim, pe.exp.freq)[1:]))
+        else:
+            tab = comparison_table([dict(freq=pe.exp.freq, t_meas=pe.t, x_meas=pe.y,
+                                         t_sim=pe.t, x_sim=ysim)])
+            row["table_5_1_5_2"] = {k: float(v) for k, v in tab.iloc[0].items()}
+            row["pp_measured_um"] = row["table_5_1_5_2"]["pp_measured"]
+            row["pp_predicted_um"] = row["table_5_1_5_2"]["pp_simulated"]
+        if rms > 2 * pe.sigma:
+            row["warning"] = (f"validation {pe.exp.name} is predicted {rms / pe.sigma:.1f}x "
+                              "its noise: the identified model does not carry over to it")
+        out.append(row)
+    return out
+
+
+def _validation_gain(vexps, models, i: int, vals: dict[str, float], solver: SolverOptions
+                     ) -> tuple[str, float, float, np.ndarray]:
+    """A validation test's drive is its input, not part of the identified model: where it
+    comes from a noisy current, its gain is fitted to the test (the physical parameters held
+    at the estimate; prior 1 +- the level's relative standard error; Gauss-Newton until the
+    step is below a tenth of the gain's standard error, at most four simulations). Returns
+    the gain's name, value and standard error (1, 0 where not fitted) and the trace there."""
+    pe = vexps[i]
+    gain = drive_gain_name(pe.spec.path)
+    est = pe.spec.drive_estimate
+    sd = est.relative_se if est is not None else 0.0
+    g, se = 1.0, 0.0
+    for k in range(4):
+        y, J = _evaluate_experiment(vexps, models, i, [gain], {**vals, gain: g}, solver)
+        if sd <= 0:
+            break
+        r = (y - pe.y)[pe.sel]
+        r = r - r.mean()
+        Jg = J[pe.sel, 0] - J[pe.sel, 0].mean()
+        den = float(Jg @ Jg) / pe.sigma**2 + 1.0 / sd**2
+        step = (float(Jg @ r) / pe.sigma**2 + (g - 1.0) / sd**2) / den
+        se = 1.0 / math.sqrt(den)
+        if abs(step) < 0.1 * se or k == 3:  # the trace at g is the prediction
+            break
+        g -= step
+    return gain, g, se, y
+
+
+def _profiles(spec: FitSpec, result: FitResult, phi: np.ndarray, n_res: int,
+              evaluate: _Objective, lo: np.ndarray, hi: np.ndarray, progress: bool
+              ) -> dict[str, dict]:
+    """Profile likelihood of the ``spec.profile`` worst-determined parameters.
+
+    Each is fixed at 0.8 and 1.6 times its Gauss-Newton 95 % half-width either side of the
+    estimate (in the fitted, transformed space) while the others are re-fitted from the
+    neighbouring point; the interval is where the cost has risen by ``1.92 s^2`` (the 95 %
+    point of chi-square with one degree of freedom, on the fit's scale ``s^2``), from a
+    quadratic through the estimate and the two points on each side. Where the two intervals
+    differ the problem is not linear over the Gauss-Newton interval and the profile is the
+    one to trust.
+    """
+    p = len(phi)
+    s2 = 2 * result.cost / max(n_res - p, 1)
+    se_phi = np.array([result.std_error[f.name] / result.estimate[f.name]
+                       if f.transform == "log" else result.std_error[f.name]
+                       for f in spec.free])
+    order = [int(i) for i in np.argsort(-se_phi)[:spec.profile]]
+    out = {}
+    for k in order:
+        fp = spec.free[k]
+        others = [j for j in range(p) if j != k]
+        half = 1.96 * se_phi[k]
+        rows = [(0.0, 0.0)]
+        bounds_hit = False
+        for sgn in (-1.0, 1.0):
+            q = phi[others].copy()
+            for m in (0.8, 1.6):
+                x_k = float(np.clip(phi[k] + sgn * m * half, lo[k], hi[k]))
+                bounds_hit |= x_k in (lo[k], hi[k])
+
+                def full(qq, x_k=x_k, k=k, others=others):
+                    v = np.empty(p)
+                    v[k], v[others] = x_k, qq
+                    return v
+
+                if others:
+                    sol = least_squares(lambda qq: evaluate(full(qq)).r, q,
+                                        jac=lambda qq, o=others: evaluate(full(qq)).J[:, o],
+                                        bounds=(lo[others], hi[others]), method="trf",
+                                        x_scale="jac", max_nfev=6, xtol=3e-4, ftol=1e-4)
+                    q = sol.x
+                rr = evaluate(full(q)).r
+                rows.append((x_k - phi[k], 0.5 * float(rr @ rr) - result.cost))
+                if progress:
+                    print(f"  profile {fp.name}: {fp.from_phi(x_k):.5g} -> cost "
+                          f"+{rows[-1][1]:.4g} (95 % at +{1.92 * s2:.4g})", flush=True)
+        rows.sort()
+        d = np.array([r_[0] for r_ in rows])
+        c = np.array([r_[1] for r_ in rows])
+        target = 1.92 * s2
+        ends = []
+        for side in (d < 0, d > 0):
+            dd, cc = np.append(d[side], 0.0), np.append(c[side], 0.0)
+            a, b, c0 = np.polyfit(dd, cc, 2)
+            roots = np.roots([a, b, c0 - target])
+            roots = roots[np.isreal(roots)].real
+            roots = roots[np.sign(roots) == np.sign(dd[0])] if roots.size else roots
+            ends.append(float(roots[np.argmin(np.abs(roots))]) if roots.size
+                        else float(np.sign(dd[0]) * np.inf))
+        lo_v, hi_v = (fp.from_phi(min(max(phi[k] + e, -700.0), 700.0)) if np.isfinite(e)
+                      else (0.0 if e < 0 and fp.transform == "log" else
+                            float(np.sign(e) * np.inf)) for e in ends)
+        out[fp.name] = {"interval95": [lo_v, hi_v],
+                        "gauss_newton95": list(result.interval95[fp.name]),
+                        "values": [fp.from_phi(phi[k] + x) for x in d],
+                        "delta_cost": c.tolist(), "threshold": target,
+                        "at_bound": bool(bounds_hit)}
+    return out
+
+
+@dataclass(frozen=True)
+class LackOfFit:
+    """How far one experiment's residual is from the noise the fit assumes."""
+
+    name: str
+    samples: int
+    ratio: float  # residual rms over the trace's noise level (1 where the model explains it)
+    lag1: float  # lag-1 autocorrelation of the residual on the fit's grid
+    variance: float  # mean squared weighted residual (the block's share of the covariance)
+    inflation: float  # (1 + rho) / (1 - rho): samples per independent sample (AR(1))
+
+
+COVARIANCE_METHOD = ("sandwich: each experiment's Jacobian block weighted by its own "
+                     "residual variance and inflated by its AR(1) effective sample size "
+                     "(1 + rho) / (1 - rho), rho the residual's lag-1 autocorrelation "
+                     "(at most 0.95)")
+
+
+def lack_of_fit(exps: list[PreparedExperiment], r: np.ndarray, J: np.ndarray
+                ) -> list[LackOfFit]:
+    """Per experiment (rows of ``r`` in order): residual rms over the noise level, the
+    residual's lag-1 autocorrelation, and its share of the covariance.
+
+    White residuals at the noise level give a ratio near 1 and ``rho`` near 0; a model or an
+    input that does not explain the trace leaves a residual larger than the noise and
+    correlated from sample to sample, and then each sample carries less than one sample's
+    information: the covariance of :func:`fit` counts ``n (1 - rho)/(1 + rho)`` of them.
+    """
+    out, k = [], 0
+    for pe in exps:
+        m = int(pe.sel.sum())
+        rb = r[k:k + m]
+        k += m
+        scale = math.sqrt(pe.spec.weight / m)  # r = scale (y - y_meas) / sigma
+        ratio = float(np.sqrt(np.mean(rb**2)) / scale)
+        rc = rb - rb.mean()
+        rho = float(rc[1:] @ rc[:-1] / (rc @ rc)) if m > 2 and rc @ rc > 0 else 0.0
+        rho_c = min(max(rho, 0.0), 0.95)
+        out.append(LackOfFit(pe.exp.name, m, ratio, rho, float(np.mean(rb**2)),
+                             (1 + rho_c) / (1 - rho_c)))
+    return out
+
+
+def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
+               phi: np.ndarray, point: _Point, cost: float, nfev: int, wall: float,
+               status: str) -> FitResult:
+    """The fit's result at ``phi``: estimates, the sandwich covariance and intervals, lack of
+    fit and identifiability warnings, and the traces."""
+    r, J, ys = point.r, point.J, point.ys
+    n, p = J.shape
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    warn = []
+    tol = S[0] * 1e-8 if S.size else 0
+    Sinv = np.where(S > tol, 1.0 / np.where(S > 0, S, 1), 0.0)
+    bread = (Vt.T * Sinv**2) @ Vt  # (J^T J)^-1
+    fit_rows = lack_of_fit(exps, r, J)
+    dof = n / max(n - p, 1)
+    meat = sum(dof * f.variance * f.inflation * (Jb.T @ Jb) for f, Jb in
+               zip(fit_rows, np.split(J[:sum(f.samples for f in fit_rows)],
+                                      np.cumsum([f.samples for f in fit_rows])[:-1]),
+                   strict=True))
+    J_prior = J[sum(f.samples for f in fit_rows):]
+    meat = meat + J_prior.T @ J_prior  # a prior's residual has unit variance by design
+    cov_phi = bread @ meat @ bread
+    for f in fit_rows:
+        if f.ratio > 1.5:
+            warn.append(f"the model or its inputs do not explain {f.name}: residual "
+                        f"{f.ratio:.1f}x the noise (lag-1 autocorrelation {f.lag1:.2f}); "
+                        "the intervals assume they do")
+    se_phi = np.sqrt(np.maximum(np.diag(cov_phi), 0))
+    d = np.where(se_phi > 0, se_phi, 1)
+    corr = cov_phi / np.outer(d, d)
+    est, se, ci = {}, {}, {}
+    for i, fp in enumerate(spec.free):
+        v = fp.from_phi(phi[i])
+        est[fp.name] = v
+        if fp.transform == "log":
+            se[fp.name] = v * se_phi[i]
+            # an unidentified parameter has a huge log-space error: its interval is [0, inf)
+            ci[fp.name] = (math.exp(max(phi[i] - 1.96 * se_phi[i], -700.0)),
+                           math.exp(min(phi[i] + 1.96 * se_phi[i], 700.0)))
+        else:
+            se[fp.name] = se_phi[i]
+            ci[fp.name] = (v - 1.96 * se_phi[i], v + 1.96 * se_phi[i])
+    # what the data alone can separate: the data rows and the physical parameters (a drive
+    # gain is held by its prior by design, and prior rows would set the scale)
+    phys = [j for j, nm in enumerate(names) if not nm.startswith("drive.gain[")]
+    n_data = sum(f.samples for f in fit_rows)
+    _, S, Vt = np.linalg.svd(J[:n_data][:, phys], full_matrices=False)
+    if S.size and S[-1] < 1e-3 * S[0]:
+        for k in np.flatnonzero(S < 1e-3 * S[0]):
+            v = np.zeros(len(names))
+            v[phys] = Vt[k]
+            top = np.argsort(-np.abs(v))[:3]
+            combo = " ".join(f"{v[j]:+.2f}*{'log ' if spec.free[j].transform == 'log' else ''}"
+                             f"{names[j]}" for j in top if abs(v[j]) > 0.1)
+            warn.append(f"the data cannot separate the combination {combo} "
+                        f"(singular value {S[k] / S[0]:.2g} of the largest): those "
+                        "parameters are not identified one by one; their intervals are "
+                        "not to be trusted")
+    for i, nme in enumerate(names):
+        if spec.free[i].transform == "log" and se_phi[i] > 0.5:
+            warn.append(f"{nme} is poorly determined (relative standard error "
+                        f"{se_phi[i] * 100:.0f} %)")
+        if abs(phi[i] - spec.free[i].to_phi(spec.free[i].lower)) < 1e-6 or \
+                abs(phi[i] - spec.free[i].to_phi(spec.free[i].upper)) < 1e-6:
+            warn.append(f"{nme} is at a bound ({est[nme]:.4g}); its interval is not valid")
+    # per-experiment metrics and traces at the estimate
+    exp_rows, traces = [], []
+    for pe, y in zip(exps, ys, strict=True):
+        off = float(np.mean((pe.y - y)[pe.sel]))
+        ysim = y + off
+        resid = (ysim - pe.y)[pe.sel]
+        lof = next(f for f in fit_rows if f.name == pe.exp.name)
+        row = {"name": pe.exp.name, "file": str(pe.exp.csv), "sha256": pe.exp.sha256,
+               "kind": pe.exp.kind, "freq_hz": pe.exp.freq, "samples": int(pe.sel.sum()),
+               "noise_um": pe.sigma, "offset_um": off,
+               "rms_um": float(np.sqrt(np.mean(resid**2))),
+               "nrmse": float(np.sqrt(np.mean(resid**2)) / max(np.ptp(pe.y[pe.sel]), 1e-12)),
+               "rms_over_noise": lof.ratio, "residual_lag1": lof.lag1,
+               "variance_factor": lof.ratio**2 * lof.inflation,
+               "drive": {"source": pe.spec.drive, "gain_sd": pe.spec.drive_gain_sd,
+                         "estimate": asdict(pe.spec.drive_estimate)
+                         if pe.spec.drive_estimate is not None else None}}
+        if pe.exp.kind == "oscillation":
+            tab = comparison_table([dict(freq=pe.exp.freq, t_meas=pe.t, x_meas=pe.y,
+                                         t_sim=pe.t, x_sim=ysim)])
+            row["table_5_1_5_2"] = {k: float(v) for k, v in tab.iloc[0].items()}
+        exp_rows.append(row)
+        traces.append({"name": pe.exp.name, "t": pe.t.tolist(), "measured": pe.y.tolist(),
+                       "fitted": ysim.tolist()})
+    return FitResult(spec=spec, names=names, estimate=est, std_error=se, interval95=ci,
+                     correlation=corr, singular_values=S / S[0] if S.size else S,
+                     warnings=warn, cost=cost, nfev=nfev, wall_s=wall, status=status,
+                     experiments=exp_rows, traces=traces)
+
+
+# ------------------------------------------------------------------------------ results

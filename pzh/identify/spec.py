@@ -1,0 +1,265 @@
+"""The fit specification: which experiments, which parameters are free (with bounds,
+transforms and priors), which are held, and how each experiment's drive is taken.
+
+A spec is TOML (docs/identification.md); :func:`load_spec` validates it completely before
+anything is simulated, and every error names the file, the key and the fix.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from pzh.conditioning import DriveEstimate, estimate_square_drive
+from pzh.io import Experiment, ExperimentError, load_experiment
+from pzh.model import build_model
+from pzh.rig import load_rig
+from pzh.valves import (
+    TIMING_PARAMS,
+)
+
+
+class SpecError(ValueError):
+    """A fit specification is invalid; the message names the key and the fix."""
+
+
+@dataclass(frozen=True)
+class FreeParameter:
+    name: str
+    guess: float
+    lower: float
+    upper: float
+    transform: str  # "log" or "linear"
+
+    def to_phi(self, v: float) -> float:
+        return math.log(v) if self.transform == "log" else v
+
+    def from_phi(self, p: float) -> float:
+        return math.exp(p) if self.transform == "log" else p
+
+
+DRIVES = ("auto", "recorded", "current-fit", "commanded", "square-current")
+
+
+def drive_gain_name(path: Path) -> str:
+    """Name of the drive-gain nuisance parameter of the experiment described in ``path``."""
+    return f"drive.gain[{Path(path).stem}]"
+
+
+@dataclass
+class ExperimentSpec:
+    path: Path
+    weight: float = 1.0
+    window: tuple[float, float] | None = None
+    points_per_cycle: int = 100
+    drive: str = "auto"
+    """Where the model's charge comes from:
+
+    - ``"auto"`` (default): a recorded charge (or voltage) column as recorded; a recorded
+      current by ``"commanded"`` where the experiment file states the amplifier's setting
+      (``[drive]``), else by ``"current-fit"``.
+    - ``"commanded"``: the stated setting and the current's estimate combined (inverse
+      variance), the phase from the current.
+    - ``"recorded"``: the charge conditioned from the DAQ's columns (a current integrated,
+      offset and drift removed: its random walk stays in the drive).
+    - ``"current-fit"``: the triangular charge of the square-wave current fitted to the
+      current samples themselves (:func:`pzh.conditioning.estimate_square_drive`): unbiased,
+      with a stated level error that the drive gain carries into the fit.
+    - ``"square-current"``: a triangle fitted to the integrated charge (the random walk
+      biases it; kept for comparison)."""
+    drive_gain_sd: float | None = None
+    """Standard deviation of the drive's gain (1 +- sd): above 0 the fit estimates a gain on
+    this experiment's charge (``drive.gain[NAME]``) with that Gaussian prior, so the error of
+    the drive is in the intervals instead of in the physical parameters. Unset: the level's
+    relative standard error for ``"current-fit"`` (the noise's own figure), else 0; 0 holds
+    the gain at 1."""
+    drive_estimate: DriveEstimate | None = None  # filled for "current-fit" by load_spec
+
+
+@dataclass
+class FitSpec:
+    name: str
+    source: Path | None
+    rig: str
+    experiments: list[ExperimentSpec]
+    free: list[FreeParameter]
+    validation: list[ExperimentSpec] = field(default_factory=list)
+    """Experiments simulated with the fitted parameters and reported, not fitted."""
+    fixed: dict[str, float] = field(default_factory=dict)
+    priors: dict[str, tuple[float, float]] = field(default_factory=dict)
+    max_nfev: int = 40
+    multistart: int = 0
+    profile: int = 0  # profile likelihood for this many of the worst-determined parameters
+    seed: int = 0
+    time_budget: float = 600.0
+    raw: dict = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------- the spec
+
+
+def _q(value: Any, dim: str, key: str, src: Path | None) -> float:
+    from pzh.units import UnitError, parse_quantity
+
+    try:
+        return parse_quantity(value, dim, key)
+    except UnitError as exc:
+        raise SpecError(f"{src}: {exc}") from None
+
+
+def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
+    """One ``[[experiments]]`` (or ``[[validation]]``) entry, checked."""
+    if "file" not in e:
+        raise SpecError(f"{src}: {where}.file is required")
+    extra = set(e) - {"file", "weight", "window", "points_per_cycle", "drive", "drive_gain_sd"}
+    if extra:
+        raise SpecError(f"{src}: {where}: unknown key(s) {sorted(extra)}; allowed: file, "
+                        "weight, window, points_per_cycle, drive, drive_gain_sd")
+    w = float(e.get("weight", 1.0))
+    if not w > 0:
+        raise SpecError(f"{src}: {where}.weight must be > 0")
+    win = None
+    if "window" in e:
+        a, b = (_q(v, "time", f"{where}.window", src) for v in e["window"])
+        if not b > a:
+            raise SpecError(f"{src}: {where}.window must be [start, end], start < end")
+        win = (a, b)
+    drive = str(e.get("drive", "auto"))
+    if drive not in DRIVES:
+        raise SpecError(f"{src}: {where}.drive = {drive!r}; use one of {', '.join(DRIVES)}")
+    gain_sd = float(e["drive_gain_sd"]) if "drive_gain_sd" in e else None
+    if gain_sd is not None and not 0.0 <= gain_sd < 0.2:
+        raise SpecError(f"{src}: {where}.drive_gain_sd = {gain_sd:g}: give the drive's "
+                        "relative uncertainty in [0, 0.2), e.g. 0.01")
+    return ExperimentSpec((src.parent / e["file"]).resolve(), w, win,
+                          int(e.get("points_per_cycle", 100)), drive, gain_sd)
+
+
+def load_spec(path: str | Path) -> FitSpec:
+    """Read and check a fit specification (TOML) before anything is simulated."""
+    src = Path(path)
+    if not src.exists():
+        raise SpecError(f"{src}: no such fit specification")
+    try:
+        raw = tomllib.loads(src.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{src}: not valid TOML ({exc})") from None
+    unknown = set(raw) - {"fit", "experiments", "validation", "parameters", "fixed", "priors",
+                          "solver"}
+    if unknown:
+        raise SpecError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: [fit], "
+                        "[[experiments]], [[validation]], [parameters], [fixed], [priors], "
+                        "[solver]")
+    fit = raw.get("fit", {})
+    rig = fit.get("rig", "nasser2000-double-ended")
+    exps = raw.get("experiments")
+    if not exps:
+        raise SpecError(f"{src}: no [[experiments]]; give at least one experiment description")
+    especs = [_experiment_entry(e, f"experiments[{i}]", src) for i, e in enumerate(exps)]
+    vspecs = [replace(_experiment_entry(e, f"validation[{i}]", src), drive_gain_sd=0.0)
+              for i, e in enumerate(raw.get("validation", []))]
+    model = build_model(load_rig(rig))
+    allowed = set(model.p_names) | set(TIMING_PARAMS)
+    params = raw.get("parameters", {})
+    if not params:
+        raise SpecError(f"{src}: [parameters] is empty; free at least one parameter")
+    free = []
+    for name, p in params.items():
+        if name not in allowed:
+            raise SpecError(f"{src}: parameters.{name}: unknown parameter; parameters are "
+                            f"{', '.join(sorted(allowed))}")
+        try:
+            g, lo, hi = float(p["guess"]), float(p["min"]), float(p["max"])
+        except (KeyError, TypeError, ValueError):
+            raise SpecError(f"{src}: parameters.{name}: write {{ guess = ..., min = ..., "
+                            "max = ... } in SI units") from None
+        if not lo < g < hi:
+            raise SpecError(f"{src}: parameters.{name}: the guess {g:g} must lie strictly "
+                            f"between min {lo:g} and max {hi:g}")
+        tr = p.get("transform", "log" if lo > 0 else "linear")
+        if tr not in ("log", "linear"):
+            raise SpecError(f"{src}: parameters.{name}.transform must be 'log' or 'linear'")
+        if tr == "log" and lo <= 0:
+            raise SpecError(f"{src}: parameters.{name}: a log transform needs min > 0")
+        if name.startswith("air.") and not (0 <= lo and hi < 1):
+            raise SpecError(f"{src}: parameters.{name}: air fractions lie in [0, 1)")
+        free.append(FreeParameter(name, g, lo, hi, tr))
+    fixed = {}
+    for name, v in raw.get("fixed", {}).items():
+        if name not in allowed:
+            raise SpecError(f"{src}: fixed.{name}: unknown parameter")
+        if name in params:
+            raise SpecError(f"{src}: {name} is both free and fixed")
+        fixed[name] = float(v)
+    priors = {}
+    for name, p in raw.get("priors", {}).items():
+        if name not in params:
+            raise SpecError(f"{src}: priors.{name}: a prior needs a free parameter of that name")
+        priors[name] = (float(p["mean"]), float(p["sd"]))
+    sol = raw.get("solver", {})
+    budget = _q(sol["time_budget"], "time", "solver.time_budget", src) \
+        if "time_budget" in sol else 600.0
+    spec = FitSpec(name=fit.get("name", src.stem), source=src, rig=rig, experiments=especs,
+                   free=free, validation=vspecs, fixed=fixed, priors=priors,
+                   max_nfev=int(sol.get("max_nfev", 40)),
+                   multistart=int(sol.get("multistart", 0)), seed=int(sol.get("seed", 0)),
+                   profile=int(sol.get("profile", 0)),
+                   time_budget=budget, raw=raw)
+    # every experiment must load and be on this rig
+    for table, entries in (("experiments", spec.experiments), ("validation", spec.validation)):
+        for i, e in enumerate(entries):
+            try:
+                ex = load_experiment(e.path)
+            except ExperimentError as exc:
+                raise SpecError(f"{src}: {table}[{i}]: {exc}") from None
+            if ex.rig != rig:
+                raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) is on rig {ex.rig!r}, "
+                                f"the fit on {rig!r}; one fit is one rig")
+            if ex.freq is None:
+                raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) has no "
+                                "experiment.frequency")
+            entries[i] = _resolve_drive(e, ex, f"{src}: {table}[{i}]")
+    for e in spec.experiments:
+        if e.drive_gain_sd:
+            name = drive_gain_name(e.path)
+            if name in spec.priors:
+                raise SpecError(f"{src}: two experiments named {e.path.stem}; a drive gain "
+                                "needs unique file names")
+            sd = e.drive_gain_sd
+            spec.free.append(FreeParameter(name, 1.0, max(0.5, 1 - 10 * sd), 1 + 10 * sd,
+                                           "log"))
+            spec.priors[name] = (1.0, sd)
+    return spec
+
+
+def _resolve_drive(e: ExperimentSpec, ex: Experiment, where: str) -> ExperimentSpec:
+    """The drive an experiment spec means for the experiment as recorded (``"auto"`` made
+    concrete, the current's square wave estimated, the gain's prior set)."""
+    drive = e.drive
+    if drive == "auto":
+        drive = ("commanded" if ex.commanded is not None else "current-fit") \
+            if "current" in ex.raw else "recorded"
+    est = None
+    if drive in ("current-fit", "commanded"):
+        if "current" not in ex.raw:
+            raise SpecError(f"{where}: drive = \"{drive}\" needs a current column "
+                            f"({e.path.name} maps none); use drive = \"recorded\"")
+        est = estimate_square_drive(ex.t - ex.t[0], ex.raw["current"], float(ex.freq))
+    if drive == "commanded":
+        c = ex.commanded
+        if c is None:
+            raise SpecError(f"{where}: drive = \"commanded\" needs a [drive] table in "
+                            f"{e.path.name} (e.g. charge = \"6.5 mC\", tolerance = \"2 %\")")
+        w_c, w_e = 1.0 / (c.tolerance * c.charge_pp) ** 2, 1.0 / est.charge_pp_se**2
+        q = (w_c * c.charge_pp + w_e * est.charge_pp) / (w_c + w_e)
+        est = replace(est, charge_pp=q, charge_pp_se=1.0 / math.sqrt(w_c + w_e))
+    sd = e.drive_gain_sd
+    if sd is None:
+        sd = est.relative_se if est is not None else 0.0
+    return replace(e, drive=drive, drive_gain_sd=sd, drive_estimate=est)
+
+
+# --------------------------------------------------------------- one experiment's model
