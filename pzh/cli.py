@@ -1,5 +1,11 @@
 """The ``pzh`` command: rigs, simulation, linear analysis, measurements, fits, predictions
-and sweeps."""
+and sweeps.
+
+One parser and one function per command, each thin over a library call; it is one module
+(longer than 600 lines) so that the shared options (``--rig``, ``--set``, ``--params``,
+``--solver``, ``--jobs``) are defined once and read the same in every command's ``--help``.
+Bad input ends in one line naming the file or key and the fix, and exit code 2.
+"""
 
 from __future__ import annotations
 
@@ -701,7 +707,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="local processes (default), a dask LocalCluster, or in-process")
     sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="address of a running dask scheduler (implies --backend dask)")
-    sw.add_argument("--jobs", type=int, default=None, help="workers (default: all cores)")
+    sw.add_argument("--jobs", type=int, default=0,
+                    help="worker processes (default 0: all cores; 1: serial)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
 

@@ -50,6 +50,10 @@ built from the modes whose bounded contributions matter. A remainder that does n
 (the polytropic law near the pressure floor) raises :class:`ModalError`, and
 :func:`pzh.simulate.simulate` hands the run to IDAS. docs/numerics.md has the measurements
 behind every choice.
+
+One module, longer than 600 lines: the numba loops (sweep, moments, dense output, error)
+and the passes that call them share the step classes, the buffers and the layout of the
+moments, and are read together.
 """
 
 from __future__ import annotations
