@@ -125,7 +125,7 @@ def linearize(
     u0[U_ROW["a_A"]], u0[U_ROW["a_B"]] = s_A, s_B
     p = model.params(params)
     x0 = np.zeros(model.nx)
-    f = ca.substitute(model.ode, model.z, model.z_explicit)
+    f = model.ode_explicit
     Jx = ca.Function("Jx", [model.t, model.x, model.u, model.p], [ca.jacobian(f, model.x)])
     Ju = ca.Function("Ju", [model.t, model.x, model.u, model.p], [ca.jacobian(f, model.u[0])])
     y = model.outputs(model.t, model.x, model.z_explicit, model.u, model.p)

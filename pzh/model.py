@@ -169,21 +169,22 @@ class UnitModel:
     def nx(self) -> int:
         return int(self.x.numel())
 
-    def ode_function(self) -> ca.Function:
-        """``f(x, u, p) -> dx/dt`` with the valve flows eliminated (an ODE, for scipy baselines).
+    @property
+    def ode_explicit(self) -> ca.SX:
+        """``dx/dt`` with the valve flows eliminated: the algebraic equations are explicit,
+        ``z = g(t, x, u, p)`` (:attr:`z_explicit`), so the DAE is an ODE in ``(t, x, u, p)``."""
+        if "ode_explicit" not in self._cache:
+            self._cache["ode_explicit"] = ca.substitute(self.ode, self.z, self.z_explicit)
+        return self._cache["ode_explicit"]
 
-        The algebraic equations are ``z = g(x, u, p)``, explicit in ``z``.
-        """
-        ode = ca.substitute(self.ode, self.z, self.z_explicit)
-        return ca.Function("ode", [self.t, self.x, self.u, self.p], [ode],
+    def ode_function(self) -> ca.Function:
+        """``f(t, x, u, p) -> dx/dt`` (:attr:`ode_explicit`), for scipy baselines."""
+        return ca.Function("ode", [self.t, self.x, self.u, self.p], [self.ode_explicit],
                            ["t", "x", "u", "p"], ["xdot"])
 
     def ode_dae(self) -> dict[str, ca.SX]:
         """The DAE with the algebraic states eliminated (they are explicit), for IDAS/CVODES."""
-        if "ode_dae" not in self._cache:
-            self._cache["ode_dae"] = {"t": self.t, "x": self.x, "u": self.u, "p": self.p,
-                                      "ode": ca.substitute(self.ode, self.z, self.z_explicit)}
-        return self._cache["ode_dae"]
+        return {"t": self.t, "x": self.x, "u": self.u, "p": self.p, "ode": self.ode_explicit}
 
     def algebraic_function(self) -> ca.Function:
         """``g(t, x, u, p) -> z``, the consistent valve flows (scaled)."""

@@ -46,7 +46,7 @@ def sensitivity_dae(model: UnitModel, free: list[str],
     fitted) is one more parameter after the model's, and the free name ``gain`` is its
     sensitivity; other experiments' gains (``drive.gain[...]``) get zero columns.
     """
-    f = ca.substitute(model.ode, model.z, model.z_explicit)
+    f = model.ode_explicit
     g = ca.SX.sym("drive_gain")
     if drive is not None:
         # the recorded drive as a function of time (linear between samples) instead of a
