@@ -35,6 +35,9 @@ class SimResult:
     warnings: list[str] = field(default_factory=list)
     modes: list[tuple[float, float, str]] = field(default_factory=list)
     solver: str = ""  # which integrator ran, e.g. "IDAS (BDF <= 2)" or "modal, 4 passes"
+    solver_stats: dict[str, float] = field(default_factory=dict)
+    """The modal integrator's run: ``passes``, ``steps``, ``refinements``, ``error_estimate``
+    (its estimated global error over the tolerances); empty for IDAS."""
     regions: dict[str, tuple[str, ...]] = field(default_factory=dict)
     """The fluid regions the valves separate (:meth:`pzh.network.Network.regions`), each
     with the valves that bound it (and ``"reservoir"`` where a line joins it to one)."""

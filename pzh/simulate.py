@@ -8,7 +8,7 @@ IDAS restarts only at the grid points.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import casadi as ca
@@ -60,10 +60,12 @@ class SolverOptions:
     max_order: int = 2
     max_num_steps: int = 1_000_000
     keep_algebraic: bool = False
-    sens_error_control: bool = True  # include forward sensitivities in IDAS's error test
     """Integrate the valve flows as algebraic states. Off by default: they are explicit
     (``q = G(s) dp``), and eliminating them keeps the forward sensitivities consistent when a
     valve input jumps (IDAS does not re-initialise algebraic sensitivities at a restart)."""
+    sens_error_control: bool = True  # include forward sensitivities in IDAS's error test
+    modal_options: modal.ModalOptions = field(default_factory=modal.ModalOptions)
+    """Steps, passes and refinements of the modal integrator (:class:`pzh.modal.ModalOptions`)."""
 
     def casadi(self) -> dict:
         return {
@@ -155,7 +157,7 @@ def simulate(
     t, U, pieces = input_grid(drive, schedule)
     if x0 is None:
         x0, _ = model.rest_state(w0=float(drive.w[0]))
-    X, used = None, ""
+    X, used, stats = None, "", {}
     fixed = not schedule.windows and not solver.keep_algebraic
     if solver.method == "modal" or uses_modal(solver, schedule):
         if not fixed:
@@ -163,7 +165,9 @@ def simulate(
                              "keep_algebraic=False; use method='idas' or 'auto'")
         try:
             run = modal.integrate(model, t, U, np.asarray(x0, float), p, tol=solver.atol,
-                                 rtol=solver.rtol)
+                                 rtol=solver.rtol, options=solver.modal_options)
+            stats = {"passes": run.passes, "steps": run.steps,
+                     "refinements": run.refinements, "error_estimate": run.error}
             X, used = run.X, (f"modal, {run.passes} passes, {run.steps} steps"
                               + (f" ({run.refinements} refinements)" if run.refinements else ""))
         except modal.ModalError as exc:
@@ -190,7 +194,7 @@ def simulate(
         params=dict(zip(model.p_names, map(float, p), strict=True)),
         x_names=model.x_names, x_scale=model.x_scale,
         label=f"{model.rig.name}: {drive.label}, valves {schedule.label}",
-        modes=valve_modes(pieces, float(t[-1])), solver=used,
+        modes=valve_modes(pieces, float(t[-1])), solver=used, solver_stats=stats,
         regions={r.name: r.valves + (("reservoir",) if r.reservoir else ())
                  for r in model.regions},
     )

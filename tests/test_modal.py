@@ -277,7 +277,7 @@ def test_points_inside_a_step_are_as_good_as_its_ends(rig):
     d = triangular_charge(50.0, 6.5e-3, cycles=4)
     ref = simulate(m, d, "one-sided-B", solver=TIGHT)
     r = simulate(m, d, "one-sided-B", solver=MODAL)
-    steps = int(r.solver.split(" steps")[0].split()[-1])
+    steps = r.solver_stats["steps"]
     assert steps <= (d.t.size - 1) / 7  # groups of up to eight intervals were taken
     t, U, _ = input_grid(d, make_schedule("one-sided-B", rig, 50.0, float(d.t[-1])))
     h = np.diff(t)

@@ -151,7 +151,7 @@ def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
         x0, _ = model.rest_state(w0=g * float(pe.w[0]))
         p = model.params({k: x for k, x in v.items() if k in model.p_names})
         run = modal.integrate(model, t_grid, Ug, x0, p, tol=solver.atol, rtol=solver.rtol,
-                              plan=plan)
+                              options=solver.modal_options, plan=plan)
         return run.X[ix, rows] * scale, run.plan
 
     def evaluate(theta):
