@@ -36,7 +36,7 @@ class BudgetError(Exception):
 
 def baseline(spec, budget_s: float) -> dict:
     from pzh.drives import Drive
-    from pzh.identify.experiments import _load_experiments, _schedule
+    from pzh.identify.experiments import _load_experiments, _schedule, model_key
     from pzh.valves import input_grid
 
     exps, models = _load_experiments(spec)
@@ -51,8 +51,8 @@ def baseline(spec, budget_s: float) -> dict:
     best = {"cost": math.inf, "nfev": 0, "sims": 0}
 
     def simulate(pe, vals):
-        m = models[pe.exp.kind]
-        f, J = fns[pe.exp.kind]
+        m = models[model_key(pe)]
+        f, J = fns[model_key(pe)]
         sched = _schedule(m, pe, {n: vals[n] for n in vals if n.startswith("valves.")})
         t, U, _ = input_grid(Drive(t=pe.t, w=pe.w, kind="charge"), sched)
         p = m.params({k: v for k, v in vals.items() if k in m.p_names})

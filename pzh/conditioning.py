@@ -192,6 +192,13 @@ class DriveEstimate:
     def relative_se(self) -> float:
         return self.charge_pp_se / self.charge_pp
 
+    def corners(self, t0: float, t1: float) -> np.ndarray:
+        """The charge's corners (the current's steps) in ``[t0, t1]`` [s]."""
+        k = np.arange(np.floor(2 * self.freq * (t0 - self.delay)),
+                      np.ceil(2 * self.freq * (t1 - self.delay)) + 1)
+        c = self.delay + k / (2 * self.freq)
+        return c[(c >= t0) & (c <= t1)]
+
     def charge(self, t: np.ndarray) -> np.ndarray:
         """The estimated triangular charge [C] at ``t`` (0 for the discharged stack)."""
         return self.charge_pp * triangle(self.freq * (np.asarray(t, float) - self.delay))

@@ -13,7 +13,8 @@ and says which rig and which test it is::
 
     [columns]                            # role = { column = "...", unit = "..." }
     time = { column = "time_s", unit = "s" }
-    current = { column = "current_mA", unit = "mA" }   # or charge / voltage
+    current = { column = "current_mA", unit = "mA" }   # or charge
+    voltage = { column = "stack_V", unit = "V" }       # optional: the stack voltage
     valve_A = { column = "valve_A_V", unit = "V" }
     valve_B = { column = "valve_B_V", unit = "V" }
     displacement = { column = "x_um", unit = "um" }
@@ -327,10 +328,12 @@ def load_experiment(path: str | Path) -> Experiment:
     for role, (_, req, _) in ROLES.items():
         if req and role not in roles:
             raise ExperimentError(f"{src}: columns.{role} is required")
-    drives = [r for r in ("current", "charge", "voltage") if r in roles]
-    if len(drives) != 1:
-        raise ExperimentError(f"{src}: map exactly one of columns.current, columns.charge, "
-                              f"columns.voltage (found {drives or 'none'})")
+    drives = [r for r in ("current", "charge") if r in roles]
+    if len(drives) > 1 or not (drives or "voltage" in roles):
+        found = drives + (["voltage"] if "voltage" in roles else [])
+        raise ExperimentError(f"{src}: map one of columns.current and columns.charge, and "
+                              f"columns.voltage (the stack voltage) beside it or alone "
+                              f"(found {found or 'none'})")
     if kind == "pumping" and not ({"valve_A", "valve_B"} <= set(roles)) and "pattern" not in exp:
         raise ExperimentError(f"{src}: a pumping test needs columns.valve_A and valve_B "
                               "(command voltages) or experiment.pattern")
@@ -435,9 +438,10 @@ def load_experiment(path: str | Path) -> Experiment:
     elif "charge" in sig:
         charge = sig["charge"] - sig["charge"].min()
         report.append("charge used as measured, shifted so its minimum is 0")
-    else:
+    if "voltage" in sig:
         voltage = sig["voltage"]
-        report.append("stack voltage used as measured")
+        report.append("stack voltage recorded" + (" beside the drive" if charge is not None
+                                                  else "; it is the drive"))
 
     windows: dict[str, list[tuple[float, float]]] = {}
     if "valve_A" in sig and "valve_B" in sig:

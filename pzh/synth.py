@@ -42,6 +42,9 @@ class SynthSettings:
     vibrometer_half_range: float = 2500e-6  # [m]; output wraps outside +-this
     adc_bits: int = 16  # over +-half range (displacement) and +-5 A (current)
     valve_noise: float = 0.05  # [V]
+    voltage_noise: float | None = None
+    """Standard deviation of the recorded stack voltage's noise [V]; when given, the stack
+    voltage is written as a column (``stack_V``, 16 bits over +-250 V) beside the current."""
     seed: int = 0
     commanded_tolerance: float | None = None
     """Write the amplifier's setting into the description (``[drive]``: the true charge,
@@ -114,10 +117,16 @@ def synthesize(
     meta = {"generator": f"pzh {__version__} synth", "synthetic": "yes",
             "rig": rig, "pattern": pattern, "frequency_Hz": f"{freq:g}",
             "sample_rate_Hz": f"{rate:.6g}"}
-    csv_text = experiment_csv_text(
-        {"time_s": t, "current_mA": i_meas * 1e3, "valve_A_V": cmd["A"], "valve_B_V": cmd["B"],
-         "x_um": x * 1e6}, meta, float_format="%.8g")
+    columns = {"time_s": t, "current_mA": i_meas * 1e3, "valve_A_V": cmd["A"],
+               "valve_B_V": cmd["B"], "x_um": x * 1e6}
+    if s.voltage_noise is not None:
+        lsb_v = 500.0 / 2**s.adc_bits
+        v = np.interp(t, res.t, res["voltage_V"]) + rng.normal(0.0, s.voltage_noise, t.size)
+        columns["stack_V"] = np.round(v / lsb_v) * lsb_v
+    csv_text = experiment_csv_text(columns, meta, float_format="%.8g")
     kind = "pumping" if schedule.is_pumping else "oscillation"
+    voltage_line = ('voltage = { column = "stack_V", unit = "V" }\n'
+                    if s.voltage_noise is not None else "")
     toml = f'''# Synthetic experiment written by pzh synth; the truth is in {name}.truth.json
 [experiment]
 name = "{name}"
@@ -133,7 +142,7 @@ current = {{ column = "current_mA", unit = "mA" }}
 valve_A = {{ column = "valve_A_V", unit = "V" }}
 valve_B = {{ column = "valve_B_V", unit = "V" }}
 displacement = {{ column = "x_um", unit = "um" }}
-
+{voltage_line}
 [conditioning]
 vibrometer_half_range = "{hr * 1e6:g} um"
 '''

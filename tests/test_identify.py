@@ -449,3 +449,47 @@ max_nfev = 30
         assert abs(r.estimate[n] / truth[n] - 1) < 0.05, (n, r.estimate[n], truth[n])
     (v,) = r.validation
     assert v["rms_over_noise"] < 2.0, v
+
+
+def test_a_recorded_stack_voltage_drives_a_voltage_controlled_stack(tmp_path):
+    """Recordings with a stack-voltage column (0.02 V of noise) beside a noisy shunt current
+    (450 mA rms), 10 kHz: ``drive = "voltage"`` drives a voltage-controlled model with the
+    recorded voltage and fits no gain; the transition time and pipe A's air come back within
+    2 % (measured +0.5 % and +0.9 %). The default stays the current: behind a current
+    amplifier the voltage carries the unit's ringing, which the samples resolve only in
+    part (at 4 kHz the same fit is off by +0.8 % and +1.9 %, outside its intervals)."""
+    from pzh.identify import fit
+
+    settings = dict(current_noise=0.45, displacement_noise_abs=0.3e-6, voltage_noise=0.02)
+    truth = {"air.pipe_A": 0.006, "valves.transition_time": 0.03}
+    synthesize(tmp_path, "o", pattern="one-sided-B", freq=30.0, cycles=6,
+               params={"air.pipe_A": 0.006},
+               settings=SynthSettings(rate=10e3, seed=5, **settings))
+    synthesize(tmp_path, "p", pattern="offset25-BA", freq=3.0, cycles=2, transition_time=0.03,
+               params={"air.pipe_A": 0.006},
+               settings=SynthSettings(rate=10e3, seed=6, **settings))
+    text = """
+[fit]
+rig = "nasser2000-double-ended"
+[[experiments]]
+file = "o.toml"
+points_per_cycle = 40{drive}
+[[experiments]]
+file = "p.toml"
+points_per_cycle = 60{drive}
+[parameters]
+"air.pipe_A" = {{ guess = 0.003, min = 1e-5, max = 0.1 }}
+"valves.transition_time" = {{ guess = 0.05, min = 0.005, max = 0.09 }}
+[solver]
+max_nfev = 20
+"""
+    (tmp_path / "auto.toml").write_text(text.format(drive=""))
+    assert {e.drive for e in load_spec(tmp_path / "auto.toml").experiments} == {"current-fit"}
+    (tmp_path / "spec.toml").write_text(text.format(drive='\ndrive = "voltage"'))
+    spec = load_spec(tmp_path / "spec.toml")
+    assert {e.drive for e in spec.experiments} == {"voltage"}
+    assert [p.name for p in spec.free] == list(truth)  # no drive gains
+    r = fit(spec, progress=False, jobs=2)
+    for n, v in truth.items():
+        assert abs(r.estimate[n] / v - 1) < 0.02, (n, r.estimate[n])
+    assert all(e["drive"]["source"] == "voltage" for e in r.experiments)

@@ -40,9 +40,11 @@ class PreparedExperiment:
     spec: ExperimentSpec
     t: np.ndarray  # fit samples [s], from 0
     y: np.ndarray  # measured displacement [um] at t
-    w: np.ndarray  # drive (charge [C]) on t
+    w: np.ndarray  # drive (charge [C] or stack voltage [V]) on t
     sigma: float  # noise standard deviation [um]
     sel: np.ndarray  # samples inside the window
+    drive_t: np.ndarray  # the drive's own grid [s]: t, the square wave's corners, or every
+    drive_w: np.ndarray  # sample of a recorded voltage; the drive is linear in between
 
 
 def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
@@ -51,7 +53,10 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
     t = exp.t[idx] - exp.t[0]
     y = exp.xc_um[idx]
     w_full = exp.charge if exp.charge is not None else exp.voltage
-    if spec.drive in ("current-fit", "commanded"):
+    if spec.drive == "voltage":
+        w_full = exp.voltage
+        exp.report.append("drive (voltage): the recorded stack voltage, through the stack law")
+    elif spec.drive in ("current-fit", "commanded"):
         est = spec.drive_estimate or estimate_square_drive(exp.t - exp.t[0],
                                                            exp.raw["current"], exp.freq)
         w_full = est.charge(exp.t - exp.t[0])
@@ -65,11 +70,21 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
         exp.report.append(f"drive: ideal square-current charge fitted ({A * 1e3:.4g} mC p-p, "
                           f"delay {t0 * 1e3:.3f} ms, rms misfit {rms / A * 100:.2f} % of p-p)")
     w = w_full[idx]
+    # the drive on a grid where it is linear between points: an estimated square wave's
+    # corners fall between the fit samples (linear between samples it loses up to 1/ppc of
+    # its peak-to-peak at a corner); a recorded voltage carries the load's ringing, which the
+    # fit samples do not resolve (measured: +2.3 % in pipe A's air at 40 points per cycle)
+    drive_t, drive_w = t, w
+    if spec.drive == "voltage":
+        drive_t, drive_w = exp.t - exp.t[0], exp.voltage
+    elif spec.drive in ("current-fit", "commanded"):
+        drive_t = np.union1d(t, est.corners(float(t[0]), float(t[-1])))
+        drive_w = est.charge(drive_t)
     sel = np.ones(t.size, dtype=bool)
     if spec.window:
         sel = (t >= spec.window[0]) & (t <= spec.window[1])
     sigma = max(noise_level(exp.xc_um), 1e-6)
-    return PreparedExperiment(exp, spec, t, y, w, sigma, sel)
+    return PreparedExperiment(exp, spec, t, y, w, sigma, sel, drive_t, drive_w)
 
 
 def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]):
@@ -135,7 +150,8 @@ def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
     (``tests/test_identify.py``; docs/identification.md). Falls back to IDAS where the modal
     iteration does not converge.
     """
-    drive = Drive(t=pe.t, w=pe.w, kind="charge" if model.control != "voltage" else "voltage")
+    drive = Drive(t=pe.drive_t, w=pe.drive_w,
+                  kind="charge" if model.control != "voltage" else "voltage")
     t_grid, U, _ = input_grid(drive, sched)
     U = np.asarray(U, dtype=float)
     gain = drive_gain_name(pe.spec.path)
@@ -180,7 +196,8 @@ def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
                         values: dict[str, float], solver: SolverOptions, sched):
     """``f(theta) -> (x_c [um], d x_c / d theta)`` at the fit samples, from
     :func:`pzh.sensitivity.forward_sensitivities` (the recorded drive scaled by its gain)."""
-    drive = Drive(t=pe.t, w=pe.w, kind="charge" if model.control != "voltage" else "voltage")
+    drive = Drive(t=pe.drive_t, w=pe.drive_w,
+                  kind="charge" if model.control != "voltage" else "voltage")
     f = forward_sensitivities(model, drive, sched, free, values, solver,
                               gain=drive_gain_name(pe.spec.path))
     ix = model.index["x_c"]
@@ -196,12 +213,20 @@ def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
 
 
 
-def _models(spec: FitSpec, exps: list[PreparedExperiment]) -> dict[str, UnitModel]:
-    """One model per kind of test (same air-law rule as pzh simulate and pzh synth:
-    fluid.air_law = "auto" is linear for oscillation, polytropic for pumping)."""
+def model_key(pe: PreparedExperiment) -> tuple[str, str]:
+    """The model an experiment needs: its kind (the air law) and its control (a recorded
+    stack voltage drives a voltage-controlled stack, anything else a charge)."""
+    return pe.exp.kind, "voltage" if pe.spec.drive == "voltage" or (
+        pe.exp.charge is None and pe.exp.voltage is not None) else "charge"
+
+
+def _models(spec: FitSpec, exps: list[PreparedExperiment]
+            ) -> dict[tuple[str, str], UnitModel]:
+    """One model per kind of test and control (same air-law rule as pzh simulate and pzh
+    synth: fluid.air_law = "auto" is linear for oscillation, polytropic for pumping)."""
     rig = load_rig(spec.rig)
-    return {k: build_model(rig, ModelOptions(pumping=k == "pumping"))
-            for k in {pe.exp.kind for pe in exps}}
+    return {(k, c): build_model(rig, ModelOptions(pumping=k == "pumping", control=c))
+            for k, c in {model_key(pe) for pe in exps}}
 
 
 def _prepared(spec: FitSpec) -> list[PreparedExperiment]:
@@ -209,7 +234,8 @@ def _prepared(spec: FitSpec) -> list[PreparedExperiment]:
     return [prepare(load_experiment(e.path), e) for e in spec.experiments]
 
 
-def _load_experiments(spec: FitSpec) -> tuple[list[PreparedExperiment], dict[str, UnitModel]]:
+def _load_experiments(spec: FitSpec
+                      ) -> tuple[list[PreparedExperiment], dict[tuple[str, str], UnitModel]]:
     """The prepared experiments of ``spec`` and their models (:func:`_models`)."""
     exps = _prepared(spec)
     return exps, _models(spec, exps)
@@ -220,6 +246,6 @@ def _evaluate_experiment(exps, models, i: int, names: list[str], vals: dict[str,
     pe = exps[i]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        f = experiment_function(models[pe.exp.kind], pe, names, vals, solver)
+        f = experiment_function(models[model_key(pe)], pe, names, vals, solver)
         y, J = f(np.array([vals[n] for n in names]))
     return np.asarray(y).ravel(), np.asarray(J)

@@ -41,7 +41,7 @@ class FreeParameter:
         return math.exp(p) if self.transform == "log" else p
 
 
-DRIVES = ("auto", "recorded", "current-fit", "commanded", "square-current")
+DRIVES = ("auto", "recorded", "voltage", "current-fit", "commanded", "square-current")
 
 
 def drive_gain_name(path: Path) -> str:
@@ -239,9 +239,16 @@ def _resolve_drive(e: ExperimentSpec, ex: Experiment, where: str) -> ExperimentS
     """The drive an experiment spec means for the experiment as recorded (``"auto"`` made
     concrete, the current's square wave estimated, the gain's prior set)."""
     drive = e.drive
-    if drive == "auto":
-        drive = ("commanded" if ex.commanded is not None else "current-fit") \
-            if "current" in ex.raw else "recorded"
+    if drive == "auto":  # a stack voltage alone is the drive; beside a current, on request
+        if "current" in ex.raw:
+            drive = "commanded" if ex.commanded is not None else "current-fit"
+        elif ex.charge is None and ex.voltage is not None:
+            drive = "voltage"
+        else:
+            drive = "recorded"
+    if drive == "voltage" and ex.voltage is None:
+        raise SpecError(f"{where}: drive = \"voltage\" needs a stack-voltage column "
+                        f"({e.path.name} maps no columns.voltage)")
     est = None
     if drive in ("current-fit", "commanded"):
         if "current" not in ex.raw:
