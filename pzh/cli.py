@@ -437,9 +437,21 @@ def cmd_fit(args: argparse.Namespace) -> int:
     print(result.table())
     for w in result.warnings:
         print(f"warning: {w}")
+    print("fit quality (residual rms against the trace's noise level):")
     for e in result.experiments:
-        print(f"  {e['name']:24s} NRMSE {e['nrmse']:.4f}  rms {e['rms_um']:.3g} um "
-              f"(noise {e['noise_um']:.3g} um)")
+        print(f"  {e['name']:24s} rms {e['rms_um']:.3g} um = {e['rms_over_noise']:.2f}x the "
+              f"noise ({e['noise_um']:.3g} um), lag-1 autocorrelation {e['residual_lag1']:+.2f}")
+    if result.validation:
+        print("validation (simulated with the fitted parameters, not fitted):")
+    for v in result.validation:
+        if "rms_um" not in v:
+            continue  # could not be simulated: its warning is above
+        line = (f"  {v['name']:24s} rms {v['rms_um']:.3g} um = {v['rms_over_noise']:.2f}x the "
+                f"noise, drive gain {v['drive_gain']:.4g}")
+        if "dx_per_cycle_predicted_um" in v:
+            line += (f", {v['dx_per_cycle_predicted_um']:.2f} um/cycle predicted, "
+                     f"{v['dx_per_cycle_measured_um']:.2f} measured")
+        print(line)
     print(f"wrote {path} and {rep}")
     return 0
 
