@@ -997,7 +997,7 @@ def _anderson(history: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     passes ``(x_i, G(x_i))``: ``G(x_k) - sum_i gamma_i (G(x_(i+1)) - G(x_i))`` with ``gamma``
     the least-squares fit of the residual ``f_k = G(x_k) - x_k`` by its differences, the
     secant step in the directions the passes explored. On the 8x-lump rig x_c changes by
-    0.0004 um in the fifth pass instead of 0.0022 (5 passes instead of 6)."""
+    0.0004 um in the fifth pass with it and 0.0022 without (5 passes against 6)."""
     f = [(g - x).ravel() for x, g in history]
     dF = np.array([b - a for a, b in zip(f[:-1], f[1:], strict=False)])
     # the normal equations (a few columns; lstsq's SVD of the tall matrix costs more)
@@ -1110,9 +1110,9 @@ class _Remainder:
         linear pass's states ``N``, once before the iteration, then kept: the fixed point
         does not depend on ``eps`` (the share is taken out of the forcing by the last pass's
         moments and put into the exponent), only which part of the remainder the lines carry
-        does. Recomputed every pass it moved that split, and the passes chased it: on the
-        default rig at 50 Hz the third pass's change fell from 3.3e-3 to 2.0e-3 when kept,
-        at the same error."""
+        does. Recomputed every pass it would move that split, and the passes chase it: on
+        the default rig at 50 Hz the third pass's change is 2.0e-3 kept and 3.3e-3
+        recomputed, at the same error."""
         form, n = self.form, self.steps.h.size
         dJ = evaluate(self.jac, {"x": N[0], "u": self.u, "p": form.p}, n,
                       self.model._cache)["J"] - self.J_ref

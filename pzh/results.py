@@ -71,8 +71,8 @@ class SimResult:
 
     def min_pressures(self) -> dict[str, float]:
         """Lowest absolute pressure reached in every node [Pa]."""
-        # one reduction over the whole array (row by row it strides through a column-major
-        # one: 24 ms instead of 2 with 8x lumps)
+        # one reduction over the whole array (row by row would stride through a column-major
+        # one: 24 ms against 2 with 8x lumps)
         low = self.y.min(axis=1)
         return {k: float(low[i]) for k, i in self._pressure_rows().items()}
 

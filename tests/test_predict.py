@@ -1,4 +1,4 @@
-"""Performance curves (first piece of the predictions issue)."""
+"""Performance curves, covariance bands, timing optimiser and load limit (pzh.predict)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""Pumping through every valve mode with one state (issue: hybrid simulation)."""
+"""Pumping through every valve mode with one state: the DAE against the two-stage method, the
+thesis's observations, timing and its exact derivative."""
 
 import os
 
