@@ -34,6 +34,10 @@ REF = SolverOptions(method="idas", rtol=1e-10, atol=1e-10, max_order=5)
 IDAS = SolverOptions(method="idas")
 
 
+class BaselineError(RuntimeError):
+    """solve_ivp gave up (e.g. a step below the spacing of floating-point numbers)."""
+
+
 def scipy_bdf(model, drive, valves, rtol, atol, budget_s):
     """solve_ivp BDF on the ODE form; returns x_c [um] on the pzh grid (None past the budget)."""
     f = model.ode_function()
@@ -53,7 +57,7 @@ def scipy_bdf(model, drive, valves, rtol, atol, budget_s):
                         method="BDF", t_eval=t[a + 1:b + 1], rtol=rtol, atol=atol,
                         jac=lambda tt, y, u=u: J(tt, y, u, p).sparse())
         if not sol.success:
-            raise RuntimeError(sol.message)
+            raise BaselineError(sol.message)
         out.extend(sol.y.T)
         x = sol.y[:, -1]
         if time.perf_counter() - t_start > budget_s:
@@ -82,7 +86,12 @@ def case(name, model, drive, valves, repeat, budget_s):
     t_base = None
     for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
         t0 = time.perf_counter()
-        xc = scipy_bdf(model, drive, valves, rtol, rtol * 10, budget_s)
+        try:
+            xc = scipy_bdf(model, drive, valves, rtol, rtol * 10, budget_s)
+        except BaselineError as exc:
+            rows.append((f"solve_ivp BDF rtol {rtol:g}: failed ({exc})"[:44],
+                         time.perf_counter() - t0, np.nan))
+            continue
         t_s = time.perf_counter() - t0
         if xc is None:
             rows.append((f"solve_ivp BDF rtol {rtol:g}: stopped", t_s, np.nan))
