@@ -298,3 +298,46 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float) -> Dr
     return DriveEstimate(freq=freq, charge_pp=float(A), charge_pp_se=float(se[0]), delay=t0,
                          delay_se=float(max(se[2], walk)), offset=float(B),
                          noise_rms=float(np.std(e)), misfit=misfit, cycles=n)
+
+
+def phase_from_valve_commands(windows: dict[str, list[tuple[float, float]]],
+                              pattern: str, freq: float, t0: float, sample: float
+                              ) -> tuple[float, float, int]:
+    """The drive's delay (the triangle's zero, as :class:`DriveEstimate.delay`) from the
+    recorded valve command windows of a test whose pattern fixes where in the drive's
+    period every edge lies (a pumping pattern, ``pzh.valves``): every finite edge ``e``
+    gives ``e - t0 - a T`` modulo the period ``T``, ``a`` its pattern phase; the delay is
+    their circular mean in ``[-T/2, T/2)``, its standard error their scatter over
+    ``sqrt(n)`` (at least a twelfth of a sample's, the edges being interpolated to a fraction
+    of a sample). Each edge is matched to the nearest edge of the pattern, so the delay must
+    lie within half the shortest gap between the pattern's edges (an eighth of a period for
+    offset25). Returns ``(delay, standard error, edges used)``.
+
+    offset25 BA at 10 Hz (B commanded over 0.2-0.45 T, A over 0.7-0.95 T), 5 ms late:
+
+    >>> d, se, n = phase_from_valve_commands(
+    ...     {"B": [(0.025, 0.05)], "A": [(0.075, 0.1)]}, "offset25-BA", 10.0, 0.0, 1e-4)
+    >>> round(d, 6), n
+    (0.005, 4)
+    """
+    from pzh.valves import parse_pattern
+
+    p = parse_pattern(pattern)
+    T = 1.0 / freq
+    shifts = []
+    for v, wins in windows.items():
+        phases = [x for ab in p.windows.get(v, ()) for x in ab]
+        for a, b in wins:
+            for e in (a, b):
+                if not np.isfinite(e):
+                    continue
+                cand = [((e - t0 - ph * T + T / 2) % T) - T / 2 for ph in phases]
+                if cand:
+                    shifts.append(min(cand, key=abs))
+    if not shifts:
+        raise ValueError(f"no valve command edge to take the phase from (pattern {pattern})")
+    ang = 2 * np.pi * np.asarray(shifts) / T
+    mean = float(np.angle(np.mean(np.exp(1j * ang))) * T / (2 * np.pi))
+    dev = ((np.asarray(shifts) - mean + T / 2) % T) - T / 2
+    se = max(float(np.std(dev)) / math.sqrt(len(shifts)), sample / 12 / math.sqrt(len(shifts)))
+    return mean, se, len(shifts)

@@ -29,7 +29,7 @@ and says which rig and which test it is::
     waveform = "square-current"          # a current amplifier with a square command
     charge = "6.5 mC"                    # peak to peak (or level = "195 mA")
     tolerance = "2 %"                    # the setting's accuracy (one standard deviation)
-    phase = "current"                    # the phase from the recorded current
+    phase = "current"                    # from the recorded current, or "valves"
 
 A fit combines a stated setting with the estimate from the recorded current
 (:func:`pzh.conditioning.estimate_square_drive`) by inverse variance
@@ -75,7 +75,9 @@ class ExperimentError(ValueError):
 class CommandedDrive:
     """What the amplifier was set to (the experiment file's ``[drive]``): a square-wave
     current whose triangular charge has ``charge_pp`` [C] peak to peak, known to
-    ``tolerance`` (relative standard deviation); the phase from the recorded ``current``."""
+    ``tolerance`` (relative standard deviation); the phase from the recorded ``current`` or
+    from the recorded valve commands (``"valves"``: the pattern fixes where in the drive's
+    period each command edge lies)."""
 
     charge_pp: float
     tolerance: float
@@ -118,9 +120,10 @@ def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDriv
     if not 0 < tolerance < 0.5:
         raise ExperimentError(f"{src}: drive.tolerance must lie in (0, 50 %), e.g. \"2 %\"")
     phase = str(table.get("phase", "current"))
-    if phase != "current":
-        raise ExperimentError(f"{src}: drive.phase = {phase!r}; pzh takes the phase from the "
-                              "recorded current (phase = \"current\")")
+    if phase not in ("current", "valves"):
+        raise ExperimentError(f"{src}: drive.phase = {phase!r}; use \"current\" (the phase "
+                              "fitted to the recorded current) or \"valves\" (from the valve "
+                              "commands and experiment.pattern)")
     return CommandedDrive(q, tolerance, phase)
 
 

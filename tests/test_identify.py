@@ -374,6 +374,36 @@ def test_a_stated_amplifier_setting_joins_the_current_estimate(tmp_path):
     assert e.drive_estimate.delay == alone.delay  # the phase from the current
 
 
+def test_the_drive_phase_from_the_valve_commands(tmp_path):
+    """offset25 at 3 Hz, 3 cycles, 400 mA rms: with ``phase = "valves"`` the drive's delay
+    comes from the valve command edges and the pattern (true delay 0: the synthetic drive
+    starts its triangle at the first sample), far more precisely than the current alone
+    gives it; a one-sided test has no edges to take it from and is refused in one line."""
+    p = synthesize(tmp_path, "p3", pattern="offset25", freq=3.0, cycles=3,
+                   transition_time=0.05,
+                   settings=SynthSettings(rate=10e3, seed=8, current_noise=0.4,
+                                          commanded_tolerance=0.02))
+    p["toml"].write_text(p["toml"].read_text().replace('phase = "current"', 'phase = "valves"'))
+    f = tmp_path / "s.toml"
+    f.write_text(SPEC.format(exp="p3.toml", params='"air.cylinder" = { guess = 0.01, '
+                             'min = 1e-5, max = 0.2 }'))
+    e = load_spec(f).experiments[0]
+    from pzh.conditioning import estimate_square_drive
+
+    ex = load_experiment(p["toml"])
+    alone = estimate_square_drive(ex.t - ex.t[0], ex.raw["current"], 3.0)
+    est = e.drive_estimate
+    assert abs(est.delay) < 4 * est.delay_se and abs(est.delay) < 1e-4  # s
+    assert est.delay_se < 0.1 * alone.delay_se
+    o = synthesize(tmp_path, "o", pattern="one-sided-B", freq=50.0, cycles=2,
+                   settings=SynthSettings(rate=5e3, seed=1, commanded_tolerance=0.02))
+    o["toml"].write_text(o["toml"].read_text().replace('phase = "current"', 'phase = "valves"'))
+    f.write_text(SPEC.format(exp="o.toml", params='"air.cylinder" = { guess = 0.01, '
+                             'min = 1e-5, max = 0.2 }'))
+    with pytest.raises(SpecError, match="no valve command edge"):
+        load_spec(f)
+
+
 def test_bad_drive_tables_are_refused(tmp_path):
     from pzh.io import ExperimentError
 
@@ -382,7 +412,7 @@ def test_bad_drive_tables_are_refused(tmp_path):
     base = p["toml"].read_text()
     for table, match in (('[drive]\ncharge = "6.5 mC"\nslew = 3\n', "unknown key"),
                          ('[drive]\ntolerance = "2 %"\n', "needs one of charge"),
-                         ('[drive]\ncharge = "6.5 mC"\nphase = "valves"\n', "phase"),
+                         ('[drive]\ncharge = "6.5 mC"\nphase = "trigger"\n', "phase"),
                          ('[drive]\ncharge = "6.5 V"\n', "drive.charge")):
         p["toml"].write_text(base + table)
         with pytest.raises(ExperimentError, match=match):

@@ -13,13 +13,11 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from pzh.conditioning import DriveEstimate, estimate_square_drive
+from pzh.conditioning import DriveEstimate, estimate_square_drive, phase_from_valve_commands
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.model import build_model
 from pzh.rig import load_rig
-from pzh.valves import (
-    TIMING_PARAMS,
-)
+from pzh.valves import TIMING_PARAMS, PatternError
 
 
 class SpecError(ValueError):
@@ -263,6 +261,18 @@ def _resolve_drive(e: ExperimentSpec, ex: Experiment, where: str) -> ExperimentS
         w_c, w_e = 1.0 / (c.tolerance * c.charge_pp) ** 2, 1.0 / est.charge_pp_se**2
         q = (w_c * c.charge_pp + w_e * est.charge_pp) / (w_c + w_e)
         est = replace(est, charge_pp=q, charge_pp_se=1.0 / math.sqrt(w_c + w_e))
+        if c.phase == "valves":
+            if not ex.valve_windows or not ex.pattern:
+                raise SpecError(f"{where}: drive.phase = \"valves\" in {e.path.name} needs "
+                                "the valve command columns and experiment.pattern")
+            try:
+                d, d_se, _ = phase_from_valve_commands(ex.valve_windows, ex.pattern,
+                                                       float(ex.freq), float(ex.t[0]),
+                                                       1.0 / ex.rate)
+            except (ValueError, PatternError) as exc:
+                raise SpecError(f"{where}: drive.phase = \"valves\" in {e.path.name}: "
+                                f"{exc}") from None
+            est = replace(est, delay=d, delay_se=d_se)
     sd = e.drive_gain_sd
     if sd is None:
         sd = est.relative_se if est is not None else 0.0
