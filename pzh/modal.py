@@ -941,7 +941,10 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
     reads; from the fourth pass on, the moments a pass starts from are Anderson-mixed
     (:func:`_anderson`) from the last two passes'. The iteration stops when a pass changes
     those states by at most ``tol`` at every grid point, or when the last two changes shrink
-    by ``q < 0.5`` each and the error left, about ``change q / (1 - q)``, is within ``tol``.
+    by ``q < 0.5`` each and the error left, about ``change q / (1 - q)``, is within ``tol``;
+    it gives up when two passes in a row stay above the smallest change so far (the first
+    mixed pass may overshoot: at 8x the lumps, 1 s at 50 Hz, the changes run 0.38, 0.11,
+    0.020, 0.038, then 0.00078).
     One ratio is not enough: the first pass's change (linear to nonlinear) says little about
     the contraction of the next (with it alone, the 4x-lump rig stopped at 3 passes and 3
     tolerances of x_c error; docs/numerics.md)."""
@@ -956,6 +959,7 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
         history: list[tuple[np.ndarray, np.ndarray]] = []  # (moments in, moments out)
         ratios: list[float] = []
         last = None
+        best, since_best = np.inf, 0
         while True:
             g0, dg, shift = rem.forcing(N, mom, g0_d, dg_d)
             S, mom = _sweep(steps, shift, g0, dg, z0, True, buffers)
@@ -968,9 +972,12 @@ def _iterate(model: UnitModel, form: ModalForm, steps: _Steps, rate: np.ndarray,
                 raise ModalError(f"the nonlinear remainder diverges (pass {passes}): a term "
                                  "too strong for its linearisation, such as seal friction "
                                  "near zero velocity")
-            if last is not None and passes > 4 and change > last:
+            best = min(best, change)
+            since_best = 0 if change <= best else since_best + 1
+            if passes > 4 and since_best >= 2:
                 raise ModalError(f"the nonlinear remainder does not converge (pass {passes}: "
-                                 f"change {change:.3g})")
+                                 f"change {change:.3g}, two passes above its best "
+                                 f"{best:.3g})")
             if last:
                 ratios.append(change / last)
             q = max(ratios[-2:]) if len(ratios) >= 2 else 1.0
