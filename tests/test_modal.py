@@ -330,6 +330,18 @@ def test_fixed_point_holds_its_tolerance_with_more_lumps():
     assert np.abs(r.xc_um - ref.xc_um).max() < MODAL.atol
 
 
+@pytest.mark.slow
+def test_a_first_mixed_pass_that_overshoots_does_not_end_the_iteration():
+    """8x lumps, 1 s at 50 Hz: the first Anderson-mixed pass raises the change (0.020 ->
+    0.038 in the states the remainder reads) before it falls to 0.00078; the iteration must
+    go on rather than hand the run to IDAS (about 20x the time). Its accuracy at 8x is
+    measured by benchmarks/fixed_point.py (6.3e-4 um over 10 cycles, docs/numerics.md)."""
+    m = build_model(load_rig(), ModelOptions(lump_factor=8))
+    r = simulate(m, triangular_charge(50.0, 6.5e-3, cycles=50), solver=MODAL)
+    assert r.solver.startswith("modal"), r.solver
+    assert r.solver_stats["passes"] <= 8
+
+
 def test_concurrent_runs_on_one_model_keep_their_own_scratch(rig):
     """Scratch arrays are kept on the model between runs (fresh pages cost more than some
     loops); two threads simulating on one model at once must not share them."""
