@@ -50,41 +50,46 @@ class PreparedExperiment:
 def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
     step = max(1, int(round(exp.rate / (exp.freq * spec.points_per_cycle))))
     idx = np.arange(0, exp.t.size, step)
-    t = exp.t[idx] - exp.t[0]
+    t_rec = exp.t - exp.t[0]
+    t = t_rec[idx]
     y = exp.xc_um[idx]
-    w_full = exp.charge if exp.charge is not None else exp.voltage
+    # the drive on a grid where it is linear between points, which holds the fit samples:
+    # an estimated square wave's corners fall between the fit samples (linear between them
+    # it loses up to 1/ppc of its peak-to-peak at a corner); a recorded voltage carries the
+    # load's ringing, which the fit samples do not resolve (measured: +2.3 % in pipe A's air
+    # at 40 points per cycle)
     if spec.drive == "voltage":
-        w_full = exp.voltage
+        drive_t, drive_w = t_rec, exp.voltage
         exp.report.append("drive (voltage): the recorded stack voltage, through the stack law")
     elif spec.drive in ("current-fit", "commanded"):
-        est = spec.drive_estimate or estimate_square_drive(exp.t - exp.t[0],
-                                                           exp.raw["current"], exp.freq)
-        w_full = est.charge(exp.t - exp.t[0])
+        est = spec.drive_estimate or estimate_square_drive(t_rec, exp.raw["current"], exp.freq)
+        drive_t = np.union1d(t, est.corners(float(t[0]), float(t[-1])))
+        drive_w = est.charge(drive_t)
         exp.report.append(f"drive ({spec.drive}): {est.describe()}")
     elif spec.drive == "square-current":
         if exp.charge is None or not exp.freq:
             raise SpecError(f"{spec.path}: drive = \"square-current\" needs a current or "
                             "charge column and the drive frequency")
-        w_full, (A, t0, _, rms) = square_current_charge(exp.t - exp.t[0], exp.charge,
-                                                          exp.freq)
+        w_full, (A, t0, _, rms) = square_current_charge(t_rec, exp.charge, exp.freq)
+        drive_t, drive_w = t, w_full[idx]
         exp.report.append(f"drive: ideal square-current charge fitted ({A * 1e3:.4g} mC p-p, "
                           f"delay {t0 * 1e3:.3f} ms, rms misfit {rms / A * 100:.2f} % of p-p)")
-    w = w_full[idx]
-    # the drive on a grid where it is linear between points: an estimated square wave's
-    # corners fall between the fit samples (linear between samples it loses up to 1/ppc of
-    # its peak-to-peak at a corner); a recorded voltage carries the load's ringing, which the
-    # fit samples do not resolve (measured: +2.3 % in pipe A's air at 40 points per cycle)
-    drive_t, drive_w = t, w
-    if spec.drive == "voltage":
-        drive_t, drive_w = exp.t - exp.t[0], exp.voltage
-    elif spec.drive in ("current-fit", "commanded"):
-        drive_t = np.union1d(t, est.corners(float(t[0]), float(t[-1])))
-        drive_w = est.charge(drive_t)
+    else:
+        drive_t = t
+        drive_w = (exp.charge if exp.charge is not None else exp.voltage)[idx]
+    w = drive_w[np.searchsorted(drive_t, t)]  # t is part of the drive's grid
     sel = np.ones(t.size, dtype=bool)
     if spec.window:
         sel = (t >= spec.window[0]) & (t <= spec.window[1])
     sigma = max(noise_level(exp.xc_um), 1e-6)
     return PreparedExperiment(exp, spec, t, y, w, sigma, sel, drive_t, drive_w)
+
+
+def _drive(model: UnitModel, pe: PreparedExperiment) -> Drive:
+    """The experiment's drive as the model takes it (charge, or voltage under voltage
+    control)."""
+    return Drive(t=pe.drive_t, w=pe.drive_w,
+                 kind="charge" if model.control != "voltage" else "voltage")
 
 
 def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]):
@@ -150,8 +155,7 @@ def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
     (``tests/test_identify.py``; docs/identification.md). Falls back to IDAS where the modal
     iteration does not converge.
     """
-    drive = Drive(t=pe.drive_t, w=pe.drive_w,
-                  kind="charge" if model.control != "voltage" else "voltage")
+    drive = _drive(model, pe)
     t_grid, U, _ = input_grid(drive, sched)
     U = np.asarray(U, dtype=float)
     gain = drive_gain_name(pe.spec.path)
@@ -196,8 +200,7 @@ def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
                         values: dict[str, float], solver: SolverOptions, sched):
     """``f(theta) -> (x_c [um], d x_c / d theta)`` at the fit samples, from
     :func:`pzh.sensitivity.forward_sensitivities` (the recorded drive scaled by its gain)."""
-    drive = Drive(t=pe.drive_t, w=pe.drive_w,
-                  kind="charge" if model.control != "voltage" else "voltage")
+    drive = _drive(model, pe)
     f = forward_sensitivities(model, drive, sched, free, values, solver,
                               gain=drive_gain_name(pe.spec.path))
     ix = model.index["x_c"]
@@ -209,8 +212,6 @@ def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
         return tr.x[ix, rows] * scale, tr.dx[ix][:, rows].T * scale
 
     return evaluate
-
-
 
 
 def model_key(pe: PreparedExperiment) -> tuple[str, str]:
