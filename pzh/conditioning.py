@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
+from pzh.valves import parse_pattern
+
 
 def _cycle_slices(t: np.ndarray, freq: float | None) -> list[slice]:
     if freq is None:
@@ -320,8 +322,6 @@ def phase_from_valve_commands(windows: dict[str, list[tuple[float, float]]],
     >>> round(d, 6), n
     (0.005, 4)
     """
-    from pzh.valves import parse_pattern
-
     p = parse_pattern(pattern)
     T = 1.0 / freq
     shifts = []

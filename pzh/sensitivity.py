@@ -84,6 +84,7 @@ class Trajectory:
     t: np.ndarray  # [s]
     x: np.ndarray  # scaled states, nx x len(t)
     dx: np.ndarray  # d x / d theta (scaled states per SI unit of theta), nx x n x len(t)
+    u_end: np.ndarray  # the inputs on the last interval, nu
     du_end: np.ndarray  # d U / d theta on the last interval, nu x n
 
 
@@ -116,6 +117,7 @@ def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedul
     for j, n in enumerate(free):
         if n in timing_names:
             dU_all[:, j, :] = dUv[:, :, timing_names.index(n)]
+    u_end = Uv[:, -1].copy()  # the last interval's inputs, the drive's rate included
     Uv = Uv.copy()
     Uv[0, :] = 0.0  # the drive enters as a function of time (sensitivity_dae)
     U_aug = np.vstack([Uv, dU_all.reshape(nu * len(free), N, order="F")])
@@ -142,6 +144,7 @@ def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedul
                                   f"{schedule.label}: {exc}") from None
         X = np.hstack([s0[:, None], X])
         S = X[model.nx:].reshape(len(free), model.nx, -1).transpose(1, 0, 2) / c[None, :, None]
-        return Trajectory(t=t_grid, x=X[:model.nx], dx=S, du_end=dU_all[:, :, -1])
+        return Trajectory(t=t_grid, x=X[:model.nx], dx=S, u_end=u_end,
+                          du_end=dU_all[:, :, -1])
 
     return evaluate

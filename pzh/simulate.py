@@ -274,8 +274,7 @@ def final_output_gradient(
                       model.z, z)
     fy = ca.Function("y", [model.t, model.x, U, model.p],
                      [y, ca.jacobian(y, model.x), ca.jacobian(y, model.p), ca.jacobian(y, U)])
-    Uend = np.asarray(input_grid(drive, schedule)[1], float)[:, -1]
-    val, yx, yp, yu = (np.asarray(a) for a in fy(tr.t[-1], tr.x[:, -1], Uend, p))
+    val, yx, yp, yu = (np.asarray(a) for a in fy(tr.t[-1], tr.x[:, -1], tr.u_end, p))
     dy = yx @ tr.dx[:, :, -1] + yu @ tr.du_end
     grad = {}
     for j, n in enumerate(wrt):
