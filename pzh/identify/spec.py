@@ -54,15 +54,17 @@ class ExperimentSpec:
     window: tuple[float, float] | None = None
     points_per_cycle: int = 100
     drive: str = "auto"
-    """Where the model's charge comes from:
+    """Where the model's drive comes from:
 
-    - ``"auto"`` (default): a recorded charge (or voltage) column as recorded; a recorded
-      current by ``"commanded"`` where the experiment file states the amplifier's setting
-      (``[drive]``), else by ``"current-fit"``.
+    - ``"auto"`` (default): a recorded current by ``"commanded"`` where the experiment file
+      states the amplifier's setting (``[drive]``), else by ``"current-fit"``; a recorded
+      charge as recorded; a stack voltage recorded alone by ``"voltage"``.
     - ``"commanded"``: the stated setting and the current's estimate combined (inverse
-      variance), the phase from the current.
+      variance), the phase from the current or, with ``phase = "valves"``, from the valve
+      commands.
     - ``"recorded"``: the charge conditioned from the DAQ's columns (a current integrated,
       offset and drift removed: its random walk stays in the drive).
+    - ``"voltage"``: the recorded stack voltage, driving a voltage-controlled stack (no gain).
     - ``"current-fit"``: the triangular charge of the square-wave current fitted to the
       current samples themselves (:func:`pzh.conditioning.estimate_square_drive`): unbiased,
       with a stated level error that the drive gain carries into the fit.
@@ -74,7 +76,7 @@ class ExperimentSpec:
     the drive is in the intervals instead of in the physical parameters. Unset: the level's
     relative standard error for ``"current-fit"`` (the noise's own figure), else 0; 0 holds
     the gain at 1."""
-    drive_estimate: DriveEstimate | None = None  # filled for "current-fit" by load_spec
+    drive_estimate: DriveEstimate | None = None  # "current-fit", "commanded": load_spec
 
 
 @dataclass
