@@ -335,7 +335,9 @@ def phase_from_valve_commands(windows: dict[str, list[tuple[float, float]]],
                 if cand:
                     shifts.append(min(cand, key=abs))
     if not shifts:
-        raise ValueError(f"no valve command edge to take the phase from (pattern {pattern})")
+        raise ValueError(f"no valve command edge to take the phase from (pattern {pattern}: "
+                         "its valves hold still); take it from the current, "
+                         "phase = \"current\"")
     ang = 2 * np.pi * np.asarray(shifts) / T
     mean = float(np.angle(np.mean(np.exp(1j * ang))) * T / (2 * np.pi))
     dev = ((np.asarray(shifts) - mean + T / 2) % T) - T / 2
