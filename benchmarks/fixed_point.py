@@ -6,7 +6,7 @@ Usage: python benchmarks/fixed_point.py [--quick]
 One-sided 50 Hz on the default rig, 10 cycles (quick: 4 cycles, x1 and x2), every
 segment's lump count x1, x2, x4, x8. The iteration stops when a pass changes the states the
 remainder reads by at most atol (1e-3; x_c is scaled in um), or when its last two changes
-shrank by q < 0.5 each and change q / (1 - q) is within atol (pzh.modal._iterate). The
+shrank by q < 0.5 each and change q / (1 - q) is within atol (pzh.modal.remainder.iterate). The
 x_c column is what the tolerance promises to hold: the error must stay below 1e-3 um.
 """
 

@@ -72,7 +72,7 @@ def case(name, model, drive, valves, repeat, budget_s):
     ref = simulate(model, drive, valves, solver=REF).xc_um
     # the first call on a new model: kernels loaded from disk (numba compiles them once per
     # machine), linearisation and eigenbasis, the step choice and the IDAS integrator
-    model._cache.clear()
+    model.derived.clear()
     t0 = time.perf_counter()
     simulate(model, drive, valves)
     t_cold = time.perf_counter() - t0

@@ -22,7 +22,7 @@ import numpy as np
 
 from pzh.fastcall import call
 from pzh.files import write_text
-from pzh.model import remember
+from pzh.memo import Memo
 
 _BINARY = {
     "OP_ADD": "{0} + {1}", "OP_SUB": "{0} - {1}", "OP_MUL": "{0} * {1}", "OP_DIV": "{0} / {1}",
@@ -100,16 +100,16 @@ def _name(source: str) -> str:
     return "pzh_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
 
 
-def _on_disk(f: ca.Function, cache: dict) -> bool:
+def _on_disk(f: ca.Function, kept: Evaluations) -> bool:
     """Whether this machine compiled ``f``'s kernel before (then loading it is cheap)."""
-    key = ("on_disk", f.name(), f.n_instructions())
-    if key not in cache:
+    key = (f.name(), f.n_instructions())
+    if key not in kept.on_disk:
         d = _cache_dir()
         try:
-            cache[key] = d is not None and (d / f"{_name(kernel_source(f))}.py").exists()
+            kept.on_disk[key] = d is not None and (d / f"{_name(kernel_source(f))}.py").exists()
         except NotImplementedError:
-            cache[key] = False
-    return cache[key]
+            kept.on_disk[key] = False
+    return kept.on_disk[key]
 
 
 def _load(source: str):
@@ -171,31 +171,47 @@ COMPILE_WORK = 1e6
 the first compilation of a function takes 0.2-2 s, later processes load it from disk)."""
 
 
-def evaluate(f: ca.Function, args: dict[str, object], n: int, cache: dict) -> dict:
+class Evaluations:
+    """What :func:`evaluate` keeps for one model: the compiled kernel of every function (None
+    where it has no translation or numba could not type it) and the last sixteen CasADi maps
+    by function and point count; whether a kernel is on disk already."""
+
+    def __init__(self) -> None:
+        self.kernels: dict[tuple[str, int], CompiledMap | None] = {}
+        self.on_disk: dict[tuple[str, int], bool] = {}
+        self.maps = Memo(keep=16)
+
+    def clear(self) -> None:
+        self.kernels.clear()
+        self.on_disk.clear()
+        self.maps.clear()
+
+
+def evaluate(f: ca.Function, args: dict[str, object], n: int, kept: Evaluations) -> dict:
     """``f`` at ``n`` points (inputs as for :class:`CompiledMap`): compiled when the work
     repays it or a kernel already exists, else CasADi's map through the buffer interface."""
-    key = ("compiled", f.name(), f.n_instructions())
-    if key in cache or f.n_instructions() * n >= COMPILE_WORK or _on_disk(f, cache):
-        cm = compiled_map(f, cache)
+    key = (f.name(), f.n_instructions())
+    if key in kept.kernels or f.n_instructions() * n >= COMPILE_WORK or _on_disk(f, kept):
+        cm = compiled_map(f, kept)
         if cm is not None:
             try:
                 return cm(args, n)
             except Exception:  # numba could not type the kernel: CasADi's map from now on
-                cache[key] = None
-    F = remember(cache, "maps", (f.name(), f.n_instructions(), n), lambda: f.map(n), keep=16)
+                kept.kernels[key] = None
+    F = kept.maps.get((f.name(), f.n_instructions(), n), lambda: f.map(n))
     return call(F, args, [f.name_out(j) for j in range(f.n_out())])
 
 
-def compiled_map(f: ca.Function, cache: dict | None = None) -> CompiledMap | None:
-    """A :class:`CompiledMap` of ``f`` (memoised in ``cache``), or None where ``f`` has an
+def compiled_map(f: ca.Function, kept: Evaluations | None = None) -> CompiledMap | None:
+    """A :class:`CompiledMap` of ``f`` (memoised in ``kept``), or None where ``f`` has an
     instruction without a translation (the caller then uses CasADi's map)."""
-    key = ("compiled", f.name(), f.n_instructions())
-    if cache is not None and key in cache:
-        return cache[key]
+    key = (f.name(), f.n_instructions())
+    if kept is not None and key in kept.kernels:
+        return kept.kernels[key]
     try:
         cm = CompiledMap(f)
     except NotImplementedError:
         cm = None
-    if cache is not None:
-        cache[key] = cm
+    if kept is not None:
+        kept.kernels[key] = cm
     return cm

@@ -31,7 +31,6 @@ Equations (MODEL.md sec. 2-4; thesis eq. 2.35, 4.1-4.17, 3.74-3.76, 3.42):
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -40,6 +39,8 @@ import numpy as np
 
 from pzh import fluid as fl
 from pzh import stack as st
+from pzh.compiled import Evaluations
+from pzh.memo import Memo
 from pzh.network import Network, build_network
 from pzh.rig import Rig
 
@@ -86,17 +87,25 @@ class ModelOptions:
     the integrator's cost; None keeps every inertance (the thesis's model)."""
 
 
-def remember(cache: dict, kind: str, key: object, build: Callable[[], Any], keep: int) -> Any:
-    """``cache[kind][key]``, built by ``build()`` when missing; each kind keeps its ``keep``
-    most recently used entries (integrators per grid, linearisations, CasADi maps, ...)."""
-    store = cache.setdefault(kind, {})
-    if key in store:
-        store[key] = store.pop(key)  # most recent last
-        return store[key]
-    value = store[key] = build()
-    while len(store) > keep:
-        del store[next(iter(store))]
-    return value
+@dataclass(eq=False)
+class Derived:
+    """What is derived from one model's equations and kept with it, a named field per kind,
+    each filled by the module that uses it: built once (the explicit ODE, the algebraic map)
+    or per grid and parameters (the last four IDAS integrators, :mod:`pzh.simulate`), the
+    compiled evaluations (:mod:`pzh.compiled`) and the modal integrator's own store
+    (:class:`pzh.modal.ModalStore`, made on its first run)."""
+
+    ode_explicit: ca.SX | None = None
+    algebraic: ca.Function | None = None
+    integrators: Memo = field(default_factory=lambda: Memo(keep=4))
+    evaluations: Evaluations = field(default_factory=Evaluations)
+    modal: Any = None
+
+    def clear(self) -> None:
+        """Forget everything (a benchmark's cold start)."""
+        self.ode_explicit = self.algebraic = self.modal = None
+        self.integrators.clear()
+        self.evaluations.clear()
 
 
 @dataclass
@@ -130,7 +139,7 @@ class UnitModel:
     index: dict[str, int] = field(default_factory=dict)
     node_capacitance: ca.SX | None = None  # of the state nodes, in x order [m^3/Pa]
     regions: list = field(default_factory=list)  # network.Region: what the valves separate
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    derived: Derived = field(default_factory=Derived, repr=False, compare=False)
 
     # ---------------------------------------------------------------- parameters
     def params(self, values: dict[str, float] | None = None) -> np.ndarray:
@@ -173,9 +182,9 @@ class UnitModel:
     def ode_explicit(self) -> ca.SX:
         """``dx/dt`` with the valve flows eliminated: the algebraic equations are explicit,
         ``z = g(t, x, u, p)`` (:attr:`z_explicit`), so the DAE is an ODE in ``(t, x, u, p)``."""
-        if "ode_explicit" not in self._cache:
-            self._cache["ode_explicit"] = ca.substitute(self.ode, self.z, self.z_explicit)
-        return self._cache["ode_explicit"]
+        if self.derived.ode_explicit is None:
+            self.derived.ode_explicit = ca.substitute(self.ode, self.z, self.z_explicit)
+        return self.derived.ode_explicit
 
     def ode_function(self) -> ca.Function:
         """``f(t, x, u, p) -> dx/dt`` (:attr:`ode_explicit`), for scipy baselines."""
@@ -188,10 +197,11 @@ class UnitModel:
 
     def algebraic_function(self) -> ca.Function:
         """``g(t, x, u, p) -> z``, the consistent valve flows (scaled)."""
-        if "zc" not in self._cache:
-            self._cache["zc"] = ca.Function("zc", [self.t, self.x, self.u, self.p],
-                                            [self.z_explicit], ["t", "x", "u", "p"], ["z"])
-        return self._cache["zc"]
+        if self.derived.algebraic is None:
+            self.derived.algebraic = ca.Function("zc", [self.t, self.x, self.u, self.p],
+                                                 [self.z_explicit], ["t", "x", "u", "p"],
+                                                 ["z"])
+        return self.derived.algebraic
 
 
 

@@ -18,7 +18,7 @@ from pzh import modal
 from pzh.compiled import evaluate
 from pzh.drives import Drive
 from pzh.fastcall import call
-from pzh.model import UnitModel, remember
+from pzh.model import UnitModel
 from pzh.results import SimResult
 from pzh.valves import (
     TIMING_PARAMS,
@@ -125,7 +125,7 @@ def integrator(model: UnitModel, t: np.ndarray, solver: SolverOptions,
         return idas("sim", dae, t, solver)
 
     key = (t.tobytes(), solver, None if params is None else np.asarray(params).tobytes())
-    return remember(model._cache, "integrators", key, build, keep=4)
+    return model.derived.integrators.get(key, build)
 
 
 def simulate(
@@ -166,8 +166,7 @@ def simulate(
         try:
             run = modal.integrate(model, t, U, np.asarray(x0, float), p, tol=solver.atol,
                                  rtol=solver.rtol, options=solver.modal_options)
-            stats = {"passes": run.passes, "steps": run.steps,
-                     "refinements": run.refinements, "error_estimate": run.error}
+            stats = run.stats()
             X, used = run.X, (f"modal, {run.passes} passes, {run.steps} steps"
                               + (f" ({run.refinements} refinements)" if run.refinements else ""))
         except modal.ModalError as exc:
@@ -185,9 +184,9 @@ def simulate(
     # algebraic states consistent with the inputs of the interval ending at each output time
     # (with keep_algebraic IDAS's own are the same up to its tolerance)
     Zs = evaluate(model.algebraic_function(), {"t": t, "x": X, "u": Uo, "p": P}, n,
-                  model._cache)["z"]
+                  model.derived.evaluations)["z"]
     Y = evaluate(model.outputs, {"t": t, "x": X, "z": Zs, "u": Uo, "p": P}, n,
-                 model._cache)["y"]
+                 model.derived.evaluations)["y"]
     result = SimResult(
         t=t.copy(), y=Y, x=X, z=Zs,
         output_names=model.output_names, output_units=model.output_units,

@@ -70,5 +70,5 @@ def test_untranslated_operation_falls_back_to_casadi():
     assert compiled.compiled_map(f) is None  # no erfinv in the kernel language
     n = 50
     X = np.random.default_rng(0).uniform(-0.5, 0.5, (2, n))
-    got = compiled.evaluate(f, {"x": X}, n, {})["y"]
+    got = compiled.evaluate(f, {"x": X}, n, compiled.Evaluations())["y"]
     assert np.allclose(got, _casadi_map(f, {"x": X}, n)["y"])

@@ -6,6 +6,9 @@ import pytest
 
 from pzh import modal
 from pzh.drives import Drive, triangular_charge
+from pzh.modal import kernels, remainder
+from pzh.modal import run as run_mod
+from pzh.modal import steps as steps_mod
 from pzh.model import ModelOptions, build_model
 from pzh.rig import load_rig
 from pzh.simulate import TIGHT, SimulationError, SolverOptions, simulate
@@ -148,7 +151,7 @@ def test_phi_functions_against_their_integrals():
             re = quad(part, 0, 1, limit=400)[0]
             im = quad(lambda u, part=part: part(u, take=np.imag), 0, 1, limit=400)[0]
             assert abs(phi[k, i] - (re + 1j * im)) < 1e-10 * max(1.0, abs(re + 1j * im))
-        assert np.allclose(modal._phi_at(complex(si)), phi[:, i], rtol=1e-12, atol=1e-14)
+        assert np.allclose(kernels.phi_at(complex(si)), phi[:, i], rtol=1e-12, atol=1e-14)
 
 
 def test_compiled_sweep_matches_the_plain_loop_and_the_exact_solution():
@@ -161,16 +164,17 @@ def test_compiled_sweep_matches_the_plain_loop_and_the_exact_solution():
     M, n = 5, 40
     lam = np.array([-30.0 + 2e4j, -5e3 + 0j, -800.0 + 9e3j, -50.0 + 3e5j, -1.0 + 10j])
     h = np.where(rng.random(n) > 0.6, 1e-4, 5e-5)
-    steps = modal._Steps.of(h, lam)
+    steps = steps_mod.Steps.of(h, lam)
     eps = (rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))) * 300.0
     shifted = np.array([True, False, True, True, False])
     eps[~shifted] = 0.0
     g0 = rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))
     dg = rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))
     z0 = rng.normal(size=M) + 1j * rng.normal(size=M)
-    S1, mom1 = modal._sweep(steps, (eps, shifted), g0, dg, z0, moments=True)
+    forcing = steps_mod.Forcing(g0=g0, dg=dg, shift=steps_mod.Shift(eps=eps, shifted=shifted))
+    S1, mom1 = steps_mod.sweep(steps, forcing, z0, moments=True)
     S2, mom2 = np.empty_like(S1), np.empty_like(mom1)
-    modal._sweep_loop(steps.phi, lam, steps.cls, h, eps, shifted, g0, dg, z0, S2, mom2, True)
+    kernels.sweep_loop(steps.phi, lam, steps.cls, h, eps, shifted, g0, dg, z0, S2, mom2, True)
     assert np.allclose(S1, S2, rtol=1e-12, atol=1e-12)
     assert np.allclose(mom1, mom2, rtol=1e-12, atol=1e-12)
     j = 7  # one step by quadrature: the end state and the means of u^q z
@@ -259,7 +263,7 @@ def test_steps_group_equal_intervals_up_to_the_drive_corners():
     rate = np.where(np.arange(20) < 10, 1.0, -1.0)  # a corner after interval 10
     sub = np.ones(20, dtype=int)
     sub[15] = 3
-    span = modal._groups(h, rate, sub, 4e-4)
+    span = steps_mod.groups(h, rate, sub, 4e-4)
     assert span.sum() == 20
     first = np.flatnonzero(span)
     assert list(span[first]) == [4, 4, 2, 4, 1, 1, 4]
@@ -281,7 +285,7 @@ def test_points_inside_a_step_are_as_good_as_its_ends(rig):
     assert steps <= (d.t.size - 1) / 7  # groups of up to eight intervals were taken
     t, U, _ = input_grid(d, make_schedule("one-sided-B", rig, 50.0, float(d.t[-1])))
     h = np.diff(t)
-    span = modal._groups(h, U[0], np.ones(h.size, dtype=int), modal.ModalOptions().h_max)
+    span = steps_mod.groups(h, U[0], np.ones(h.size, dtype=int), modal.ModalOptions().h_max)
     ends = np.zeros(t.size, dtype=bool)
     ends[0] = True
     ends[np.flatnonzero(span) + span[np.flatnonzero(span)]] = True
@@ -305,14 +309,14 @@ def test_anderson_step_is_exact_for_a_linear_map_along_one_direction():
 
     x0 = fixed + 0.7 * Q[:, 0]  # the error along the slowest direction
     x1 = G(x0)
-    mixed = modal._anderson([(x0, G(x0)), (x1, G(x1))])
+    mixed = remainder.anderson([(x0, G(x0)), (x1, G(x1))])
     assert np.abs(G(x1) - fixed).max() > 0.1  # plain: 0.7 * 0.55^2
     assert np.abs(mixed - fixed).max() < 1e-12
     # a diverging iteration (the two-stage baseline's switching stages) is not mixed: the
     # last pass's moments go on, and the next pass's test raises ModalError
     huge = np.full(6, 1e300)
     with np.errstate(over="ignore", invalid="ignore"):
-        out = modal._anderson([(x0, G(x0)), (x1, huge)])
+        out = remainder.anderson([(x0, G(x0)), (x1, huge)])
     assert out is not None and np.array_equal(out, huge)
 
 
@@ -376,18 +380,18 @@ def test_modes_left_out_of_the_output_stay_within_their_share(rig, monkeypatch):
     u_ref[0] = 0.0
     form = modal.modal_form(m, x0, u_ref, p)
     sub = np.ones(h.size, dtype=int)
-    plan = sub, modal._groups(h, U[0], sub, modal.ModalOptions().h_max)
+    plan = modal.StepPlan.on(h, U[0], modal.ModalOptions().h_max, sub)
     used = []
-    spy = modal._output_modes
+    spy = run_mod.output_modes
 
     def count(*args):
         out = spy(*args)
         used.append(out.size)
         return out
 
-    monkeypatch.setattr(modal, "_output_modes", count)
+    monkeypatch.setattr(run_mod, "output_modes", count)
     share = modal.ModalOptions().output_share
-    runs = [modal._integrate(m, form, t, U, x0, plan, 1e-3, 1e-5, 30, output_share=s)
+    runs = [run_mod.run_on(m, form, t, U, x0, plan, 1e-3, 1e-5, 30, output_share=s)
             for s in (0.0, share)]
     assert used[0] == form.lam.size and used[1] < 0.8 * form.lam.size
     assert np.abs(runs[1].X - runs[0].X).max() <= share * 1e-3
@@ -420,7 +424,7 @@ def test_points_inside_steps_match_the_part_step_formula():
     M, n = 5, 6
     lam = np.array([-3e2 + 8e4j, -1e3 + 2e5j, -50.0 + 0j, -2e3 + 4e3j, -10 + 1e5j])
     h = np.where(np.arange(n) % 2 == 0, 8e-4, 4e-4)
-    steps = modal._Steps.of(h, lam)
+    steps = steps_mod.Steps.of(h, lam)
     eps = (rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))) * 50.0
     shifted = np.array([True, False, False, True, True])
     g0 = rng.normal(size=(M, n)) + 1j * rng.normal(size=(M, n))
@@ -429,7 +433,8 @@ def test_points_inside_steps_match_the_part_step_formula():
     k = 4
     step = np.repeat(np.arange(n), k)
     frac = np.tile(np.arange(k) / k, n)  # 0 (the step's start), 1/4, 1/2, 3/4
-    out = modal._inner(steps, ((eps, shifted), g0, dg), S, step, frac, np.empty((2 * M, step.size)))
+    forcing = steps_mod.Forcing(g0=g0, dg=dg, shift=steps_mod.Shift(eps=eps, shifted=shifted))
+    out = steps_mod.inner(steps, forcing, S, step, frac, np.empty((2 * M, step.size)))
     z0 = S[:M] + 1j * S[M:]
     for i, (j, u) in enumerate(zip(step, frac, strict=True)):
         s = (lam + np.where(shifted, eps[:, j], 0.0)) * h[j] * u
