@@ -15,8 +15,23 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
+from pzh.identify.spec import DRIVES
 from pzh.rig import DEFAULT_RIG, RigError, builtin_rigs, load_rig, parse_set
 from pzh.units import UnitError, parse_quantity
+
+
+class _Renamed(argparse.Action):
+    """A renamed flag, kept for one release: it sets the new flag's value and says so."""
+
+    def __init__(self, option_strings: list[str], dest: str, new: str, **kw: object) -> None:
+        super().__init__(option_strings, dest, **kw)
+        self.new = new
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        print(f"pzh: {option_string} is now {self.new}; the old name goes in the next release",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
 
 
 def _add_rig_args(p: argparse.ArgumentParser) -> None:
@@ -92,23 +107,67 @@ def _drive_from_args(args: argparse.Namespace):
                              points_per_cycle=args.points_per_cycle)
 
 
-def _fitted_params(path: str | None) -> tuple[dict[str, float], float | None]:
-    """Model parameters and transition time of a ``result.json`` (``--params``); empty
-    without one. A file that is not a fit result is one clear error."""
-    if not path:
-        return {}, None
-    from pzh.predict import params_from_result
-    from pzh.valves import split_timing
+def _add_param_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", default=None, metavar="FILE",
+                   help="parameters from a result.json of pzh fit, or a TOML file of "
+                        "NAME = VALUE (SI units)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set one parameter in SI units, named as in fit specs (e.g. "
+                        "--param air.pipe_A=0.02, --param valves.transition_time=0.05); "
+                        "applied after --params")
 
-    try:
-        values = params_from_result(path)
-    except FileNotFoundError:
+
+def _param_values(args: argparse.Namespace) -> dict[str, float]:
+    """The parameters of ``--params FILE`` and ``--param NAME=VALUE`` (the latter last), by
+    the names of fit specs: model parameters and valve timing. Unknown names are refused
+    where the values are used (the model lists its names)."""
+    values = _params_file(args.params) if args.params else {}
+    for item in args.param:
+        if "=" not in item:
+            raise RigError(f"--param {item!r}: write NAME=VALUE, e.g. --param air.pipe_A=0.02")
+        k, v = item.split("=", 1)
+        try:
+            values[k.strip()] = float(v)
+        except ValueError:
+            raise RigError(f"--param {item!r}: the value must be a number in SI units") from None
+    return values
+
+
+def _params_file(path: str) -> dict[str, float]:
+    """A ``result.json`` of pzh fit (estimates and fixed values) or a TOML file of numbers."""
+    from pzh.predict import params_from_result
+
+    if Path(path).is_dir() or not Path(path).exists():
         raise RigError(f"--params {path}: no such file; give the result.json written by "
-                       "pzh fit") from None
+                       "pzh fit or a TOML file of NAME = VALUE")
+    if Path(path).suffix.lower() == ".toml":
+        import tomllib
+
+        try:
+            doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise RigError(f"--params {path}: not valid TOML ({exc})") from None
+        bad = [k for k, v in doc.items() if isinstance(v, bool) or not isinstance(v, int | float)]
+        if bad:
+            raise RigError(f"--params {path}: {bad[0]} is not a number; write NAME = VALUE in "
+                           "SI units, e.g. \"air.pipe_A\" = 0.02")
+        return {k: float(v) for k, v in doc.items()}
+    try:
+        return params_from_result(path)
     except (ValueError, KeyError, TypeError) as exc:
         raise RigError(f"--params {path}: not a result.json of pzh fit ({exc}); give the "
-                       "file pzh fit wrote") from None
-    model, timing = split_timing(values)
+                       "file pzh fit wrote, or a TOML file of NAME = VALUE") from None
+
+
+def _model_params(args: argparse.Namespace) -> tuple[dict[str, float], float | None]:
+    """The model parameters and the common transition time of ``--params``/``--param``."""
+    from pzh.valves import split_timing
+
+    model, timing = split_timing(_param_values(args))
+    others = sorted(set(timing) - {"valves.transition_time"})
+    if others:
+        raise RigError(f"--param {others[0]}: this command takes the common "
+                       "valves.transition_time only")
     return model, timing.get("valves.transition_time")
 
 
@@ -131,25 +190,26 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise RigError(str(exc)) from None
         if t_tr < 0:
             raise RigError("--transition-time must be >= 0 s")
-    fitted, fitted_t_tr = _fitted_params(args.params)
+    fitted, fitted_t_tr = _model_params(args)
     t_tr = t_tr if t_tr is not None else fitted_t_tr
     schedule = make_schedule(args.pattern, rig, args.freq, float(drive.t[-1]), t_tr)
     air_law = None if args.air_law == "auto" else args.air_law
     model = build_model(rig, ModelOptions(air_law=air_law, pumping=schedule.is_pumping))
     with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
-        if args.method == "two-stage":
+        if args.model == "two-stage":
             if not schedule.is_pumping:
-                raise RigError("--method two-stage needs a pumping pattern "
+                raise RigError("--model two-stage needs a pumping pattern "
                                "(onset50, offset25, their -AB forms or duty:...)")
-            res = simulate_two_stage(model, drive, args.pattern, args.freq, t_tr)
+            res = simulate_two_stage(model, drive, args.pattern, args.freq, t_tr,
+                                     params=fitted or None)
         else:
             res = simulate(model, drive, valves=schedule, params=fitted or None,
                            solver=SolverOptions(method=args.solver))
     x = res.xc_um
     print(res.label)
     print(f"  {drive.duration:.4g} s simulated, {x.size} samples, air law {model.air_law}, "
-          f"method {args.method}" + (f", solver {res.solver}" if res.solver else ""))
+          f"model {args.model}" + (f", solver {res.solver}" if res.solver else ""))
     if schedule.is_pumping:
         direction = +1.0 if schedule.pattern.direction == "BA" else -1.0
         dx = displacement_per_cycle(res.t, x, args.freq)
@@ -162,7 +222,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         n = args.points_per_cycle
         last = x[-(n + 1):] if x.size > n else x
         print(f"  piston x_c: last-cycle peak-to-peak {np.ptp(last):.3f} um, final {x[-1]:.3f} um")
-    if args.method == "dae":
+    if args.model == "dae":
         print(f"  stack: max voltage {res['voltage_V'].max():.1f} V "
               f"(limit {rig.stack.max_voltage:.0f} V), max |current| "
               f"{np.abs(res['current_A']).max():.3f} A (limit {rig.stack.max_current:.2f} A)")
@@ -214,7 +274,7 @@ def cmd_bode(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig, parse_set(args.overrides))
     freqs = _range(args.freqs, log=True)
-    lm = linear_model(rig, args.valves, args.input)
+    lm = linear_model(rig, args.valves, args.input, params=_model_params(args)[0] or None)
     H = lm.freqresp(freqs)
     unit = f"um_per_{lm.input_unit}"
     summ = bode_summary(freqs, H)
@@ -243,7 +303,7 @@ def cmd_poles(args: argparse.Namespace) -> int:
     from pzh.linear import linear_model
 
     rig = load_rig(args.rig, parse_set(args.overrides))
-    lm = linear_model(rig, args.valves, "charge")
+    lm = linear_model(rig, args.valves, "charge", params=_model_params(args)[0] or None)
     print(f"{lm.label}: slowest {args.count} poles of {lm.n} states")
     print(f"  {'f_n [Hz]':>12s} {'zeta':>8s} {'real [1/s]':>12s} {'imag [rad/s]':>13s}")
     for r in lm.pole_table(args.count):
@@ -302,15 +362,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
         except UnitError as exc:
             raise RigError(str(exc)) from None
 
-    params = {}
-    for item in args.param:
-        if "=" not in item:
-            raise RigError(f"--param {item!r}: write NAME=VALUE, e.g. --param air.pipe_A=0.0225")
-        k, v = item.split("=", 1)
-        try:
-            params[k.strip()] = float(v)
-        except ValueError:
-            raise RigError(f"--param {item!r}: the value must be a number in SI units") from None
+    params = _param_values(args)
     settings = SynthSettings(
         rate=q(args.rate, "frequency", "--rate"),
         current_noise=q(args.current_noise, "current", "--current-noise"),
@@ -370,29 +422,25 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if args.simulate:
         import pandas as pd
 
-        from pzh.metrics import comparison_table
-        from pzh.model import ModelOptions, build_model
-        from pzh.simulate import simulate_recorded
+        from pzh.identify.experiments import predict_test
 
         rig = load_rig(e.rig, parse_set(args.overrides))
-        fitted, fitted_t_tr = _fitted_params(args.params)
-        model = build_model(rig, ModelOptions(pumping=e.kind == "pumping"))
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            r = simulate_recorded(model, e.t, e.charge if e.charge is not None else e.voltage,
-                                  e.valve_windows, e.fixed_openings,
-                                  "voltage" if e.charge is None else "charge",
-                                  params=fitted or None, transition_time=fitted_t_tr)
+            pred = predict_test(e, rig, _param_values(args), drive=args.drive)
         for w in caught:
             print(f"  warning: {w.message}")
-        xs = np.interp(e.t - e.t[0], r.t, r.xc_um)
-        table = comparison_table([dict(freq=e.freq, t_meas=e.t, x_meas=x, t_sim=e.t,
-                                       x_sim=xs)])
-        print(f"  simulated on {rig.name} with the recorded drive and commands "
-              "(tables 5.1/5.2 layout, simulated/measured - 1 in %):")
-        with pd.option_context("display.width", 160):
-            print("    " + table.round(2).to_string(index=False).replace("\n", "\n    "))
-    plot = args.plot or str(Path(args.experiment).with_suffix(".inspect.png"))
+        row = pred.row
+        print(f"  simulated on {rig.name} with the drive {pred.prepared.spec.drive!r} and the "
+              f"recorded commands: rms {row['rms_um']:.3g} um = "
+              f"{row['rms_um'] / row['noise_um']:.2f}x the noise ({row['noise_um']:.3g} um), "
+              f"offset {row['offset_um']:.3g} um")
+        if "table_5_1_5_2" in row:
+            table = pd.DataFrame([row["table_5_1_5_2"]])
+            print("  tables 5.1/5.2 layout (simulated/measured - 1 in %):")
+            with pd.option_context("display.width", 160):
+                print("    " + table.round(2).to_string(index=False).replace("\n", "\n    "))
+    plot = args.plot or str(Path("out") / f"inspect-{Path(args.experiment).stem}.png")
     from pzh.plots import experiment_plot
 
     experiment_plot(e, plot)
@@ -469,7 +517,6 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_predict(args: argparse.Namespace) -> int:
     from pzh.files import write_csv
     from pzh.predict import (
-        params_from_result,
         performance_bands,
         performance_curve,
         plot_performance,
@@ -487,7 +534,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
                                cycles=args.cycles)
         cols[3:3] = ["speed_mm_s_lo", "speed_mm_s_hi"]
     else:
-        params = params_from_result(args.params) if args.params else None
+        params = _param_values(args) or None
         df = performance_curve(rig, patterns, freqs, params, cycles=args.cycles)
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     flagged = df[df.limits_exceeded.astype(str) != ""]
@@ -504,12 +551,12 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
 
 def cmd_timing(args: argparse.Namespace) -> int:
-    from pzh.predict import optimise_timing, params_from_result
+    from pzh.predict import optimise_timing
 
     rig = load_rig(args.rig, parse_set(args.overrides))
     t_tr = parse_quantity(args.transition_time, "time", "--transition-time") \
         if args.transition_time else None
-    params = params_from_result(args.params) if args.params else None
+    params = _param_values(args) or None
     opt = optimise_timing(rig, args.freq, t_tr, params, direction=args.direction)
     print(f"best symmetric timing at {opt.freq_hz:g} Hz, transition time "
           f"{opt.transition_time_s * 1e3:.1f} ms ({opt.evaluations} simulations):")
@@ -520,10 +567,10 @@ def cmd_timing(args: argparse.Namespace) -> int:
 
 def cmd_force(args: argparse.Namespace) -> int:
     from pzh.files import write_csv
-    from pzh.predict import blocked_force, force_curve, params_from_result
+    from pzh.predict import blocked_force, force_curve
 
     rig = load_rig(args.rig, parse_set(args.overrides))
-    params = params_from_result(args.params) if args.params else None
+    params = _param_values(args) or None
     lim = blocked_force(rig, args.pattern, args.freq, params, cycles=args.cycles)
     print(f"largest load at {args.freq:g} Hz, {args.pattern}: {lim.force:.1f} N "
           f"(limited by {lim.limited_by}; {lim.dx_free_um:.3g} um per cycle unloaded)")
@@ -591,16 +638,16 @@ def build_parser() -> argparse.ArgumentParser:
                      help="peak-to-peak charge of the triangular drive (6.5mC, fig. 5.6)")
     sim.add_argument("--transition-time", default=None,
                      help="valve transition time, e.g. 0.05s (default: the rig's)")
-    sim.add_argument("--method", default="dae", choices=["dae", "two-stage"],
+    sim.add_argument("--model", default="dae", choices=["dae", "two-stage"],
                      help="dae: the whole-unit model; two-stage: the thesis's ch. 4 baseline")
+    sim.add_argument("--method", dest="model", choices=["dae", "two-stage"], action=_Renamed,
+                     new="--model", help=argparse.SUPPRESS)
     sim.add_argument("--air-law", default="auto", choices=["auto", "linear", "polytropic"],
                      help="auto: polytropic for pumping, linear (the thesis) otherwise")
     sim.add_argument("--solver", default="auto", choices=["auto", "idas", "modal"],
                      help="auto: modal integration at a fixed valve state (IDAS if it does "
                           "not converge), IDAS for pumping; see docs/numerics.md")
-    sim.add_argument("--params", default=None,
-                     help="result.json of pzh fit: simulate with the identified parameters "
-                          "(every group's air, losses, transition time, ...)")
+    _add_param_args(sim)
     sim.add_argument("--points-per-cycle", type=int, default=200)
     sim.add_argument("--out", default="out/simulate.csv",
                      help="CSV file (time_s, xc_um, ...); default out/simulate.csv")
@@ -614,12 +661,14 @@ def build_parser() -> argparse.ArgumentParser:
     bode.add_argument("--freqs", default="1:1000:200", help="FROM:TO:COUNT [Hz], log-spaced")
     bode.add_argument("--out", default=None, help="CSV: freq_hz, mag_um_per_mC, phase_deg")
     bode.add_argument("--plot", default=None, help="PNG file")
+    _add_param_args(bode)
     bode.set_defaults(func=cmd_bode)
 
     poles = sub.add_parser("poles", help="slowest poles of the unit at rest")
     _add_rig_args(poles)
     poles.add_argument("--valves", default="B-open", choices=["B-open", "A-open", "both", "none"])
     poles.add_argument("--count", type=int, default=10)
+    _add_param_args(poles)
     poles.set_defaults(func=cmd_poles)
 
     conv = sub.add_parser("convergence", help="lump convergence (thesis chain or a rig)")
@@ -637,8 +686,7 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--rig", default=DEFAULT_RIG)
     syn.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override a rig value (see pzh simulate)")
-    syn.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                     help="true model parameter in SI, e.g. --param air.pipe_A=0.0225")
+    _add_param_args(syn)
     syn.add_argument("--pattern", default="one-sided-B")
     syn.add_argument("--freq", type=float, default=50.0)
     syn.add_argument("--cycles", type=float, default=5)
@@ -657,14 +705,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     ins = sub.add_parser("inspect", help="load an experiment, show conditioning and metrics")
     ins.add_argument("experiment", help="experiment description (TOML)")
-    ins.add_argument("--plot", default=None, help="PNG (default: next to the description)")
+    ins.add_argument("--plot", default=None, help="PNG (default out/inspect-NAME.png)")
     ins.add_argument("--simulate", action="store_true",
                      help="also simulate the experiment's rig on the recorded drive and "
                           "commands and print the table 5.1/5.2 comparison")
     ins.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="KEY=VALUE", help="with --simulate: override a rig value")
-    ins.add_argument("--params", default=None,
-                     help="with --simulate: result.json of pzh fit (the identified model)")
+    ins.add_argument("--drive", default="auto", choices=list(DRIVES),
+                     help="with --simulate: the model's drive, as in fit specs (auto: a "
+                          "current by its square-wave estimate, a charge as recorded)")
+    _add_param_args(ins)
     ins.set_defaults(func=cmd_inspect)
 
     ft = sub.add_parser("fit", help="identify parameters from experiments (default: the "
@@ -683,7 +733,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     pr = sub.add_parser("predict", help="speed and displacement per cycle vs frequency")
     _add_rig_args(pr)
-    pr.add_argument("--params", default=None, help="result.json of pzh fit")
+    _add_param_args(pr)
     pr.add_argument("--pattern", action="append", default=None,
                     help="timing pattern (repeat; default offset25 and onset50, BA)")
     pr.add_argument("--freqs", default="1:9:9", help="FROM:TO:COUNT [Hz], linear")
@@ -700,7 +750,7 @@ def build_parser() -> argparse.ArgumentParser:
     tm.add_argument("--freq", type=float, default=5.0, help="drive frequency [Hz]")
     tm.add_argument("--transition-time", default=None, help="e.g. 50ms (default: the rig's)")
     tm.add_argument("--direction", choices=["BA", "AB"], default="BA")
-    tm.add_argument("--params", default=None, help="result.json of pzh fit")
+    _add_param_args(tm)
     tm.set_defaults(func=cmd_timing)
     fo = sub.add_parser("force", help="speed against an opposing load and the blocked force")
     _add_rig_args(fo)
@@ -708,7 +758,7 @@ def build_parser() -> argparse.ArgumentParser:
     fo.add_argument("--freq", type=float, default=5.0, help="drive frequency [Hz]")
     fo.add_argument("--forces", default="0:400:5", help="FROM:TO:COUNT [N]")
     fo.add_argument("--cycles", type=int, default=4)
-    fo.add_argument("--params", default=None, help="result.json of pzh fit")
+    _add_param_args(fo)
     fo.add_argument("--out", default=None, help="CSV file")
     fo.set_defaults(func=cmd_force)
     sw = sub.add_parser("sweep", help="parameter grid or Sobol/Morris sensitivity study")
@@ -743,7 +793,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except (RigError, UnitError, ValueError, KeyError) as exc:  # Sweep/ExperimentError too
-        print(f"pzh: error: {exc}", file=sys.stderr)
+        text = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"pzh: error: {text}", file=sys.stderr)
         return 2
 
 

@@ -161,3 +161,63 @@ def test_simulate_and_inspect_take_the_fitted_parameters(tmp_path, capsys):
     capsys.readouterr()
     assert main(["simulate", "--params", str(tmp_path / "none.json")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_param_reaches_the_linear_analysis(capsys):
+    """--param sets a model parameter by its fit-spec name in bode and poles: more air in
+    pipe A softens the closed side, so the slowest pole falls and the DC gain rises (B open);
+    an unknown name is one line listing the names."""
+    def slowest(extra):
+        assert main(["poles", "--count", "1", *extra]) == 0
+        return float(capsys.readouterr().out.splitlines()[-1].split()[0])
+
+    def dc(extra):
+        assert main(["bode", "--freqs", "1:300:20", *extra]) == 0
+        return float(capsys.readouterr().out.split("DC gain ")[1].split()[0])
+
+    air = ["--param", "air.pipe_A=0.02"]
+    assert slowest(air) < 0.9 * slowest([])
+    assert dc(air) > 1.2 * dc([])
+    assert main(["poles", "--param", "air.pipe_Q=0.02"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown model parameter 'air.pipe_Q'" in err
+    assert "air.pipe_A" in err
+
+
+def test_params_toml_file_and_the_renamed_method_flag(tmp_path, capsys):
+    """A TOML file of NAME = VALUE is a parameter set like a fit's result.json; --param
+    after it wins. The old --method flag still works and says it is now --model."""
+    f = tmp_path / "p.toml"
+    f.write_text('"air.pipe_A" = 0.5\n')
+    assert main(["poles", "--count", "1", "--params", str(f), "--param",
+                 "air.pipe_A=0.02"]) == 0
+    via_file = capsys.readouterr().out.splitlines()[-1]
+    assert main(["poles", "--count", "1", "--param", "air.pipe_A=0.02"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == via_file
+    f.write_text('"air.pipe_A" = "lots"\n')
+    assert main(["poles", "--params", str(f)]) == 2
+    assert "air.pipe_A is not a number" in capsys.readouterr().err
+    assert main(["simulate", "--method", "dae", "--cycles", "1", "--out", str(tmp_path / "s.csv"),
+                 "--plot", str(tmp_path / "s.png")]) == 0
+    captured = capsys.readouterr()
+    assert "--method is now --model" in captured.err and "model dae" in captured.out
+
+
+def test_inspect_simulates_a_lab_recording_as_the_fit_does(tmp_path, capsys, monkeypatch):
+    """inspect --simulate takes a noisy current's square-wave estimate as the drive (the
+    fit's rule): with the recorded lab fit's parameters the residual is at the noise level;
+    with the rig's defaults it is far above. The figure goes under out/, not the data."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    exp = root / "measurements" / "lab" / "osc-B-50Hz.toml"
+    res = root / "identification" / "results" / "lab" / "result.json"
+    monkeypatch.chdir(tmp_path)
+    ratios = []
+    for extra in (["--params", str(res)], []):
+        assert main(["inspect", str(exp), "--simulate", *extra]) == 0
+        out = capsys.readouterr().out
+        assert "drive 'current-fit'" in out
+        ratios.append(float(out.split(" um = ")[1].split("x the noise")[0]))
+    assert ratios[0] < 1.3 and ratios[1] > 5
+    assert (tmp_path / "out" / "inspect-osc-B-50Hz.png").exists()

@@ -61,7 +61,7 @@ def test_kernels_are_cached_on_disk(tmp_path):
     f = ca.Function("g", [x], [x * x + 1.0], ["x"], ["y"])
     compiled.CompiledMap(f)
     assert list((tmp_path / "kernels").glob("pzh_kernel_*.py"))
-    assert compiled._on_disk(f, {})
+    assert compiled._on_disk(f, compiled.Evaluations())
 
 
 def test_untranslated_operation_falls_back_to_casadi():

@@ -16,17 +16,25 @@ import numpy as np
 from pzh import modal
 from pzh.conditioning import estimate_square_drive, square_current_charge
 from pzh.drives import Drive
-from pzh.identify.spec import ExperimentSpec, FitSpec, SpecError, drive_gain_name
+from pzh.identify.spec import (
+    ExperimentSpec,
+    FitSpec,
+    SpecError,
+    drive_gain_name,
+    resolve_drive,
+)
 from pzh.io import Experiment, load_experiment
-from pzh.metrics import noise_level
+from pzh.metrics import comparison_table, noise_level
 from pzh.model import ModelOptions, UnitModel, build_model
-from pzh.rig import load_rig
+from pzh.results import SimResult
+from pzh.rig import Rig, load_rig
 from pzh.sensitivity import forward_sensitivities
-from pzh.simulate import SolverOptions, uses_modal
+from pzh.simulate import SolverOptions, simulate, uses_modal
 from pzh.valves import (
     TIMING_PARAMS,
     input_grid,
     recorded_schedule,
+    split_timing,
     valve_times,
     with_timing,
 )
@@ -250,3 +258,57 @@ def _evaluate_experiment(exps, models, i: int, names: list[str], vals: dict[str,
         f = experiment_function(models[model_key(pe)], pe, names, vals, solver)
         y, J = f(np.array([vals[n] for n in names]))
     return np.asarray(y).ravel(), np.asarray(J)
+
+
+def compare(pe: PreparedExperiment, y: np.ndarray) -> tuple[dict, np.ndarray]:
+    """A simulated trace against its experiment, the displacement offset removed as in the
+    fit: the row every report shows (the experiment and its file, noise, offset, rms, NRMSE,
+    and the table 5.1/5.2 comparison for an oscillation test) and the shifted trace."""
+    off = float(np.mean((pe.y - y)[pe.sel]))
+    ysim = y + off
+    rms = float(np.sqrt(np.mean(((ysim - pe.y)[pe.sel]) ** 2)))
+    row = {"name": pe.exp.name, "file": str(pe.exp.csv), "sha256": pe.exp.sha256,
+           "kind": pe.exp.kind, "freq_hz": pe.exp.freq, "samples": int(pe.sel.sum()),
+           "noise_um": pe.sigma, "offset_um": off, "rms_um": rms,
+           "nrmse": rms / max(float(np.ptp(pe.y[pe.sel])), 1e-12)}
+    if pe.exp.kind == "oscillation":
+        tab = comparison_table([dict(freq=pe.exp.freq, t_meas=pe.t, x_meas=pe.y,
+                                     t_sim=pe.t, x_sim=ysim)])
+        row["table_5_1_5_2"] = {k: float(v) for k, v in tab.iloc[0].items()}
+    return row, ysim
+
+
+@dataclass
+class TestPrediction:
+    """A recorded test simulated as a fit sees it (:func:`predict_test`)."""
+
+    prepared: PreparedExperiment
+    row: dict  # :func:`compare`'s row: noise, offset, rms, NRMSE, the table 5.1/5.2 figures
+    simulated: np.ndarray  # x_c [um] at the test's samples, offset removed
+    result: SimResult
+
+
+def predict_test(exp: Experiment, rig: Rig, values: dict[str, float] | None = None,
+                 drive: str = "auto", solver: SolverOptions | None = None) -> TestPrediction:
+    """Simulate one recorded test as a fit would: the drive ``drive`` means for it (``"auto"``:
+    a noisy current by its square-wave estimate, a recorded charge as recorded, a stack
+    voltage alone as the voltage), its recorded valve commands with the timing in
+    ``values``, the model parameters in ``values``, every sample; compared with the record
+    by :func:`compare`. What ``pzh inspect --simulate`` shows."""
+    spec = resolve_drive(ExperimentSpec(path=exp.source, drive=drive,
+                                        points_per_cycle=_every_sample(exp)), exp,
+                         str(exp.source))
+    pe = prepare(exp, spec)
+    model_values, timing = split_timing(values)
+    kind, control = model_key(pe)
+    model = build_model(rig, ModelOptions(pumping=kind == "pumping", control=control))
+    res = simulate(model, _drive(model, pe), valves=_schedule(model, pe, timing),
+                   params=model_values or None, solver=solver)
+    y = np.interp(pe.t, res.t, res.xc_um)
+    row, ysim = compare(pe, y)
+    return TestPrediction(prepared=pe, row=row, simulated=ysim, result=res)
+
+
+def _every_sample(exp: Experiment) -> int:
+    """The points per cycle that keep every sample of ``exp``."""
+    return max(1, int(np.ceil(exp.rate / exp.freq))) if exp.freq else 1

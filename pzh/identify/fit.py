@@ -19,11 +19,12 @@ from pzh.identify.experiments import (
     _load_experiments,
     _models,
     _prepared,
+    compare,
     prepare,
 )
 from pzh.identify.spec import FitSpec, drive_gain_name
 from pzh.io import load_experiment
-from pzh.metrics import comparison_table, displacement_per_cycle
+from pzh.metrics import displacement_per_cycle
 from pzh.simulate import SolverOptions
 
 _WORKER: dict[str, Any] = {}
@@ -304,7 +305,7 @@ def validate(spec: FitSpec, estimate: dict[str, float],
                         "warning": f"validation {pe.exp.name} could not be simulated "
                                    f"({str(exc).splitlines()[-1][:200]})"})
             continue
-        row, ysim = _trace_metrics(pe, y)
+        row, ysim = compare(pe, y)
         rms = row["rms_um"]
         row.update({"rms_over_noise": rms / pe.sigma, "drive": pe.spec.drive,
                     "drive_gain": g, "drive_gain_se": g_se, "t": pe.t.tolist(),
@@ -322,24 +323,6 @@ def validate(spec: FitSpec, estimate: dict[str, float],
                               "its noise: the identified model does not carry over to it")
         out.append(row)
     return out
-
-
-def _trace_metrics(pe: PreparedExperiment, y: np.ndarray) -> tuple[dict, np.ndarray]:
-    """A simulated trace against its experiment, the displacement offset removed as in the
-    fit: the row every report shows (the experiment and its file, noise, offset, rms, NRMSE,
-    and the table 5.1/5.2 comparison for an oscillation test) and the shifted trace."""
-    off = float(np.mean((pe.y - y)[pe.sel]))
-    ysim = y + off
-    rms = float(np.sqrt(np.mean(((ysim - pe.y)[pe.sel]) ** 2)))
-    row = {"name": pe.exp.name, "file": str(pe.exp.csv), "sha256": pe.exp.sha256,
-           "kind": pe.exp.kind, "freq_hz": pe.exp.freq, "samples": int(pe.sel.sum()),
-           "noise_um": pe.sigma, "offset_um": off, "rms_um": rms,
-           "nrmse": rms / max(float(np.ptp(pe.y[pe.sel])), 1e-12)}
-    if pe.exp.kind == "oscillation":
-        tab = comparison_table([dict(freq=pe.exp.freq, t_meas=pe.t, x_meas=pe.y,
-                                     t_sim=pe.t, x_sim=ysim)])
-        row["table_5_1_5_2"] = {k: float(v) for k, v in tab.iloc[0].items()}
-    return row, ysim
 
 
 def _validation_gain(vexps, models, i: int, vals: dict[str, float], solver: SolverOptions
@@ -552,7 +535,7 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
     # per-experiment metrics and traces at the estimate
     exp_rows, traces = [], []
     for pe, y in zip(exps, ys, strict=True):
-        row, ysim = _trace_metrics(pe, y)
+        row, ysim = compare(pe, y)
         lof = next(f for f in fit_rows if f.name == pe.exp.name)
         row.update({"rms_over_noise": lof.ratio, "residual_lag1": lof.lag1,
                     "variance_factor": lof.ratio**2 * lof.inflation,

@@ -221,7 +221,7 @@ def load_spec(path: str | Path) -> FitSpec:
             if ex.freq is None:
                 raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) has no "
                                 "experiment.frequency")
-            entries[i] = _resolve_drive(e, ex, f"{src}: {table}[{i}]")
+            entries[i] = resolve_drive(e, ex, f"{src}: {table}[{i}]")
     for e in spec.experiments:
         if e.drive_gain_sd:
             name = drive_gain_name(e.path)
@@ -235,7 +235,7 @@ def load_spec(path: str | Path) -> FitSpec:
     return spec
 
 
-def _resolve_drive(e: ExperimentSpec, ex: Experiment, where: str) -> ExperimentSpec:
+def resolve_drive(e: ExperimentSpec, ex: Experiment, where: str) -> ExperimentSpec:
     """The drive an experiment spec means for the experiment as recorded (``"auto"`` made
     concrete, the current's square wave estimated, the gain's prior set)."""
     drive = e.drive
