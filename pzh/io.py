@@ -25,6 +25,11 @@ and says which rig and which test it is::
     resample = "2 kHz"
     gaps = "error"                       # or "interpolate"
 
+    [csv]                                # optional: found from the file where not given
+    encoding = "utf-8"                   # utf-8 (with or without BOM), utf-16, latin-1
+    delimiter = ";"                      # ",", ";" or "\t"
+    decimal = ","                        # "." or ","
+
     [drive]                              # optional: what the amplifier was set to
     waveform = "square-current"          # a current amplifier with a square command
     charge = "6.5 mC"                    # peak to peak (or level = "195 mA")
@@ -52,6 +57,7 @@ import numpy as np
 import pandas as pd
 
 from pzh import conditioning as cond
+from pzh.csvfile import CsvError, CsvFormat, read_columns, sniff, time_quantum
 from pzh.units import UnitError, parse_quantity
 from pzh.valves import schedule_from_commands
 
@@ -65,6 +71,9 @@ ROLES = {  # role: (dimension, required, plausible absolute bound in SI)
     "displacement": ("length", True, 1.0),
 }
 PRESSURE_PREFIX = "pressure_"  # pressure_<node> roles, dimension pressure
+MEMORY_BUDGET = 2e9
+"""Bytes a conditioning step may allocate for the signals (a resample to 1 GHz is refused
+with the size it would need, not a MemoryError)."""
 
 
 class ExperimentError(ValueError):
@@ -175,85 +184,15 @@ class Experiment:
 # ------------------------------------------------------------------------------- CSV
 
 
-def _split_header(path: Path) -> tuple[dict[str, str], int, list[str]]:
-    """Metadata from leading '#' lines, the number of those lines, and the column names."""
-    meta: dict[str, str] = {}
-    n = 0
-    with path.open("r", encoding="utf-8", errors="replace") as fh:
-        for line in fh:
-            if line.startswith("#"):
-                n += 1
-                body = line[1:].strip()
-                for sep in (":", "="):
-                    if sep in body:
-                        k, v = body.split(sep, 1)
-                        meta[k.strip()] = v.strip()
-                        break
-                continue
-            if not line.strip():
-                n += 1
-                continue
-            header = [c.strip() for c in line.rstrip("\r\n").split(",")]
-            return meta, n, header
-    raise ExperimentError(f"{path}: the file has no header line and no data; a CSV needs a "
-                          "first line of column names, e.g. time_s,current_mA,x_um")
-
-
-def read_csv_columns(path: str | Path, columns: list[str]) -> tuple[dict[str, np.ndarray],
-                                                                     dict[str, str]]:
-    """Read the named columns of a CSV as float64, refusing anything doubtful.
-
-    Returns the columns and the metadata of the header block. NaN and empty cells are kept as
-    NaN (the gap policy decides); text, duplicated or missing columns are errors naming the
-    line and column.
-    """
-    path = Path(path)
-    if not path.exists():
-        raise ExperimentError(f"{path}: no such file; check 'csv' in the experiment "
-                              "description (it is relative to the description's folder)")
-    if path.stat().st_size == 0:
-        raise ExperimentError(f"{path}: the file is empty")
-    meta, skip, header = _split_header(path)
-    dup = sorted({c for c in header if header.count(c) > 1})
-    if dup:
-        raise ExperimentError(f"{path}, line {skip + 1}: duplicated column name(s) {dup}; "
-                              "rename them so every column is unique")
-    missing = [c for c in columns if c not in header]
-    if missing:
-        raise ExperimentError(f"{path}, line {skip + 1}: column(s) {missing} not found; the "
-                              f"file has {header}; fix [columns] in the experiment description")
+def read_csv_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = None
+                     ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Read the named columns of a CSV as float64, refusing anything doubtful
+    (:func:`pzh.csvfile.read_columns`); returns the columns and the header's metadata."""
     try:
-        df = pd.read_csv(path, skiprows=skip, usecols=columns, dtype=np.float64,
-                         engine="c", na_values=["", "nan", "NaN", "NA"], keep_default_na=False)
-    except (ValueError, TypeError):
-        df = None
-    except pd.errors.ParserError as exc:
-        raise ExperimentError(f"{path}: not a well-formed CSV ({exc}); every line needs "
-                              "the same number of comma-separated fields") from None
-    if df is None:  # find the first offending cell, with its line number
-        raw = pd.read_csv(path, skiprows=skip, usecols=columns, dtype=str,
-                          keep_default_na=False, engine="c")
-        for c in columns:
-            s = raw[c].str.strip()
-            num = pd.to_numeric(s.replace({"": "nan", "NA": "nan"}), errors="coerce")
-            bad = num.isna() & ~s.isin(["", "nan", "NaN", "NA"])
-            if bad.any():
-                i = int(np.flatnonzero(bad.to_numpy())[0])
-                raise ExperimentError(
-                    f"{path}, line {skip + 2 + i}, column {c!r}: {raw[c].iloc[i]!r} is not a "
-                    "number; use a plain decimal number (e.g. 1.25e-3) and '.' as the "
-                    "decimal point")
-        raise ExperimentError(f"{path}: could not read columns {columns} as numbers")
-    if len(df) == 0:
-        raise ExperimentError(f"{path}: the file has a header but no data rows")
-    out = {c: df[c].to_numpy(dtype=np.float64, copy=False) for c in columns}
-    for c, v in out.items():
-        inf = np.isinf(v)
-        if inf.any():
-            i = int(np.flatnonzero(inf)[0])
-            raise ExperimentError(f"{path}, line {skip + 2 + i}, column {c!r}: value is "
-                                  "infinite or too large for a float; check the export")
-    return out, meta
+        data, fmt = read_columns(path, columns, fmt)
+    except CsvError as exc:
+        raise ExperimentError(str(exc)) from None
+    return data, fmt.metadata
 
 
 # ------------------------------------------------------------------------ description
@@ -289,10 +228,14 @@ def load_experiment(path: str | Path) -> Experiment:
         spec = tomllib.loads(src.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ExperimentError(f"{src}: not valid TOML ({exc})") from None
-    unknown = set(spec) - {"experiment", "columns", "conditioning", "drive"}
+    unknown = set(spec) - {"experiment", "columns", "conditioning", "drive", "csv"}
     if unknown:
         raise ExperimentError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: "
-                              "[experiment], [columns], [conditioning], [drive]")
+                              "[experiment], [columns], [conditioning], [drive], [csv]")
+    csv_keys = spec.get("csv", {})
+    if not isinstance(csv_keys, dict) or set(csv_keys) - {"encoding", "delimiter", "decimal"}:
+        raise ExperimentError(f"{src}: [csv] takes encoding, delimiter and decimal, e.g. "
+                              "[csv] delimiter = \";\" decimal = \",\"")
     exp = spec.get("experiment")
     if not isinstance(exp, dict):
         raise ExperimentError(f"{src}: missing [experiment] table (name, csv, rig, kind)")
@@ -352,10 +295,15 @@ def load_experiment(path: str | Path) -> Experiment:
     if len(set(names)) != len(names):
         raise ExperimentError(f"{src}: two roles map to the same CSV column; each role needs "
                               "its own column")
-    data, meta = read_csv_columns(csv, names)
-    sha = hashlib.sha256(csv.read_bytes()).hexdigest()
+    try:
+        fmt = sniff(csv, **{k: str(v) for k, v in csv_keys.items()})
+    except CsvError as exc:
+        raise ExperimentError(str(exc)) from None
+    data, meta = read_csv_columns(csv, names, fmt)
+    sha = _sha256(csv)
     report: list[str] = [f"read {len(next(iter(data.values())))} rows of {csv.name} "
-                         f"(sha256 {sha[:12]}), header metadata: {len(meta)} entries"]
+                         f"(sha256 {sha[:12]}; {fmt.describe()}), header metadata: "
+                         f"{len(meta)} entries"]
     sig = {role: data[col] * factor for role, (col, factor, _, _) in roles.items()}
 
     # gaps
@@ -400,9 +348,33 @@ def load_experiment(path: str | Path) -> Experiment:
                               f"does not increase ({t[i]:.9g} then {t[i + 1]:.9g} s); sort the "
                               "file or remove repeated rows")
     rate_req = conf.get("resample")
-    nonuniform = np.abs(dt - np.median(dt)).max() > 1e-3 * np.median(dt)
+    med = float(np.median(dt))
+    # a uniform grid printed with few digits varies its steps by up to two print quanta
+    # from their median
+    quantum = time_quantum(csv, roles["time"][0], fmt) * roles["time"][1]
+    # (where the print resolves the step to a tenth: coarser stamps say too little)
+    nonuniform = np.abs(dt - med).max() > max(1e-3 * med,
+                                              2.01 * quantum if quantum < 0.1 * med else 0.0)
+    holes = np.flatnonzero(dt > 1.5 * med)
+    if holes.size and rate_req is not None:
+        if gaps != "interpolate":
+            i = int(holes[0])
+            raise ExperimentError(
+                f"{csv}, data row {i + 2}: {holes.size} gap(s) in time, the first "
+                f"{dt[i] * 1e3:.4g} ms at {t[i]:.6g} s ({dt[i] / med:.0f} samples); resample "
+                "would interpolate over it: set conditioning.gaps = \"interpolate\" to "
+                "accept that (each gap is reported), or cut the record")
+        for i in holes:
+            report.append(f"gap of {dt[i] * 1e3:.4g} ms ({dt[i] / med - 1:.0f} samples) "
+                          f"at {t[i]:.6g} s interpolated")
     if rate_req is not None:
         rate = _q(rate_req, "frequency", "conditioning.resample", src)
+        need = 8.0 * (t[-1] - t[0]) * rate * (len(sig) + 2)
+        if need > MEMORY_BUDGET:
+            raise ExperimentError(
+                f"{src}: conditioning.resample = {rate_req!r} needs {need / 1e9:.3g} GB for "
+                f"{t[-1] - t[0]:.4g} s of {len(sig)} columns (the budget is "
+                f"{MEMORY_BUDGET / 1e9:g} GB); give the DAQ's rate, e.g. \"{1 / med:.4g} Hz\"")
         t, sig2 = cond.resample(t, {k: v for k, v in sig.items() if k != "time"}, rate)
         sig = {"time": t, **sig2}
         report.append(f"resampled to {rate:g} Hz (linear interpolation)")
@@ -484,3 +456,11 @@ def experiment_csv_text(columns: dict[str, np.ndarray], metadata: dict[str, str]
     pd.DataFrame(columns).to_csv(buf, index=False, float_format=float_format)
     return buf.getvalue()
 
+
+def _sha256(path: Path) -> str:
+    """The file's SHA-256, read 16 MB at a time."""
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 24), b""):
+            h.update(block)
+    return h.hexdigest()

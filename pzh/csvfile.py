@@ -1,0 +1,284 @@
+"""CSV files as data acquisition and spreadsheets write them: the encoding, the delimiter and
+the decimal separator found (or taken from an experiment file's ``[csv]`` table), a leading
+block of ``#`` metadata lines, and the named columns read as float64 with every doubtful
+line refused by its number.
+
+What is found is said in :attr:`CsvFormat.describe` (an experiment's conditioning report
+carries it), so that a file read as latin-1 or with decimal commas is never a silent guess.
+"""
+
+from __future__ import annotations
+
+import codecs
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab"}
+ENCODINGS = ("utf-8", "utf-8-sig", "utf-16", "latin-1")
+NA_VALUES = ["", "nan", "NaN", "NA"]
+
+
+class CsvError(ValueError):
+    """A CSV that cannot be read as it is; the message names the file, the line and the fix."""
+
+
+@dataclass(frozen=True)
+class CsvFormat:
+    """How one CSV file is written: found by :func:`sniff`, or stated."""
+
+    encoding: str
+    delimiter: str
+    decimal: str
+    skip: int  # lines before the header (metadata and blank lines)
+    header: tuple[str, ...]
+    metadata: dict[str, str]
+    stated: tuple[str, ...] = ()  # the fields given by the experiment file, not found
+
+    def describe(self) -> str:
+        how = {"encoding": self.encoding, "delimiter": DELIMITERS[self.delimiter],
+               "decimal": repr(self.decimal)}
+        return "CSV " + ", ".join(f"{k} {v}" + (" (stated)" if k in self.stated else "")
+                                  for k, v in how.items())
+
+
+def _readable(path: Path) -> Path:
+    if not path.exists():
+        raise CsvError(f"{path}: no such file; check 'csv' in the experiment description "
+                       "(it is relative to the description's folder)")
+    if path.is_dir():
+        raise CsvError(f"{path}: is a folder; give the CSV file")
+    if path.stat().st_size == 0:
+        raise CsvError(f"{path}: the file is empty")
+    return path
+
+
+def _encoding(raw: bytes) -> str:
+    """The encoding of a file that starts with ``raw``: its byte-order mark, else UTF-8 where
+    the bytes decode as UTF-8, else latin-1 (every byte is a character there: a header
+    with ``x_µm`` from a Windows export)."""
+    if raw.startswith(codecs.BOM_UTF8):
+        return "utf-8-sig"
+    if raw.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        return "utf-16"
+    try:
+        raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        if exc.start < len(raw) - 4:  # not a character cut at the end of the sample
+            return "latin-1"
+    return "utf-8"
+
+
+def sniff(path: str | Path, encoding: str | None = None, delimiter: str | None = None,
+          decimal: str | None = None) -> CsvFormat:
+    """The format of the CSV at ``path``; what is given is taken as stated."""
+    path = _readable(Path(path))
+    given = {"encoding": encoding, "delimiter": delimiter, "decimal": decimal}
+    with path.open("rb") as fh:
+        raw = fh.read(1 << 16)
+    enc = encoding or _encoding(raw)
+    try:
+        text = raw.decode(enc, errors="strict" if encoding else "replace")
+    except (UnicodeDecodeError, LookupError) as exc:
+        raise CsvError(f"{path}: cannot be read as {enc} ({exc}); set csv.encoding to the "
+                       f"file's encoding (one of {', '.join(ENCODINGS)})") from None
+    lines = text.splitlines()
+    if len(raw) == 1 << 16 and lines:
+        lines = lines[:-1]  # the last line of the sample may be cut
+    meta: dict[str, str] = {}
+    skip = 0
+    for line in lines:
+        if line.startswith("#"):
+            skip += 1
+            body = line[1:].strip()
+            for sep in (":", "="):
+                if sep in body:
+                    k, v = body.split(sep, 1)
+                    meta[k.strip()] = v.strip()
+                    break
+            continue
+        if not line.strip():
+            skip += 1
+            continue
+        break
+    else:
+        raise CsvError(f"{path}: the file has no header line and no data; a CSV needs a "
+                       "first line of column names, e.g. time_s,current_mA,x_um")
+    head = lines[skip]
+    data = [ln for ln in lines[skip + 1:skip + 50] if ln.strip()]
+    if delimiter is None:
+        counts = {d: head.count(d) for d in DELIMITERS}
+        delimiter = max(counts, key=lambda d: counts[d])
+        if counts[delimiter] == 0:
+            delimiter = ","  # one column
+    elif delimiter not in DELIMITERS:
+        raise CsvError(f"{path}: csv.delimiter = {delimiter!r}; use one of "
+                       f"{', '.join(repr(d) for d in DELIMITERS)}")
+    if decimal is None:
+        # a decimal comma: only where the delimiter is not a comma and a data field has one
+        decimal = "." if delimiter == "," or not any(
+            "," in f for ln in data for f in ln.split(delimiter)) else ","
+    elif decimal not in (".", ","):
+        raise CsvError(f"{path}: csv.decimal = {decimal!r}; use '.' or ','")
+    if decimal == delimiter:
+        raise CsvError(f"{path}: the decimal separator and the delimiter are both "
+                       f"{delimiter!r}; set csv.delimiter and csv.decimal")
+    header = tuple(c.strip().strip('"') for c in head.split(delimiter))
+    stated = tuple(k for k, v in given.items() if v is not None)
+    return CsvFormat(encoding=enc, delimiter=delimiter, decimal=decimal, skip=skip,
+                     header=header, metadata=meta, stated=stated)
+
+
+def read_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = None
+                 ) -> tuple[dict[str, np.ndarray], CsvFormat]:
+    """The named columns of a CSV as float64, refusing anything doubtful: a missing or
+    duplicated column (the file's columns and its delimiter named), a line with more or
+    fewer fields than the header, text where a number belongs, an infinite value. NaN and
+    empty cells are kept as NaN (the experiment's gap policy decides)."""
+    path = _readable(Path(path))
+    fmt = fmt or sniff(path)
+    header = list(fmt.header)
+    line0 = fmt.skip + 1  # the header's line number
+    dup = sorted({c for c in header if header.count(c) > 1})
+    if dup:
+        raise CsvError(f"{path}, line {line0}: duplicated column name(s) {dup}; rename them so "
+                       "every column is unique")
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise CsvError(f"{path}, line {line0}: column(s) {missing} not found; the file has "
+                       f"{header} ({fmt.describe()}); fix [columns] in the experiment "
+                       "description, or state csv.delimiter")
+    opts = dict(skiprows=fmt.skip + 1, header=None, names=header, sep=fmt.delimiter,
+                decimal=fmt.decimal, encoding=fmt.encoding, engine="c",
+                na_values=NA_VALUES, keep_default_na=False, skip_blank_lines=True,
+                index_col=False)
+    try:
+        df = pd.read_csv(path, usecols=columns, dtype=np.float64, **opts)
+    except (ValueError, TypeError):
+        df = None
+    except pd.errors.ParserError as exc:
+        raise _ragged(path, fmt, exc) from None
+    if df is None:  # find the first offending cell, with its line number
+        try:
+            raw = pd.read_csv(path, usecols=columns, dtype=str, **opts)
+        except pd.errors.ParserError as exc:
+            raise _ragged(path, fmt, exc) from None
+        for c in columns:
+            s = raw[c].fillna("").str.strip()
+            num = pd.to_numeric(s.str.replace(fmt.decimal, ".", regex=False)
+                                .replace({"": "nan", "NA": "nan"}), errors="coerce")
+            bad = num.isna() & ~s.isin(NA_VALUES)
+            if bad.any():
+                i = int(np.flatnonzero(bad.to_numpy())[0])
+                raise CsvError(
+                    f"{path}, line {line0 + 1 + i}, column {c!r}: {raw[c].iloc[i]!r} is not a "
+                    f"number ({fmt.describe()}); use plain decimal numbers (e.g. 1.25e-3), or "
+                    "state csv.decimal")
+        raise CsvError(f"{path}: could not read columns {columns} as numbers")
+    if len(df) == 0:
+        raise CsvError(f"{path}: the file has a header but no data rows")
+    _check_fields(path, fmt)
+    out = {c: df[c].to_numpy(dtype=np.float64, copy=False) for c in columns}
+    for c, v in out.items():
+        inf = np.isinf(v)
+        if inf.any():
+            i = int(np.flatnonzero(inf)[0])
+            raise CsvError(f"{path}, line {line0 + 1 + i}, column {c!r}: value is infinite or "
+                           "too large for a float; check the export")
+    return out, fmt
+
+
+def _ragged(path: Path, fmt: CsvFormat, exc: Exception) -> CsvError:
+    """The parser's complaint as one line: pandas counts lines from the first it reads."""
+    text = str(exc).strip()
+    try:
+        n = int(text.split(" line ")[1].split(",")[0])
+        where = f", line {fmt.skip + n}"
+    except (IndexError, ValueError):
+        where = ""
+    return CsvError(f"{path}{where}: {text.split('. ')[-1].rstrip('.')}; every line needs "
+                    f"the header's {len(fmt.header)} fields ({fmt.describe()})")
+
+
+def _check_fields(path: Path, fmt: CsvFormat, chunk: int = 1 << 24) -> None:
+    """Every data line has exactly the header's fields: the C parser fills a short line with
+    NaN and, with ``usecols``, ignores a long one. Counted on the bytes, 16 MB at a time
+    (a 200 MB file in about a second); a UTF-16 file line by line."""
+    n = len(fmt.header)
+    first = fmt.skip + 2  # the first data line's number
+    if fmt.encoding == "utf-16":
+        with path.open("r", encoding=fmt.encoding, newline="") as fh:
+            for i, line in enumerate(fh, start=1):
+                k = line.count(fmt.delimiter) + 1
+                if i >= first and line.strip() and k != n:
+                    raise _field_count(path, i, k, fmt)
+        return
+    delim, line_no, rest = ord(fmt.delimiter), 1, b""
+    with path.open("rb") as fh:
+        while True:
+            block = fh.read(chunk)
+            buf = rest + block
+            if not buf:
+                return
+            a = np.frombuffer(buf, dtype=np.uint8)
+            ends = np.flatnonzero(a == 10)
+            if block and ends.size == 0:
+                rest = buf
+                continue
+            cut = int(ends[-1]) + 1 if block else a.size
+            starts = np.concatenate([[0], ends[:-1] + 1]) if block else \
+                np.concatenate([[0], ends + 1])
+            stops = ends if block else np.append(ends, a.size)
+            keep = starts < cut
+            starts, stops = starts[keep], stops[keep]
+            d = np.concatenate([[0], np.cumsum(a[:cut] == delim)])
+            fields = d[np.minimum(stops, cut)] - d[starts] + 1
+            length = stops - starts - (a[np.maximum(stops - 1, 0)] == 13)  # CR LF
+            nums = line_no + np.arange(starts.size)
+            bad = (nums >= first) & (length > 0) & (fields != n)
+            if bad.any():
+                k = int(np.flatnonzero(bad)[0])
+                raise _field_count(path, int(nums[k]), int(fields[k]), fmt)
+            line_no += starts.size
+            rest = buf[cut:]
+            if not block:
+                return
+
+
+def _field_count(path: Path, line: int, k: int, fmt: CsvFormat) -> CsvError:
+    n = len(fmt.header)
+    return CsvError(f"{path}, line {line}: {k} fields where the header has {n} "
+                    f"({fmt.describe()}); remove the extra field or fill the missing one (an "
+                    "empty field is a gap)")
+
+
+def time_quantum(path: str | Path, column: str, fmt: CsvFormat, rows: int = 2000) -> float:
+    """The resolution the time stamps were printed with [in the file's unit]: a unit in the
+    last digit of the largest of the last ``rows`` stamps at the most significant digits any
+    of them shows (``%.10g`` of 123.4567891 is 1e-7, ``%.6f`` 1e-6). A uniform grid printed
+    so varies its steps by up to twice this from their median."""
+    if fmt.encoding == "utf-16":
+        return 0.0  # (a seek into UTF-16 may split a character; its exports print %.6f)
+    i = list(fmt.header).index(column)
+    path = Path(path)
+    with path.open("rb") as fh:
+        size = fh.seek(0, 2)
+        fh.seek(max(0, size - 64 * rows))
+        tail = fh.read().decode(fmt.encoding, errors="replace").splitlines()[1:]
+    digits, top = 0, 0.0
+    for line in tail:
+        fields = line.rstrip("\r\n").split(fmt.delimiter)
+        if len(fields) <= i:
+            continue
+        s = fields[i].strip().replace(fmt.decimal, ".").lower()
+        try:
+            top = max(top, abs(float(s)))
+        except ValueError:
+            continue
+        mant = s.partition("e")[0].lstrip("+-").replace(".", "").lstrip("0")
+        digits = max(digits, len(mant))
+    if top == 0.0 or digits == 0:
+        return 0.0
+    return 10.0 ** (np.floor(np.log10(top)) - digits + 1)
