@@ -10,6 +10,7 @@ Bad input ends in one line naming the file or key and the fix, and exit code 2.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from collections.abc import Sequence
@@ -18,6 +19,17 @@ from pathlib import Path
 from pzh.identify.spec import DRIVES
 from pzh.rig import DEFAULT_RIG, RigError, builtin_rigs, load_rig, parse_set
 from pzh.units import UnitError, parse_quantity
+
+
+def _frequency(text: str) -> float:
+    """A drive frequency flag: a finite number of Hz above 0."""
+    try:
+        f = float(text)
+    except ValueError:
+        f = math.nan
+    if not (math.isfinite(f) and f > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a frequency > 0 in Hz, e.g. 50")
+    return f
 
 
 class _Renamed(argparse.Action):
@@ -96,12 +108,12 @@ def _drive_from_args(args: argparse.Namespace):
         raise RigError(str(exc)) from None
     if amplitude <= 0:
         raise RigError("--amplitude must be > 0, e.g. --amplitude 6.5mC")
-    if args.freq <= 0:
-        raise RigError("--freq must be > 0 Hz")
-    if args.duration is not None and args.duration <= 0:
+    if not math.isfinite(args.freq) or args.freq <= 0:
+        raise RigError(f"--freq {args.freq:g}: give a frequency > 0 in Hz, e.g. --freq 50")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise RigError("--duration must be > 0 s")
     cycles = None if args.duration is not None else args.cycles
-    if cycles is not None and cycles <= 0:
+    if cycles is not None and not (math.isfinite(cycles) and cycles > 0):
         raise RigError("--cycles must be > 0")
     return triangular_charge(args.freq, amplitude, cycles=cycles, duration=args.duration,
                              points_per_cycle=args.points_per_cycle)
@@ -238,7 +250,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.out:
         print(f"  wrote {res.to_csv(args.out)}")
     if args.plot:
-        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
         res.plot(args.plot)
         print(f"  wrote {args.plot}")
     return 0
@@ -376,7 +387,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
                        cycles=args.cycles, amplitude=q(args.amplitude, "charge", "--amplitude"),
                        transition_time=t_tr, rig_overrides=parse_set(args.overrides),
                        params=params, settings=settings,
-                       command="pzh " + " ".join(shlex.quote(a) for a in args.argv))
+                       command="pzh " + " ".join(shlex.quote(a) for a in args.argv),
+                       file_format=args.format)
     for k, p in paths.items():
         print(f"wrote {k}: {p}")
     return 0
@@ -401,7 +413,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print("  header: " + ", ".join(f"{k}={v}" for k, v in e.metadata.items()))
     print("  conditioning:")
     for line in e.report:
-        print(f"    - {line}")
+        if not line.startswith("warning: "):
+            print(f"    - {line}")
+    for w in e.warnings:
+        print(f"  warning: {w}")
     x = e.xc_um
     print("  metrics:")
     if e.freq:
@@ -607,6 +622,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+_FOLDER_OUTPUT = (cmd_fit, cmd_sweep, cmd_synth)
+"""Commands whose ``--out`` is a folder."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     from pzh import __version__
 
@@ -630,7 +649,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="one-sided-B|one-sided-A|both|none (fixed valves), "
                           "onset50|onset50-AB|offset25|offset25-AB (pumping; plain = BA) or "
                           "duty:B=0.2-0.45,A=0.7-0.95 (default offset25)")
-    sim.add_argument("--freq", type=float, default=3.0, help="drive frequency [Hz] (3)")
+    sim.add_argument("--freq", type=_frequency, default=3.0, help="drive frequency [Hz] (3)")
     g = sim.add_mutually_exclusive_group()
     g.add_argument("--cycles", type=float, default=3, help="number of drive cycles (3)")
     g.add_argument("--duration", type=float, default=None, help="duration [s]")
@@ -688,7 +707,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="override a rig value (see pzh simulate)")
     _add_param_args(syn)
     syn.add_argument("--pattern", default="one-sided-B")
-    syn.add_argument("--freq", type=float, default=50.0)
+    syn.add_argument("--freq", type=_frequency, default=50.0)
     syn.add_argument("--cycles", type=float, default=5)
     syn.add_argument("--amplitude", default="6.5mC")
     syn.add_argument("--transition-time", default=None)
@@ -700,6 +719,8 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--vibrometer-range", default="2500 um", help="half range (wraps beyond)")
     syn.add_argument("--seed", type=int, default=0)
     syn.add_argument("--name", default="synthetic")
+    syn.add_argument("--format", default="csv", choices=["csv", "tdms", "mat"],
+                     help="the recording's file: CSV, LabVIEW TDMS or MATLAB MAT (csv)")
     syn.add_argument("--out", default="out/synth")
     syn.set_defaults(func=cmd_synth)
 
@@ -747,7 +768,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "(needs --params)")
     tm = sub.add_parser("timing", help="valve phase and duty that maximise speed")
     _add_rig_args(tm)
-    tm.add_argument("--freq", type=float, default=5.0, help="drive frequency [Hz]")
+    tm.add_argument("--freq", type=_frequency, default=5.0, help="drive frequency [Hz]")
     tm.add_argument("--transition-time", default=None, help="e.g. 50ms (default: the rig's)")
     tm.add_argument("--direction", choices=["BA", "AB"], default="BA")
     _add_param_args(tm)
@@ -755,7 +776,7 @@ def build_parser() -> argparse.ArgumentParser:
     fo = sub.add_parser("force", help="speed against an opposing load and the blocked force")
     _add_rig_args(fo)
     fo.add_argument("--pattern", default="offset25-BA")
-    fo.add_argument("--freq", type=float, default=5.0, help="drive frequency [Hz]")
+    fo.add_argument("--freq", type=_frequency, default=5.0, help="drive frequency [Hz]")
     fo.add_argument("--forces", default="0:400:5", help="FROM:TO:COUNT [N]")
     fo.add_argument("--cycles", type=int, default=4)
     _add_param_args(fo)
@@ -785,16 +806,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     args.argv = argv
+    from pzh.files import OutputError, check_writable
+    from pzh.simulate import SimulationError
+
     try:
+        for flag in ("out", "plot"):
+            target = getattr(args, flag, None)
+            if target:
+                check_writable(target, folder=flag == "out" and args.func in _FOLDER_OUTPUT,
+                               flag=f"--{flag}")
         return int(args.func(args) or 0)
     except BrokenPipeError:  # output piped into head & co.
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (RigError, UnitError, ValueError, KeyError) as exc:  # Sweep/ExperimentError too
+    except (RigError, UnitError, ValueError, KeyError, OutputError,
+            SimulationError) as exc:  # Sweep/ExperimentError too
         text = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"pzh: error: {text}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file that cannot be read or written
+        name = f"{exc.filename}: " if exc.filename else ""
+        print(f"pzh: error: {name}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("pzh: error: out of memory; shorten the record, lower conditioning.resample or "
+              "the points per cycle", file=sys.stderr)
         return 2
 
 

@@ -45,3 +45,28 @@ def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:
     """A matplotlib figure to ``path``, atomically (the format from its suffix, PNG if none)."""
     fmt = Path(path).suffix.lstrip(".").lower() or "png"
     return write_atomic(path, lambda p: fig.savefig(p, dpi=dpi, format=fmt))
+
+
+class OutputError(ValueError):
+    """An output that cannot be written; the message names it and the fix."""
+
+
+def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "--out") -> Path:
+    """Fail before the work, not after it: ``path`` (a file, or with ``folder`` a folder
+    to write into) can be made and written. The folders it needs are created."""
+    path = Path(path)
+    where = path if folder else path.parent
+    if not folder and path.is_dir():
+        raise OutputError(f"{flag} {path}: is a folder; give a file name, e.g. "
+                          f"{path / ('result' + (path.suffix or '.csv'))}")
+    if folder and path.exists() and not path.is_dir():
+        raise OutputError(f"{flag} {path}: is a file; give a folder")
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".pzh-write-test.", dir=where)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise OutputError(f"{flag} {path}: cannot write in {where} ({exc.strerror or exc}); "
+                          "give a folder you can write to") from None
+    return path

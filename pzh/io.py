@@ -58,8 +58,11 @@ import pandas as pd
 
 from pzh import conditioning as cond
 from pzh.csvfile import CsvError, CsvFormat, read_columns, sniff, time_quantum
+from pzh.recordings import TIME_FROM_WAVEFORM, RecordingError, read_mat, read_tdms
+from pzh.rig import DEFAULT_RIG, RigError, rig_reference
+from pzh.schema import ExperimentFile, check
 from pzh.units import UnitError, parse_quantity
-from pzh.valves import schedule_from_commands
+from pzh.valves import Pattern, PatternError, parse_pattern, schedule_from_commands
 
 ROLES = {  # role: (dimension, required, plausible absolute bound in SI)
     "time": ("time", True, 1e6),
@@ -160,6 +163,9 @@ class Experiment:
     valve_windows: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     metadata: dict[str, str] = field(default_factory=dict)
     report: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    """What is doubtful against the rig (a charge beyond the stack's, a frequency that the
+    signals or the header contradict): said, not refused."""
     sha256: str = ""
     commanded: CommandedDrive | None = None
 
@@ -198,6 +204,68 @@ def read_csv_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None
 # ------------------------------------------------------------------------ description
 
 
+def _plausibility(rig_ref: str, t: np.ndarray, sig: dict[str, np.ndarray],
+                  charge: np.ndarray | None, freq: float | None,
+                  meta: dict[str, str]) -> list[str]:
+    """Warnings (not errors) against the rig: a charge swing beyond twice what the stack holds
+    at the amplifier's voltage limit (a current in A declared as mA, or the reverse), and a
+    declared frequency that the header's ``frequency_Hz`` or the drive's own spectrum
+    contradicts."""
+    from pzh.rig import load_rig
+
+    out = []
+    stack = load_rig(rig_ref).stack
+    rated = stack.capacitance * stack.max_voltage
+    if charge is not None and np.ptp(charge) > 2 * rated:
+        out.append(f"the charge spans {np.ptp(charge) * 1e3:.4g} mC, {np.ptp(charge) / rated:.3g}"
+                   f" times what the stack holds at {stack.max_voltage:g} V "
+                   f"({rated * 1e3:.3g} mC): check the current's or charge's unit")
+    if freq:
+        for key in ("frequency_Hz", "frequency"):
+            if key in meta:
+                try:
+                    f_head = parse_quantity(meta[key] if key == "frequency" else
+                                            f"{meta[key]} Hz", "frequency", key)
+                except UnitError:
+                    continue
+                if abs(f_head - freq) > 1e-3 * freq:
+                    out.append(f"experiment.frequency = {freq:g} Hz but the file's header says "
+                               f"{key}: {meta[key]}")
+                break
+        ref = next((sig[k] for k in ("current", "charge", "voltage", "displacement")
+                    if k in sig), None)
+        if ref is not None and t.size >= 16:
+            n = t.size
+            y = ref - np.polyval(np.polyfit(t, ref, 1), t)
+            spec = np.abs(np.fft.rfft(y * np.hanning(n)))
+            f = np.fft.rfftfreq(n, d=(t[-1] - t[0]) / (n - 1))
+            if spec.size > 2:
+                peak = f[1 + int(np.argmax(spec[1:]))]
+                df = f[1]
+                if abs(peak - freq) > max(0.05 * freq, 2 * df):
+                    out.append(f"experiment.frequency = {freq:g} Hz but the drive's spectrum "
+                               f"peaks at {peak:.3g} Hz: check the declared frequency")
+    return out
+
+
+def _pattern(name: Any, kind: str, src: Path) -> Pattern | None:
+    """``experiment.pattern``, checked against the test's kind."""
+    if name is None:
+        return None
+    try:
+        pat = parse_pattern(str(name))
+    except PatternError as exc:
+        raise ExperimentError(f"{src}: experiment.pattern = {name!r}: {exc}") from None
+    if kind == "pumping" and not pat.is_pumping:
+        raise ExperimentError(f"{src}: experiment.pattern = {name!r} holds a valve open; a "
+                              "pumping test has a pumping pattern (offset25, onset50, their "
+                              "-AB forms or duty:...)")
+    if kind == "oscillation" and pat.is_pumping:
+        raise ExperimentError(f"{src}: experiment.pattern = {name!r} switches the valves; an "
+                              "oscillation test is one-sided-A or one-sided-B")
+    return pat
+
+
 def _q(value: Any, dim: str, key: str, src: Path) -> float:
     try:
         return parse_quantity(value, dim, key)
@@ -224,10 +292,13 @@ def load_experiment(path: str | Path) -> Experiment:
     src = Path(path)
     if not src.exists():
         raise ExperimentError(f"{src}: no such experiment description")
+    if src.is_dir():
+        raise ExperimentError(f"{src}: is a folder; give the experiment description (TOML)")
     try:
         spec = tomllib.loads(src.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ExperimentError(f"{src}: not valid TOML ({exc})") from None
+    check(ExperimentFile, spec, str(src), ExperimentError, only_unknown=True)
     unknown = set(spec) - {"experiment", "columns", "conditioning", "drive", "csv"}
     if unknown:
         raise ExperimentError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: "
@@ -239,10 +310,14 @@ def load_experiment(path: str | Path) -> Experiment:
     exp = spec.get("experiment")
     if not isinstance(exp, dict):
         raise ExperimentError(f"{src}: missing [experiment] table (name, csv, rig, kind)")
-    for key in ("csv", "kind"):
-        if key not in exp:
-            raise ExperimentError(f"{src}: experiment.{key} is required")
-    allowed_exp = {"name", "csv", "rig", "kind", "pattern", "frequency", "notes"}
+    if "kind" not in exp:
+        raise ExperimentError(f"{src}: experiment.kind is required")
+    if ("csv" in exp) == ("file" in exp):
+        raise ExperimentError(f"{src}: experiment.csv (a CSV) or experiment.file (a .csv, "
+                              ".tdms or .mat recording) is required, one of them")
+    recording = (src.parent / str(exp.get("file", exp.get("csv")))).resolve()
+    source_kind = {".tdms": "tdms", ".mat": "mat"}.get(recording.suffix.lower(), "csv")
+    allowed_exp = {"name", "csv", "file", "rig", "kind", "pattern", "frequency", "notes"}
     if set(exp) - allowed_exp:
         raise ExperimentError(f"{src}: unknown key(s) experiment.{sorted(set(exp) - allowed_exp)};"
                               f" allowed: {sorted(allowed_exp)}")
@@ -272,7 +347,7 @@ def load_experiment(path: str | Path) -> Experiment:
         factor = _unit_factor(m.get("unit"), dim, f"columns.{role}.unit", src)
         roles[role] = (str(m["column"]), factor, dim, bound)
     for role, (_, req, _) in ROLES.items():
-        if req and role not in roles:
+        if req and role not in roles and not (role == "time" and source_kind == "tdms"):
             raise ExperimentError(f"{src}: columns.{role} is required")
     drives = [r for r in ("current", "charge") if r in roles]
     if len(drives) > 1 or not (drives or "voltage" in roles):
@@ -283,6 +358,15 @@ def load_experiment(path: str | Path) -> Experiment:
     if kind == "pumping" and not ({"valve_A", "valve_B"} <= set(roles)) and "pattern" not in exp:
         raise ExperimentError(f"{src}: a pumping test needs columns.valve_A and valve_B "
                               "(command voltages) or experiment.pattern")
+    pattern = _pattern(exp.get("pattern"), kind, src)
+    try:
+        rig = rig_reference(exp.get("rig", DEFAULT_RIG), src)
+    except RigError as exc:
+        raise ExperimentError(f"{src}: experiment.rig: {exc}") from None
+    recorded_commands = {"valve_A", "valve_B"} <= set(roles)
+    if kind == "pumping" and not recorded_commands and freq is None:
+        raise ExperimentError(f"{src}: a pumping test without valve-command columns needs "
+                              "experiment.frequency (the period of its pattern)")
     conf = spec.get("conditioning", {})
     allowed_c = {"vibrometer_half_range", "lowpass", "resample", "gaps", "remove_offset",
                  "remove_drift", "open_level", "closed_level", "debounce"}
@@ -290,19 +374,28 @@ def load_experiment(path: str | Path) -> Experiment:
         raise ExperimentError(f"{src}: unknown key(s) conditioning.{sorted(set(conf) - allowed_c)};"
                               f" allowed: {sorted(allowed_c)}")
 
-    csv = (src.parent / exp["csv"]).resolve()
+    csv = recording
     names = [c for c, *_ in roles.values()]
     if len(set(names)) != len(names):
         raise ExperimentError(f"{src}: two roles map to the same CSV column; each role needs "
                               "its own column")
-    try:
-        fmt = sniff(csv, **{k: str(v) for k, v in csv_keys.items()})
-    except CsvError as exc:
-        raise ExperimentError(str(exc)) from None
-    data, meta = read_csv_columns(csv, names, fmt)
+    fmt = None
+    if source_kind == "csv":
+        try:
+            fmt = sniff(csv, **{k: str(v) for k, v in csv_keys.items()})
+        except CsvError as exc:
+            raise ExperimentError(str(exc)) from None
+        data, meta = read_csv_columns(csv, names, fmt)
+        how = fmt.describe()
+    else:
+        data, meta = _read_recording(csv, source_kind, roles, cols)
+        how = {"tdms": "LabVIEW TDMS", "mat": "MATLAB MAT"}[source_kind]
+        if "time" not in roles:
+            roles["time"] = (TIME_FROM_WAVEFORM, 1.0, "time", ROLES["time"][2])
+            how += ", time from the displacement channel's wf_increment"
     sha = _sha256(csv)
     report: list[str] = [f"read {len(next(iter(data.values())))} rows of {csv.name} "
-                         f"(sha256 {sha[:12]}; {fmt.describe()}), header metadata: "
+                         f"(sha256 {sha[:12]}; {how}), header metadata: "
                          f"{len(meta)} entries"]
     sig = {role: data[col] * factor for role, (col, factor, _, _) in roles.items()}
 
@@ -351,7 +444,7 @@ def load_experiment(path: str | Path) -> Experiment:
     med = float(np.median(dt))
     # a uniform grid printed with few digits varies its steps by up to two print quanta
     # from their median
-    quantum = time_quantum(csv, roles["time"][0], fmt) * roles["time"][1]
+    quantum = time_quantum(csv, roles["time"][0], fmt) * roles["time"][1] if fmt else 0.0
     # (where the print resolves the step to a tenth: coarser stamps say too little)
     nonuniform = np.abs(dt - med).max() > max(1e-3 * med,
                                               2.01 * quantum if quantum < 0.1 * med else 0.0)
@@ -430,6 +523,12 @@ def load_experiment(path: str | Path) -> Experiment:
         report.append(f"valve commands thresholded ({hi:g} V open, {lo:g} V closed, "
                       f"debounce {deb * 1e3:g} ms): A {len(windows['A'])} and B "
                       f"{len(windows['B'])} open window(s)")
+    elif kind == "pumping":  # the declared pattern, from the record's first sample
+        windows = {v: [(a + t[0], b + t[0]) for a, b in w]
+                   for v, w in pattern.command_windows(freq, float(t[-1] - t[0])).items()}
+        report.append(f"valve commands not recorded: {pattern.name} at {freq:g} Hz from "
+                      "experiment.pattern, the first sample taken as the start of a drive "
+                      "period (the stack's push)")
     pressures = {k[len(PRESSURE_PREFIX):]: v for k, v in sig.items()
                  if k.startswith(PRESSURE_PREFIX)}
     commanded = _commanded_drive(spec.get("drive"), freq, src)
@@ -437,10 +536,14 @@ def load_experiment(path: str | Path) -> Experiment:
         report.append(f"amplifier set to a square current of {commanded.charge_pp * 1e3:.4g} "
                       f"mC p-p +- {commanded.tolerance * 100:.3g} % (phase from "
                       f"{commanded.phase})")
+    check(ExperimentFile, spec, str(src), ExperimentError)
+    warns = _plausibility(rig, t, sig, charge, freq, meta)
+    report.extend(f"warning: {w}" for w in warns)
     return Experiment(
+        warnings=warns,
         commanded=commanded,
         name=str(exp.get("name", src.stem)), source=src, csv=csv,
-        rig=str(exp.get("rig", "nasser2000-double-ended")), kind=kind, freq=freq,
+        rig=rig, kind=kind, freq=freq,
         pattern=exp.get("pattern"), t=t, displacement=x, charge=charge, voltage=voltage,
         raw={k: v for k, v in sig.items()}, pressures=pressures, valve_windows=windows,
         metadata=meta, report=report, sha256=sha,
@@ -455,6 +558,22 @@ def experiment_csv_text(columns: dict[str, np.ndarray], metadata: dict[str, str]
         buf.write(f"# {k}: {v}\n")
     pd.DataFrame(columns).to_csv(buf, index=False, float_format=float_format)
     return buf.getvalue()
+
+
+def _read_recording(path: Path, source_kind: str, roles: dict, cols: dict
+                    ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """The mapped channels (TDMS) or variables (MAT) by column name, and the metadata."""
+    if not path.is_file():
+        raise ExperimentError(f"{path}: no such file; check 'file' in the experiment "
+                              "description (it is relative to the description's folder)")
+    try:
+        if source_kind == "tdms":
+            mapping = {col: (col, cols[role].get("group")) for role, (col, *_) in roles.items()}
+            time_from = None if "time" in roles else roles["displacement"][0]
+            return read_tdms(path, mapping, time_from)
+        return read_mat(path, [col for col, *_ in roles.values()])
+    except RecordingError as exc:
+        raise ExperimentError(str(exc)) from None
 
 
 def _sha256(path: Path) -> str:

@@ -9,6 +9,8 @@ any TOML file in the same schema is a user rig. See ``docs/rig-format.md``.
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import math
 import tomllib
 from collections.abc import Iterable, Mapping
@@ -296,6 +298,17 @@ class Rig(_Model):
                     f"paths.{p.name}: starts at junction {p.from_!r}, which no path ends at; "
                     "a junction is the last node of the path whose 'to' names it"
                 )
+        for t in ("pump", "cylinder.A", "cylinder.B"):
+            if t not in ends:
+                raise ValueError(f"paths: no path reaches {t!r}; every cylinder port and the "
+                                 "pump need a path (a port without flow is a path to "
+                                 "'closed')")
+        for p in self.paths:
+            for end in (p.from_, p.to):
+                if _is_junction(end) and ends.count(end) < 2:
+                    raise ValueError(f"paths.{p.name}: junction {end!r} has one connection; "
+                                     "a junction joins two or more paths (check the name, or "
+                                     "end the path at a cylinder port, a reservoir or 'closed')")
         valves = [s.valve for _, _, s in self.segments() if s.valve]
         for v in set(valves):
             if valves.count(v) > 1:
@@ -355,12 +368,43 @@ def builtin_rigs() -> list[str]:
     )
 
 
+def rig_reference(value: str, base: str | Path | None) -> str:
+    """A rig as a file names it: a built-in name stays a name; a path (``*.toml`` or with a
+    folder) is made absolute against the folder of ``base``, the file that names it, so the
+    same file is meant wherever pzh runs from. An unknown name or a missing file is refused."""
+    text = str(value)
+    looks_like_path = text.endswith(".toml") or "/" in text or "\\" in text
+    if not looks_like_path:
+        if text not in builtin_rigs():
+            raise RigError(f"unknown rig {text!r}: give a TOML file (relative to "
+                           f"{Path(base).name if base else 'this folder'}) or one of "
+                           f"{', '.join(builtin_rigs())}")
+        return text
+    path = Path(text)
+    if not path.is_absolute() and base is not None:
+        path = Path(base).resolve().parent / path
+    path = path.resolve()
+    if not path.is_file():
+        raise RigError(f"{path}: no such rig file" + (f" (named in {base})" if base else ""))
+    return str(path)
+
+
+def rig_identity(rig: Rig) -> str:
+    """The SHA-256 of a rig's validated content: two files with one rig are one rig, two rigs
+    under one name are two."""
+    text = json.dumps(rig.model_dump(mode="json"), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def _read_toml(rig: str | Path) -> tuple[dict[str, Any], str]:
     text_source: str
     path = Path(rig)
     if path.suffix == ".toml" or path.exists():
         if not path.exists():
             raise RigError(f"{path}: no such rig file; built-in rigs are "
+                           f"{', '.join(builtin_rigs())}")
+        if path.is_dir():
+            raise RigError(f"{path}: is a folder; give a rig TOML file or one of "
                            f"{', '.join(builtin_rigs())}")
         text_source = str(path)
         raw = path.read_bytes()

@@ -132,14 +132,19 @@ def _parameter_names(rig_name: str) -> tuple[frozenset[str], frozenset[str]]:
 def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
     """Validate a sweep spec given as a dict (the parsed TOML); see the module docstring."""
     src = str(source) if source else "sweep spec"
+    from pzh.schema import SweepFile, check
+
     known = {"rig", "method", "samples", "outputs", "cycles", "amplitude", "seed", "levels",
              "operating", "parameters", "log"}
     for k in raw:
         if k not in known:
             raise SweepError(f"{src}: unknown key {k!r}; keys are {', '.join(sorted(known))}")
-    from pzh.rig import DEFAULT_RIG, RigError
+    from pzh.rig import DEFAULT_RIG, RigError, rig_reference
 
-    rig = str(raw.get("rig", DEFAULT_RIG))
+    try:
+        rig = rig_reference(str(raw.get("rig", DEFAULT_RIG)), source)
+    except RigError as exc:
+        raise SweepError(f"{src}: rig: {exc}") from None
     method = str(raw.get("method", "grid"))
     if method not in METHODS:
         raise SweepError(f"{src}: method = {method!r}; use one of {', '.join(METHODS)}")
@@ -204,6 +209,7 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
     if method == "sobol" and (samples < 2 or samples & (samples - 1)):
         raise SweepError(f"{src}: samples = {samples}: Sobol' sampling needs a power of 2 "
                          "(e.g. 16, 64, 256)")
+    check(SweepFile, raw, src, SweepError)
     return SweepSpec(
         rig=rig, method=method, parameters=params, log=log,
         operating=[{"pattern": p, "freq_hz": float(f)} for p in pats for f in freqs],

@@ -10,6 +10,7 @@ true parameters, the settings and the command that made it, so every file can be
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import sys
 from dataclasses import asdict, dataclass
@@ -22,12 +23,17 @@ from pzh.drives import triangular_charge
 from pzh.files import write_text
 from pzh.io import experiment_csv_text
 from pzh.model import ModelOptions, build_model
-from pzh.rig import load_rig
+from pzh.recordings import write_mat, write_tdms
+from pzh.rig import builtin_rigs, load_rig, rig_reference
 from pzh.simulate import SolverOptions, simulate
 from pzh.valves import make_schedule
 
 REFERENCE = SolverOptions(method="idas", rtol=1e-7, atol=1e-6, max_order=5)
 """The integrator of data made on a finer network: 100-1000 times tighter than a fit's."""
+
+
+FORMATS = ("csv", "tdms", "mat")
+"""The recording formats ``pzh synth --format`` writes."""
 
 
 @dataclass(frozen=True)
@@ -68,12 +74,20 @@ def synthesize(
     params: dict[str, float] | None = None,
     settings: SynthSettings | None = None,
     command: str | None = None,
+    file_format: str = "csv",
 ) -> dict[str, Path]:
-    """Simulate, record like a DAQ and write ``NAME.csv``, ``NAME.toml``, ``NAME.truth.json``."""
+    """Simulate, record like a DAQ and write the recording (``NAME.csv``, or ``NAME.tdms``
+    as LabVIEW writes it, or ``NAME.mat`` as MATLAB does: ``file_format``), its description
+    ``NAME.toml`` and ``NAME.truth.json``."""
+    if file_format not in FORMATS:
+        raise ValueError(f"format {file_format!r}: use one of {', '.join(FORMATS)}")
     s = settings or SynthSettings()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     r = load_rig(rig, rig_overrides)
+    ref = rig_reference(rig, None)  # a rig file: named relative to the experiment file
+    rig_entry = ref if ref in builtin_rigs() else \
+        Path(os.path.relpath(ref, out.resolve())).as_posix()
     schedule = make_schedule(pattern, r, freq, cycles / freq, transition_time)
     model = build_model(r, ModelOptions(pumping=schedule.is_pumping,
                                         lump_factor=s.lump_factor))
@@ -123,21 +137,21 @@ def synthesize(
         lsb_v = 500.0 / 2**s.adc_bits
         v = np.interp(t, res.t, res["voltage_V"]) + rng.normal(0.0, s.voltage_noise, t.size)
         columns["stack_V"] = np.round(v / lsb_v) * lsb_v
-    csv_text = experiment_csv_text(columns, meta, float_format="%.8g")
     kind = "pumping" if schedule.is_pumping else "oscillation"
     voltage_line = ('voltage = { column = "stack_V", unit = "V" }\n'
                     if s.voltage_noise is not None else "")
+    time_line = ("\n# time: the channels' waveform time base (wf_increment)"
+                 if file_format == "tdms" else '\ntime = { column = "time_s", unit = "s" }')
     toml = f'''# Synthetic experiment written by pzh synth; the truth is in {name}.truth.json
 [experiment]
 name = "{name}"
-csv = "{name}.csv"
-rig = "{rig}"
+{"csv" if file_format == "csv" else "file"} = "{name}.{file_format}"
+rig = "{rig_entry}"
 kind = "{kind}"
 pattern = "{pattern}"
 frequency = "{freq:g} Hz"
 
-[columns]
-time = {{ column = "time_s", unit = "s" }}
+[columns]{time_line}
 current = {{ column = "current_mA", unit = "mA" }}
 valve_A = {{ column = "valve_A_V", unit = "V" }}
 valve_B = {{ column = "valve_B_V", unit = "V" }}
@@ -163,9 +177,16 @@ vibrometer_half_range = "{hr * 1e6:g} um"
         "settings": asdict(s), "sample_rate_hz": rate,
         "displacement_noise_m": float(sigma_x),
     }
-    paths = {"csv": out / f"{name}.csv", "toml": out / f"{name}.toml",
+    paths = {file_format: out / f"{name}.{file_format}", "toml": out / f"{name}.toml",
              "truth": out / f"{name}.truth.json"}
-    write_text(paths["csv"], csv_text)
+    if file_format == "csv":
+        write_text(paths["csv"], experiment_csv_text(columns, meta, float_format="%.8g"))
+    elif file_format == "tdms":
+        units = {k: k.rsplit("_", 1)[1] for k in columns if "_" in k}
+        write_tdms(paths["tdms"], {k: v for k, v in columns.items() if k != "time_s"},
+                   units, rate, meta)
+    else:
+        write_mat(paths["mat"], columns, meta)
     write_text(paths["toml"], toml)
     write_text(paths["truth"], json.dumps(truth, indent=2) + "\n")
     return paths

@@ -13,6 +13,7 @@ import numpy as np
 from pzh import __version__
 from pzh.files import save_figure, write_text
 from pzh.identify.fit import COVARIANCE_METHOD, FitResult
+from pzh.rig import load_rig, rig_identity
 
 
 def write_result(result: FitResult, out_dir: str | Path) -> Path:
@@ -20,12 +21,14 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     spec = result.spec
+    rig = load_rig(spec.rig)
     doc = {
         "pzh_version": __version__,
         "spec": spec.raw, "spec_file": str(spec.source) if spec.source else None,
         "spec_sha256": hashlib.sha256(spec.source.read_bytes()).hexdigest()
         if spec.source else None,
         "rig": spec.rig,
+        "rig_identity": {"name": rig.name, "sha256": rig_identity(rig)},
         "status": result.status, "cost": result.cost, "evaluations": result.nfev,
         "wall_s": result.wall_s,
         "parameters": {n: {"estimate": result.estimate[n], "std_error": result.std_error[n],

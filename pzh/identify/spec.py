@@ -16,7 +16,8 @@ from typing import Any
 from pzh.conditioning import DriveEstimate, estimate_square_drive, phase_from_valve_commands
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.model import build_model
-from pzh.rig import load_rig
+from pzh.rig import DEFAULT_RIG, RigError, load_rig, rig_identity, rig_reference
+from pzh.schema import FitFile, check
 from pzh.valves import TIMING_PARAMS, PatternError
 
 
@@ -147,6 +148,7 @@ def load_spec(path: str | Path) -> FitSpec:
         raw = tomllib.loads(src.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{src}: not valid TOML ({exc})") from None
+    check(FitFile, raw, str(src), SpecError, only_unknown=True)
     unknown = set(raw) - {"fit", "experiments", "validation", "parameters", "fixed", "priors",
                           "solver"}
     if unknown:
@@ -154,7 +156,11 @@ def load_spec(path: str | Path) -> FitSpec:
                         "[[experiments]], [[validation]], [parameters], [fixed], [priors], "
                         "[solver]")
     fit = raw.get("fit", {})
-    rig = fit.get("rig", "nasser2000-double-ended")
+    try:
+        rig = rig_reference(fit.get("rig", DEFAULT_RIG), src)
+        rig_id = rig_identity(load_rig(rig))
+    except RigError as exc:
+        raise SpecError(f"{src}: fit.rig: {exc}") from None
     exps = raw.get("experiments")
     if not exps:
         raise SpecError(f"{src}: no [[experiments]]; give at least one experiment description")
@@ -208,6 +214,7 @@ def load_spec(path: str | Path) -> FitSpec:
                    multistart=int(sol.get("multistart", 0)), seed=int(sol.get("seed", 0)),
                    profile=int(sol.get("profile", 0)),
                    time_budget=budget, raw=raw)
+    check(FitFile, raw, str(src), SpecError)
     # every experiment must load and be on this rig
     for table, entries in (("experiments", spec.experiments), ("validation", spec.validation)):
         for i, e in enumerate(entries):
@@ -215,7 +222,7 @@ def load_spec(path: str | Path) -> FitSpec:
                 ex = load_experiment(e.path)
             except ExperimentError as exc:
                 raise SpecError(f"{src}: {table}[{i}]: {exc}") from None
-            if ex.rig != rig:
+            if ex.rig != rig and rig_identity(load_rig(ex.rig)) != rig_id:
                 raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) is on rig {ex.rig!r}, "
                                 f"the fit on {rig!r}; one fit is one rig")
             if ex.freq is None:

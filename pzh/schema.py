@@ -1,0 +1,226 @@
+"""The files a user writes, declared: every table and key of an experiment file, a fit spec
+and a sweep spec as a pydantic model (the rig is declared in :mod:`pzh.rig`).
+
+The models say which keys exist and what kind of value each takes; a key that is not
+declared anywhere in a file (``scale = 2`` inside a ``[columns]`` mapping, ``max_nfv`` in
+``[solver]``) is refused with the keys allowed there, before anything is read or simulated.
+What a value means (its unit, its range, whether a parameter of that name exists on the rig)
+stays with the loader that uses it, which names the fix. :func:`check` gives every problem
+one line: ``FILE: key.path: what is wrong; the fix``.
+"""
+
+from __future__ import annotations
+
+import types
+import typing
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+Value = str | float | int
+"""A quantity as text with its unit (``"3 Hz"``) or a number in SI."""
+
+
+class _Table(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ------------------------------------------------------------------- experiment files
+
+
+class ExperimentTable(_Table):
+    name: str | None = None
+    csv: str | None = None
+    file: str | None = None
+    """A LabVIEW TDMS (``.tdms``) or MATLAB (``.mat``) recording instead of a CSV."""
+    rig: str | None = None
+    kind: Literal["oscillation", "pumping"] | None = None
+    pattern: str | None = None
+    frequency: Value | None = None
+    notes: str | None = None
+
+
+class ColumnEntry(_Table):
+    column: str
+    unit: str | None = None
+    group: str | None = None
+    """TDMS: the channel's group (default: the only group holding a channel of that name)."""
+
+
+class ConditioningTable(_Table):
+    vibrometer_half_range: Value | None = None
+    lowpass: Value | None = None
+    resample: Value | None = None
+    gaps: Literal["error", "interpolate"] | None = None
+    remove_offset: bool | None = None
+    remove_drift: bool | None = None
+    open_level: Value | None = None
+    closed_level: Value | None = None
+    debounce: Value | None = None
+
+
+class CsvTable(_Table):
+    encoding: Literal["utf-8", "utf-8-sig", "utf-16", "latin-1"] | None = None
+    delimiter: Literal[",", ";", "\t"] | None = None
+    decimal: Literal[".", ","] | None = None
+
+
+class DriveTable(_Table):
+    waveform: str | None = None
+    charge: Value | None = None
+    level: Value | None = None
+    tolerance: Value | None = None
+    phase: Literal["current", "valves"] | None = None
+
+
+class ExperimentFile(_Table):
+    experiment: ExperimentTable
+    columns: dict[str, ColumnEntry]
+    conditioning: ConditioningTable | None = None
+    drive: DriveTable | None = None
+    csv: CsvTable | None = None
+
+
+# ------------------------------------------------------------------------ fit specs
+
+
+class FitTable(_Table):
+    name: str | None = None
+    rig: str | None = None
+
+
+class ExperimentEntry(_Table):
+    file: str
+    weight: float | None = None
+    window: list[Value] | None = None
+    points_per_cycle: int | None = None
+    drive: str | None = None
+    drive_gain_sd: float | None = None
+
+
+class FreeEntry(_Table):
+    guess: float
+    min: float
+    max: float
+    transform: Literal["log", "linear"] | None = None
+
+
+class PriorEntry(_Table):
+    mean: float
+    sd: float
+
+
+class SolverTable(_Table):
+    max_nfev: int | None = None
+    multistart: int | None = None
+    seed: int | None = None
+    profile: int | None = None
+    time_budget: Value | None = None
+
+
+class FitFile(_Table):
+    fit: FitTable | None = None
+    experiments: list[ExperimentEntry] | None = None
+    validation: list[ExperimentEntry] | None = None
+    parameters: dict[str, FreeEntry] | None = None
+    fixed: dict[str, float] | None = None
+    priors: dict[str, PriorEntry] | None = None
+    solver: SolverTable | None = None
+
+
+# ---------------------------------------------------------------------- sweep specs
+
+
+class OperatingTable(_Table):
+    pattern: str | list[str] | None = None
+    freq_hz: float | list[float] | None = None
+
+
+class SweepFile(_Table):
+    rig: str | None = None
+    method: str | None = None
+    samples: int | None = None
+    outputs: list[str] | None = None
+    cycles: int | None = None
+    amplitude: Value | None = None
+    seed: int | None = None
+    levels: int | None = None
+    operating: OperatingTable | None = None
+    parameters: dict[str, list[Value]] | None = None
+    log: dict[str, bool] | None = None
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def check(model: type[BaseModel], data: Any, source: str,
+          error: type[Exception] = ValueError, only_unknown: bool = False) -> None:
+    """Validate ``data`` (a parsed TOML file) against ``model``; the first problem raises
+    ``error`` with one line naming ``source``, the dotted key and the fix. With
+    ``only_unknown`` only undeclared keys are refused (the loader's own checks then give
+    their more specific messages for the rest)."""
+    try:
+        model.model_validate(data)
+    except ValidationError as exc:
+        errors = exc.errors()
+        if only_unknown:
+            errors = [e for e in errors if e["type"] == "extra_forbidden"]
+        if errors:
+            raise error(f"{source}: {describe(model, errors[0])}") from None
+
+
+def describe(model: type[BaseModel], err: dict) -> str:
+    """One pydantic error as ``key.path: what is wrong; the fix``."""
+    loc = tuple(err["loc"])
+    key = _dotted(loc)
+    if err["type"] == "extra_forbidden":
+        allowed = _fields_at(model, loc[:-1])
+        return (f"{key}: unknown key; allowed here: {', '.join(allowed)}" if allowed
+                else f"{key}: unknown key")
+    if err["type"] == "missing":
+        return f"{key}: required"
+    msg = err["msg"].removeprefix("Value error, ")
+    return f"{key}: {msg} (got {err.get('input')!r})"
+
+
+def _dotted(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif str(part) in ("str", "float", "int", "list[str]", "list[float]", "bool"):
+            continue  # pydantic's union member names
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+def _fields_at(model: type[BaseModel], loc: tuple) -> list[str]:
+    """The declared keys of the table at ``loc`` inside ``model``."""
+    node: Any = model
+    for part in loc:
+        node = _inner(node)
+        if isinstance(node, type) and issubclass(node, BaseModel):
+            field = node.model_fields.get(str(part))
+            if field is None:
+                return []
+            node = field.annotation
+        elif typing.get_origin(node) is dict:
+            node = typing.get_args(node)[1]
+        elif typing.get_origin(node) is list:
+            node = typing.get_args(node)[0]
+        else:
+            return []
+    node = _inner(node)
+    if isinstance(node, type) and issubclass(node, BaseModel):
+        return list(node.model_fields)
+    return []
+
+
+def _inner(annotation: Any) -> Any:
+    """``X`` of ``X | None``."""
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if len(args) == 1:
+            return args[0]
+    return annotation
