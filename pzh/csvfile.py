@@ -156,6 +156,8 @@ def read_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = N
                 index_col=False)
     try:
         df = pd.read_csv(path, usecols=columns, dtype=np.float64, **opts)
+    except UnicodeDecodeError as exc:
+        raise _not_encoded(path, fmt, exc) from None
     except (ValueError, TypeError):
         df = None
     except pd.errors.ParserError as exc:
@@ -163,6 +165,8 @@ def read_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = N
     if df is None:  # find the first offending cell, with its line number
         try:
             raw = pd.read_csv(path, usecols=columns, dtype=str, **opts)
+        except UnicodeDecodeError as exc:
+            raise _not_encoded(path, fmt, exc) from None
         except pd.errors.ParserError as exc:
             raise _ragged(path, fmt, exc) from None
         for c in columns:
@@ -190,6 +194,23 @@ def read_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = N
     return out, fmt
 
 
+def _not_encoded(path: Path, fmt: CsvFormat, exc: UnicodeDecodeError) -> CsvError:
+    """Bytes past the part the encoding was found from that are not in it, by line."""
+    dec = codecs.getincrementaldecoder(fmt.encoding)()
+    line, at = 1, None
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            try:
+                dec.decode(block)
+            except UnicodeDecodeError as e:
+                at = line + block.count(b"\n", 0, max(e.start, 0))
+                break
+            line += block.count(b"\n")
+    where = f", line {at}" if at else ""
+    return CsvError(f"{path}{where}: a byte that is not {fmt.encoding} ({exc.reason}); set "
+                    "csv.encoding to the file's encoding (latin-1 reads any byte)")
+
+
 def _ragged(path: Path, fmt: CsvFormat, exc: Exception) -> CsvError:
     """The parser's complaint as one line: pandas counts lines from the first it reads."""
     text = str(exc).strip()
@@ -202,10 +223,11 @@ def _ragged(path: Path, fmt: CsvFormat, exc: Exception) -> CsvError:
                     f"the header's {len(fmt.header)} fields ({fmt.describe()})")
 
 
-def _check_fields(path: Path, fmt: CsvFormat, chunk: int = 1 << 24) -> None:
+def _check_fields(path: Path, fmt: CsvFormat, chunk: int = 1 << 22) -> None:
     """Every data line has exactly the header's fields: the C parser fills a short line with
-    NaN and, with ``usecols``, ignores a long one. Counted on the bytes, 16 MB at a time
-    (a 200 MB file in about a second); a UTF-16 file line by line."""
+    NaN and, with ``usecols``, ignores a long one. Counted on the bytes, 4 MB at a time, by
+    the positions of the line ends and delimiters (a few MB of scratch, whatever the
+    file's size); a UTF-16 file line by line."""
     n = len(fmt.header)
     first = fmt.skip + 2  # the first data line's number
     if fmt.encoding == "utf-16":
@@ -215,7 +237,7 @@ def _check_fields(path: Path, fmt: CsvFormat, chunk: int = 1 << 24) -> None:
                 if i >= first and line.strip() and k != n:
                     raise _field_count(path, i, k, fmt)
         return
-    delim, line_no, rest = ord(fmt.delimiter), 1, b""
+    delim, line_no, rest = fmt.delimiter.encode()[0], 1, b""
     with path.open("rb") as fh:
         while True:
             block = fh.read(chunk)
@@ -224,20 +246,21 @@ def _check_fields(path: Path, fmt: CsvFormat, chunk: int = 1 << 24) -> None:
                 return
             a = np.frombuffer(buf, dtype=np.uint8)
             ends = np.flatnonzero(a == 10)
-            if block and ends.size == 0:
-                rest = buf
-                continue
-            cut = int(ends[-1]) + 1 if block else a.size
-            starts = np.concatenate([[0], ends[:-1] + 1]) if block else \
-                np.concatenate([[0], ends + 1])
-            stops = ends if block else np.append(ends, a.size)
-            keep = starts < cut
-            starts, stops = starts[keep], stops[keep]
-            d = np.concatenate([[0], np.cumsum(a[:cut] == delim)])
-            fields = d[np.minimum(stops, cut)] - d[starts] + 1
-            length = stops - starts - (a[np.maximum(stops - 1, 0)] == 13)  # CR LF
+            if block:  # whole lines only; the rest waits for the next block
+                if ends.size == 0:
+                    rest = buf
+                    continue
+                cut = int(ends[-1]) + 1
+            else:  # the last line may have no line end
+                cut = a.size
+                if not ends.size or ends[-1] != a.size - 1:
+                    ends = np.append(ends, a.size)
+            starts = np.concatenate([[0], ends[:-1] + 1])
+            dpos = np.flatnonzero(a[:cut] == delim)
+            fields = np.searchsorted(dpos, ends) - np.searchsorted(dpos, starts) + 1
+            blank = (ends - starts) <= (a[np.maximum(ends - 1, 0)] == 13)  # "" or "\r"
             nums = line_no + np.arange(starts.size)
-            bad = (nums >= first) & (length > 0) & (fields != n)
+            bad = (nums >= first) & ~blank & (fields != n)
             if bad.any():
                 k = int(np.flatnonzero(bad)[0])
                 raise _field_count(path, int(nums[k]), int(fields[k]), fmt)

@@ -371,3 +371,70 @@ def test_implausible_against_the_rig_is_a_warning(tmp_path):
     assert any("header says frequency_Hz: 30" in w for w in e.warnings)
     assert any("spectrum peaks at 30" in w for w in e.warnings)
     assert not load_experiment(BASE.with_suffix(".toml")).warnings
+
+
+# ------------------------------------------------------------- the command line
+
+
+def _main_line(args, capsys):
+    from pzh.cli import main
+
+    rc = main(args)
+    err = capsys.readouterr().err
+    return rc, err
+
+
+def test_a_non_finite_frequency_is_refused_at_the_flag(capsys):
+    from pzh.cli import main
+
+    with pytest.raises(SystemExit) as ex:
+        main(["simulate", "--freq", "nan"])
+    assert ex.value.code == 2
+    assert "--freq: 'nan': give a frequency > 0 in Hz" in capsys.readouterr().err
+
+
+def test_folders_where_files_belong_and_unwritable_outputs_are_one_line(tmp_path, capsys):
+    """--rig FOLDER, inspect FOLDER, --out into a file's place: refused before any work,
+    one line each, exit code 2."""
+    (tmp_path / "afile").write_text("x")
+    cases = [
+        (["rig", "show", "--rig", str(tmp_path)], "is a folder; give a rig TOML file"),
+        (["inspect", str(tmp_path)], "is a folder; give the experiment description"),
+        (["simulate", "--cycles", "1", "--out", str(tmp_path / "afile" / "x.csv")],
+         "cannot write in"),
+        (["simulate", "--cycles", "1", "--plot", str(tmp_path)], "--plot " + str(tmp_path)),
+    ]
+    for args, want in cases:
+        rc, err = _main_line(args, capsys)
+        assert rc == 2 and want in err and err.count("\n") == 1, (args, err)
+
+
+def test_an_integrator_failure_is_one_line(monkeypatch, tmp_path, capsys):
+    import pzh.simulate
+    from pzh.simulate import SimulationError
+
+    def fail(*args, **kwargs):
+        raise SimulationError("IDAS failed at t = 0.1 s (convergence test failed "
+                              "repeatedly); try a smaller max_step")
+
+    monkeypatch.setattr(pzh.simulate, "simulate", fail)
+    rc, err = _main_line(["simulate", "--cycles", "1", "--out", str(tmp_path / "s.csv"),
+                          "--plot", str(tmp_path / "s.png")], capsys)
+    assert rc == 2 and err.startswith("pzh: error: IDAS failed") and err.count("\n") == 1
+
+
+def test_an_interrupted_write_leaves_the_old_file(tmp_path):
+    """Ctrl-C while a figure is written: the old file stays whole, no temporary remains."""
+    from pzh.files import write_atomic
+
+    f = tmp_path / "plot.png"
+    f.write_bytes(b"old figure")
+
+    def half_then_interrupt(p):
+        p.write_bytes(b"half a fig")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_atomic(f, half_then_interrupt)
+    assert f.read_bytes() == b"old figure"
+    assert [p.name for p in tmp_path.iterdir()] == ["plot.png"]
