@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/io.py [--quick]
 
-A 10-minute file sampled at 10 kHz (6 million rows; time and displacement as float64, plus
+An 11-minute file sampled at 10 kHz (6.6 million rows, about 200 MiB; time and displacement as float64, plus
 a charge column for the experiment description) is written once, then loaded in fresh
 processes by: pzh's validated reader (``read_csv_columns``: header/metadata split, duplicate
 and missing columns, numeric and finite checks), the full ``load_experiment`` (plus
@@ -60,7 +60,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="1 minute of data instead of 10")
     args = ap.parse_args()
-    minutes = 1 if args.quick else 10
+    minutes = 1 if args.quick else 11
     n = minutes * 60 * 10_000
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)

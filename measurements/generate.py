@@ -18,6 +18,9 @@ at 2 kHz).
              with twice the lumps by IDAS at rtol 1e-7 (not the model a fit uses). Tests:
              one-sided B at 10 Hz (10 cycles) and 50 Hz (20), one-sided A at 50 Hz (20),
              offset25 BA and AB at 3 Hz and onset50 BA at 5 Hz (6 cycles each).
+- formats/ : one recording (one-sided B at 50 Hz, 5 cycles, the lab set's current noise) as
+             CSV, LabVIEW TDMS and MATLAB MAT, each with its description: how a TDMS or
+             MAT recording is described.
 """
 
 from __future__ import annotations
@@ -58,10 +61,23 @@ def lab() -> None:
         print("lab", name)
 
 
+def formats() -> None:
+    """One recording in every format pzh reads, from one seed (the same signals)."""
+    for fmt in ("csv", "tdms", "mat"):
+        synthesize(HERE / "formats" / fmt, "osc-B-50Hz", pattern="one-sided-B", freq=50.0,
+                   cycles=5, settings=SynthSettings(rate=10e3, current_noise=0.45,
+                                                    displacement_noise=0.005, seed=7),
+                   file_format=fmt,
+                   command=f"python measurements/generate.py formats  # {fmt}")
+        print("formats", fmt)
+
+
 def main() -> None:
     only = sys.argv[1:]
     if not only or "lab" in only:
         lab()
+    if not only or "formats" in only:
+        formats()
     seed = 0
     for case, params in CASES.items():
         if only and case not in only:

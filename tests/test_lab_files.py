@@ -438,3 +438,14 @@ def test_an_interrupted_write_leaves_the_old_file(tmp_path):
         write_atomic(f, half_then_interrupt)
     assert f.read_bytes() == b"old figure"
     assert [p.name for p in tmp_path.iterdir()] == ["plot.png"]
+
+
+def test_the_bundled_recording_in_every_format_holds_one_signal():
+    """measurements/formats: one seed written as CSV, TDMS and MAT reads as one recording."""
+    folder = ROOT / "measurements" / "formats"
+    ref = load_experiment(folder / "csv" / "osc-B-50Hz.toml")
+    for fmt in ("tdms", "mat"):
+        e = load_experiment(folder / fmt / "osc-B-50Hz.toml")
+        assert e.csv.suffix == f".{fmt}" and not e.warnings
+        np.testing.assert_allclose(e.xc_um, ref.xc_um, rtol=1e-7, atol=1e-6)
+        np.testing.assert_allclose(e.charge, ref.charge, rtol=1e-6, atol=1e-9)
