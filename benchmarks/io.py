@@ -2,12 +2,13 @@
 
 Usage: python benchmarks/io.py [--quick]
 
-An 11-minute file sampled at 10 kHz (6.6 million rows, about 200 MiB; time and displacement as float64, plus
-a charge column for the experiment description) is written once, then loaded in fresh
-processes by: pzh's validated reader (``read_csv_columns``: header/metadata split, duplicate
-and missing columns, numeric and finite checks), the full ``load_experiment`` (plus
-uniform-time checks and conditioning), and as baselines a bare ``pandas.read_csv`` and
-``numpy.loadtxt`` (quick form only: it is slow). Wall time and peak memory (max RSS) of each.
+An 11-minute file sampled at 10 kHz (6.6 million rows, about 200 MiB; time, charge and
+displacement) is written once, then loaded in fresh processes by: pzh's validated reader
+(``read_csv_columns``: encoding, delimiter and decimal found, every line's field count,
+duplicate and missing columns, numeric and finite checks), the full ``load_experiment``
+(plus the uniform-time checks and the conditioning), and as baselines a bare
+``pandas.read_csv`` and ``numpy.loadtxt`` (quick form only: it is slow). Wall time and peak
+memory (max RSS) of each.
 """
 
 from __future__ import annotations
