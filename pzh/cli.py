@@ -21,6 +21,12 @@ from pzh.rig import DEFAULT_RIG, RigError, builtin_rigs, load_rig, parse_set
 from pzh.units import UnitError, parse_quantity
 
 
+def _warning_line(message: Warning | str, category: type[Warning], *_: object,
+                  **__: object) -> str:
+    """A warning as the command prints it: one line, no source location."""
+    return f"pzh: warning: {message}\n"
+
+
 def _frequency(text: str) -> float:
     """A drive frequency flag: a finite number of Hz above 0."""
     try:
@@ -806,6 +812,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     args.argv = argv
+    shown, warnings.formatwarning = warnings.formatwarning, _warning_line
     from pzh.files import OutputError, check_writable
     from pzh.simulate import SimulationError
 
@@ -834,6 +841,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("pzh: error: out of memory; shorten the record, lower conditioning.resample or "
               "the points per cycle", file=sys.stderr)
         return 2
+    finally:
+        warnings.formatwarning = shown
 
 
 if __name__ == "__main__":

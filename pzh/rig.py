@@ -13,6 +13,7 @@ import hashlib
 import json
 import math
 import tomllib
+import warnings
 from collections.abc import Iterable, Mapping
 from importlib import resources
 from pathlib import Path
@@ -491,10 +492,17 @@ def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> dict[
         section, name = key.split(".", 1)
         out.setdefault(section, {})[name] = _coerce(value)
         if key == "fluid.air_fraction":
+            own = []
             for p in out.get("paths", []):
                 for c in p.get("components", []):
                     for s in c.get("segments", []):
-                        s.pop("air_fraction", None)
+                        if s.pop("air_fraction", None) is not None:
+                            own.append(f"{p.get('name')}/{c.get('name')}")
+            if own:
+                warnings.warn(f"--set fluid.air_fraction={value} is the air of every segment: "
+                              f"it replaces the own air fraction of {len(own)} segment(s) "
+                              f"({', '.join(sorted(set(own)))}); set one group's air with "
+                              "--param air.GROUP=VALUE instead", stacklevel=2)
     return out
 
 

@@ -198,6 +198,7 @@ def simulate(
                  for r in model.regions},
     )
     _pressure_warnings(model, result)
+    _amplifier_warnings(model, result)
     return result
 
 
@@ -217,6 +218,23 @@ def _integrate_idas(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarr
             "Try a tighter tolerance, fewer points per cycle, or check the parameters."
         ) from None
     return np.hstack([np.asarray(x0, float).reshape(-1, 1), res["xf"]])
+
+
+def _amplifier_warnings(model: UnitModel, result: SimResult) -> None:
+    """The drive beyond the amplifier's limits (``stack.max_voltage``, ``max_current``): the
+    model follows any drive, the amplifier cannot (thesis sec. 5.2: 150 V, 1.55 A)."""
+    stack = model.rig.stack
+    for name, limit, unit, key in (("voltage_V", stack.max_voltage, "V", "max_voltage"),
+                                   ("current_A", stack.max_current, "A", "max_current")):
+        if name not in result.output_names:
+            continue
+        peak = float(np.abs(result[name]).max())
+        if peak > limit * (1 + 1e-9):
+            msg = (f"the stack {name.split('_')[0]} reaches {peak:.4g} {unit}, beyond the "
+                   f"amplifier's {limit:g} {unit} (stack.{key}): a real amplifier would clip "
+                   "this drive")
+            result.warnings.append(msg)
+            warnings.warn(msg, stacklevel=3)
 
 
 def _pressure_warnings(model: UnitModel, result: SimResult) -> None:

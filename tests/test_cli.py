@@ -221,3 +221,26 @@ def test_inspect_simulates_a_lab_recording_as_the_fit_does(tmp_path, capsys, mon
         ratios.append(float(out.split(" um = ")[1].split("x the noise")[0]))
     assert ratios[0] < 1.3 and ratios[1] > 5
     assert (tmp_path / "out" / "inspect-osc-B-50Hz.png").exists()
+
+
+def test_simulate_says_where_the_drive_passes_the_amplifier(tmp_path, capsys):
+    """6.5 mC at 50 Hz on the stiff default rig needs more than the amplifier's 150 V
+    (the stack's blocked capacitance against the pressure): a warning, not a refusal."""
+    assert main(["simulate", "--pattern", "one-sided-B", "--freq", "50", "--cycles", "2",
+                 "--out", str(tmp_path / "s.csv"), "--plot", str(tmp_path / "s.png")]) == 0
+    out = capsys.readouterr().out
+    volts = float(out.split("max voltage ")[1].split(" V")[0])
+    assert volts > 150 and "beyond the amplifier's 150 V (stack.max_voltage)" in out
+
+
+def test_a_uniform_air_override_says_what_it_replaces():
+    """Seen as a user sees it (a fresh process: pytest records warnings itself)."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "pzh.cli", "poles", "--count", "1", "--set",
+                        "fluid.air_fraction=0.01"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0
+    assert r.stderr.startswith("pzh: warning: --set fluid.air_fraction=0.01 is the air of every")
+    assert "(A/SPA)" in r.stderr and "--param air.GROUP=VALUE" in r.stderr
+    assert r.stderr.count("\n") == 1
