@@ -510,6 +510,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
     for e in result.experiments:
         print(f"  {e['name']:24s} rms {e['rms_um']:.3g} um = {e['rms_over_noise']:.2f}x the "
               f"noise ({e['noise_um']:.3g} um), lag-1 autocorrelation {e['residual_lag1']:+.2f}")
+    if result.summaries:
+        print("tabulated tests (fitted against target, in standard deviations):")
+    for sm in result.summaries:
+        print(f"  {sm['name']:24s} " + ", ".join(
+            f"{tg['metric']} {tg['fitted']:.4g} vs {tg['value']:.4g} ({tg['z']:+.1f} sd)"
+            for tg in sm["targets"]))
     if result.validation:
         print("validation (simulated with the fitted parameters, not fitted):")
     for v in result.validation:

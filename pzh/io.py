@@ -363,10 +363,7 @@ def load_experiment(path: str | Path) -> Experiment:
         rig = rig_reference(exp.get("rig", DEFAULT_RIG), src)
     except RigError as exc:
         raise ExperimentError(f"{src}: experiment.rig: {exc}") from None
-    recorded_commands = {"valve_A", "valve_B"} <= set(roles)
-    if kind == "pumping" and not recorded_commands and freq is None:
-        raise ExperimentError(f"{src}: a pumping test without valve-command columns needs "
-                              "experiment.frequency (the period of its pattern)")
+
     conf = spec.get("conditioning", {})
     allowed_c = {"vibrometer_half_range", "lowpass", "resample", "gaps", "remove_offset",
                  "remove_drift", "open_level", "closed_level", "debounce"}
@@ -524,6 +521,9 @@ def load_experiment(path: str | Path) -> Experiment:
                       f"debounce {deb * 1e3:g} ms): A {len(windows['A'])} and B "
                       f"{len(windows['B'])} open window(s)")
     elif kind == "pumping":  # the declared pattern, from the record's first sample
+        if freq is None:
+            raise ExperimentError(f"{src}: a pumping test without valve-command columns needs "
+                                  "experiment.frequency (the period of its pattern)")
         windows = {v: [(a + t[0], b + t[0]) for a, b in w]
                    for v, w in pattern.command_windows(freq, float(t[-1] - t[0])).items()}
         report.append(f"valve commands not recorded: {pattern.name} at {freq:g} Hz from "

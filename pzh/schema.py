@@ -118,9 +118,26 @@ class SolverTable(_Table):
     time_budget: Value | None = None
 
 
+class TargetEntry(_Table):
+    value: Value
+    sd: Value
+
+
+class SummaryEntry(_Table):
+    name: str
+    pattern: str
+    frequency: Value
+    charge: Value | None = None
+    cycles: int | None = None
+    points_per_cycle: int | None = None
+    drive_gain_sd: float | None = None
+    targets: dict[str, TargetEntry]
+
+
 class FitFile(_Table):
     fit: FitTable | None = None
     experiments: list[ExperimentEntry] | None = None
+    summaries: list[SummaryEntry] | None = None
     validation: list[ExperimentEntry] | None = None
     parameters: dict[str, FreeEntry] | None = None
     fixed: dict[str, float] | None = None

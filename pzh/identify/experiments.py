@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from pzh import modal
 from pzh.conditioning import estimate_square_drive, square_current_charge
 from pzh.drives import Drive
+from pzh.identify import summaries
 from pzh.identify.spec import (
     ExperimentSpec,
     FitSpec,
@@ -23,6 +25,7 @@ from pzh.identify.spec import (
     drive_gain_name,
     resolve_drive,
 )
+from pzh.identify.summaries import SummaryTest
 from pzh.io import Experiment, load_experiment
 from pzh.metrics import comparison_table, noise_level
 from pzh.model import ModelOptions, UnitModel, build_model
@@ -53,6 +56,7 @@ class PreparedExperiment:
     sel: np.ndarray  # samples inside the window
     drive_t: np.ndarray  # the drive's own grid [s]: t, the square wave's corners, or every
     drive_w: np.ndarray  # sample of a recorded voltage; the drive is linear in between
+    summary: SummaryTest | None = None  # a tabulated test: its targets, not a trace
 
 
 def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
@@ -239,8 +243,24 @@ def _models(spec: FitSpec, exps: list[PreparedExperiment]
 
 
 def _prepared(spec: FitSpec) -> list[PreparedExperiment]:
-    """Every experiment of ``spec``, loaded and prepared for the fit."""
-    return [prepare(load_experiment(e.path), e) for e in spec.experiments]
+    """Every experiment of ``spec``, loaded and prepared for the fit, then its tabulated
+    tests (:func:`prepare_summary`)."""
+    return [prepare(load_experiment(e.path), e) for e in spec.experiments] + \
+        [prepare_summary(s, spec) for s in spec.summaries]
+
+
+def prepare_summary(test: SummaryTest, spec: FitSpec) -> PreparedExperiment:
+    """A tabulated test as the fit simulates it: the stated drive on its own grid (every
+    sample a fit sample), no recording."""
+    base = spec.source.parent if spec.source else Path(".")
+    path = base / f"{test.name}.summary"  # names its drive gain drive.gain[NAME]
+    exp = summaries.experiment(test, path, spec.rig)
+    es = ExperimentSpec(path=path, drive="recorded", points_per_cycle=test.points_per_cycle,
+                        drive_gain_sd=test.drive_gain_sd)
+    t = exp.t - exp.t[0]
+    return PreparedExperiment(exp=exp, spec=es, t=t, y=np.zeros_like(t), w=exp.charge,
+                              sigma=1.0, sel=np.ones(t.size, dtype=bool), drive_t=t,
+                              drive_w=exp.charge, summary=test)
 
 
 def _load_experiments(spec: FitSpec

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
+from pzh.identify import summaries
 from pzh.identify.experiments import (
     PreparedExperiment,
     _evaluate_experiment,
@@ -125,6 +126,8 @@ class FitResult:
     traces: list[dict]
     profile: dict[str, dict] = field(default_factory=dict)
     validation: list[dict] = field(default_factory=list)
+    summaries: list[dict] = field(default_factory=list)
+    """Per tabulated test: every target with its value, sd, the fitted metric and z."""
 
     def table(self) -> str:
         lines = [f"{'parameter':28s} {'estimate':>12s} {'std error':>11s} "
@@ -184,10 +187,10 @@ class _Objective:
         theta = np.array([vals[n] for n in names])
         dtheta = np.array([p.from_phi(x) if p.transform == "log" else 1.0
                            for p, x in zip(spec.free, phi, strict=True)])
-        res, jac, ys = [], [], []
+        res, jac, ys, tab_r, tab_J = [], [], [], [], []
         for pe, out in zip(self.exps, self.simulate_all(names, vals, self.solver), strict=True):
             if isinstance(out, Exception):  # reject the step, not the fit
-                n = sum(int(q.sel.sum()) for q in self.exps)
+                n = sum(_rows(q) for q in self.exps)
                 if self.progress:
                     print(f"  integrator failed at a trial point ({pe.exp.name}: "
                           f"{str(out).splitlines()[-1][:200]}); step rejected")
@@ -195,6 +198,13 @@ class _Objective:
                 return self.points[key]
             y, J = out
             ys.append(y)
+            if pe.summary is not None:  # a tabulated test: rows scaled by the stated sd
+                m, dm = summaries.metrics(pe.summary, y, J * dtheta)
+                value = np.array([tg.value for tg in pe.summary.targets])
+                sd = np.array([tg.sd for tg in pe.summary.targets])
+                tab_r.append((m - value) / sd)
+                tab_J.append(dm / sd[:, None])
+                continue
             r = (y - pe.y)[pe.sel]
             Jr = (J * dtheta)[pe.sel]
             r = r - r.mean()  # displacement offset eliminated (variable projection)
@@ -202,6 +212,8 @@ class _Objective:
             s = math.sqrt(pe.spec.weight / r.size) / pe.sigma
             res.append(r * s)
             jac.append(Jr * s)
+        res += tab_r  # after every trace row, before the priors (_summarise relies on it)
+        jac += tab_J
         for i, p in enumerate(spec.free):  # Gaussian priors as extra residuals
             if p.name in spec.priors:
                 m, sd = spec.priors[p.name]
@@ -443,6 +455,11 @@ COVARIANCE_METHOD = ("sandwich: each experiment's Jacobian block weighted by its
                      "(at most 0.95)")
 
 
+def _rows(pe: PreparedExperiment) -> int:
+    """The residual rows of one test: its fit samples, or its tabulated targets."""
+    return len(pe.summary.targets) if pe.summary is not None else int(pe.sel.sum())
+
+
 def lack_of_fit(exps: list[PreparedExperiment], r: np.ndarray, J: np.ndarray
                 ) -> list[LackOfFit]:
     """Per experiment (rows of ``r`` in order): residual rms over the noise level, the
@@ -480,14 +497,15 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
     tol = S[0] * 1e-8 if S.size else 0
     Sinv = np.where(S > tol, 1.0 / np.where(S > 0, S, 1), 0.0)
     bread = (Vt.T * Sinv**2) @ Vt  # (J^T J)^-1
-    fit_rows = lack_of_fit(exps, r, J)
+    fit_rows = lack_of_fit([pe for pe in exps if pe.summary is None], r, J)
     dof = n / max(n - p, 1)
-    meat = sum(dof * f.variance * f.inflation * (Jb.T @ Jb) for f, Jb in
-               zip(fit_rows, np.split(J[:sum(f.samples for f in fit_rows)],
-                                      np.cumsum([f.samples for f in fit_rows])[:-1]),
-                   strict=True))
+    meat = sum((dof * f.variance * f.inflation * (Jb.T @ Jb) for f, Jb in
+                zip(fit_rows, np.split(J[:sum(f.samples for f in fit_rows)],
+                                       np.cumsum([f.samples for f in fit_rows])[:-1]),
+                    strict=True)), np.zeros((p, p))) if fit_rows else np.zeros((p, p))
+    # a tabulated target's and a prior's residual have unit variance by design
     J_prior = J[sum(f.samples for f in fit_rows):]
-    meat = meat + J_prior.T @ J_prior  # a prior's residual has unit variance by design
+    meat = meat + J_prior.T @ J_prior
     cov_phi = bread @ meat @ bread
     for f in fit_rows:
         if f.ratio > 1.5:
@@ -512,7 +530,7 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
     # what the data alone can separate: the data rows and the physical parameters (a drive
     # gain is held by its prior by design, and prior rows would set the scale)
     phys = [j for j, nm in enumerate(names) if not nm.startswith("drive.gain[")]
-    n_data = sum(f.samples for f in fit_rows)
+    n_data = sum(_rows(pe) for pe in exps)
     _, S, Vt = np.linalg.svd(J[:n_data][:, phys], full_matrices=False)
     if S.size and S[-1] < 1e-3 * S[0]:
         for k in np.flatnonzero(S < 1e-3 * S[0]):
@@ -533,8 +551,16 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
                 abs(phi[i] - spec.free[i].to_phi(spec.free[i].upper)) < 1e-6:
             warn.append(f"{nme} is at a bound ({est[nme]:.4g}); its interval is not valid")
     # per-experiment metrics and traces at the estimate
-    exp_rows, traces = [], []
+    exp_rows, traces, tab_rows = [], [], []
     for pe, y in zip(exps, ys, strict=True):
+        if pe.summary is not None:
+            m, _ = summaries.metrics(pe.summary, y, np.zeros((y.size, 1)))
+            tab_rows.append({"name": pe.exp.name, "pattern": pe.exp.pattern,
+                             "freq_hz": pe.exp.freq, "targets": [
+                                 {"metric": tg.metric, "value": tg.value, "sd": tg.sd,
+                                  "fitted": float(v), "z": float((v - tg.value) / tg.sd)}
+                                 for tg, v in zip(pe.summary.targets, m, strict=True)]})
+            continue
         row, ysim = compare(pe, y)
         lof = next(f for f in fit_rows if f.name == pe.exp.name)
         row.update({"rms_over_noise": lof.ratio, "residual_lag1": lof.lag1,
@@ -548,7 +574,7 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
     return FitResult(spec=spec, names=names, estimate=est, std_error=se, interval95=ci,
                      correlation=corr, singular_values=S / S[0] if S.size else S,
                      warnings=warn, cost=cost, nfev=nfev, wall_s=wall, status=status,
-                     experiments=exp_rows, traces=traces)
+                     experiments=exp_rows, traces=traces, summaries=tab_rows)
 
 
 # ------------------------------------------------------------------------------ results

@@ -43,6 +43,7 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
         "validation": [{k: v for k, v in row.items() if k not in ("t", "measured", "predicted")}
                        for row in result.validation],
         "traces": result.traces,
+        "summaries": result.summaries,
     }
     return write_text(out / "result.json", json.dumps(doc, indent=1))
 
@@ -119,6 +120,16 @@ def write_report(result_json: str | Path) -> Path:
                      f"{e['noise_um']:.3g} | {e['rms_um']:.3g} | "
                      f"{e.get('rms_over_noise', float('nan')):.2f} | "
                      f"{e.get('residual_lag1', float('nan')):+.2f} | {e['nrmse']:.4f} |")
+    if doc.get("summaries"):
+        lines += ["", "## Tabulated tests", "",
+                  "| test | metric | target | sd | fitted | (fitted - target) / sd |",
+                  "|---|---|---|---|---|---|"]
+        for sm in doc["summaries"]:
+            for tg in sm["targets"]:
+                unit = "" if "/" in tg["metric"] else " um"
+                lines.append(f"| {sm['name']} ({sm['pattern']}, {sm['freq_hz']:g} Hz) | "
+                             f"{tg['metric']} | {tg['value']:.4g}{unit} | {tg['sd']:.3g} | "
+                             f"{tg['fitted']:.4g}{unit} | {tg['z']:+.2f} |")
     lines += ["", f"Covariance: {doc.get('covariance', 'Gauss-Newton')}."]
     osc = [e for e in doc["experiments"] if "table_5_1_5_2" in e]
     if osc:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from pzh.conditioning import DriveEstimate, estimate_square_drive, phase_from_valve_commands
+from pzh.identify.summaries import SummaryTest, Target, check_metric
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.model import build_model
 from pzh.rig import DEFAULT_RIG, RigError, load_rig, rig_identity, rig_reference
@@ -89,6 +90,8 @@ class FitSpec:
     free: list[FreeParameter]
     validation: list[ExperimentSpec] = field(default_factory=list)
     """Experiments simulated with the fitted parameters and reported, not fitted."""
+    summaries: list[SummaryTest] = field(default_factory=list)
+    """Tabulated tests (:mod:`pzh.identify.summaries`): metrics instead of traces."""
     fixed: dict[str, float] = field(default_factory=dict)
     priors: dict[str, tuple[float, float]] = field(default_factory=dict)
     max_nfev: int = 40
@@ -139,6 +142,55 @@ def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
                           int(e.get("points_per_cycle", 100)), drive, gain_sd)
 
 
+def _summary_entry(e: dict, where: str, src: Path) -> SummaryTest:
+    """One ``[[summaries]]`` entry: the test as a table states it and its targets."""
+    from pzh.valves import parse_pattern
+
+    for key in ("name", "pattern", "frequency", "targets"):
+        if key not in e:
+            raise SpecError(f"{src}: {where}.{key} is required")
+    try:
+        parse_pattern(str(e["pattern"]))
+    except PatternError as exc:
+        raise SpecError(f"{src}: {where}.pattern: {exc}") from None
+    freq = _q(e["frequency"], "frequency", f"{where}.frequency", src)
+    charge = _q(e.get("charge", "6.5 mC"), "charge", f"{where}.charge", src)
+    if not (freq > 0 and charge > 0):
+        raise SpecError(f"{src}: {where}: frequency and charge must be > 0")
+    targets = []
+    if not isinstance(e["targets"], dict) or not e["targets"]:
+        raise SpecError(f"{src}: {where}.targets: give at least one, e.g. targets = "
+                        "{ pp = { value = \"44.9 um\", sd = \"5 %\" } }")
+    for name, tg in e["targets"].items():
+        key = f"{where}.targets.{name}"
+        try:
+            check_metric(name)
+        except ValueError as exc:
+            raise SpecError(f"{src}: {key}: {exc}") from None
+        ratio = "/" in name
+        if not isinstance(tg, dict) or set(tg) != {"value", "sd"}:
+            raise SpecError(f"{src}: {key}: write {{ value = ..., sd = ... }} (sd absolute "
+                            "or as \"5 %\")")
+        value = float(tg["value"]) if ratio else \
+            _q(tg["value"], "length", f"{key}.value", src) * 1e6
+        sd_text = str(tg["sd"]).strip()
+        if sd_text.endswith("%"):
+            sd = abs(value) * float(sd_text[:-1]) / 100.0
+        else:
+            sd = float(tg["sd"]) if ratio else _q(tg["sd"], "length", f"{key}.sd", src) * 1e6
+        if not sd > 0:
+            raise SpecError(f"{src}: {key}.sd must be > 0")
+        targets.append(Target(name, value, sd))
+    gain_sd = float(e.get("drive_gain_sd", 0.0))
+    if not 0.0 <= gain_sd < 0.2:
+        raise SpecError(f"{src}: {where}.drive_gain_sd = {gain_sd:g}: give the drive level's "
+                        "relative uncertainty in [0, 0.2)")
+    return SummaryTest(name=str(e["name"]), pattern=str(e["pattern"]), freq=freq,
+                       charge=charge, cycles=int(e.get("cycles", 4)),
+                       points_per_cycle=int(e.get("points_per_cycle", 200)),
+                       targets=tuple(targets), drive_gain_sd=gain_sd)
+
+
 def load_spec(path: str | Path) -> FitSpec:
     """Read and check a fit specification (TOML) before anything is simulated."""
     src = Path(path)
@@ -149,21 +201,24 @@ def load_spec(path: str | Path) -> FitSpec:
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{src}: not valid TOML ({exc})") from None
     check(FitFile, raw, str(src), SpecError, only_unknown=True)
-    unknown = set(raw) - {"fit", "experiments", "validation", "parameters", "fixed", "priors",
-                          "solver"}
+    unknown = set(raw) - {"fit", "experiments", "summaries", "validation", "parameters",
+                          "fixed", "priors", "solver"}
     if unknown:
         raise SpecError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: [fit], "
-                        "[[experiments]], [[validation]], [parameters], [fixed], [priors], "
-                        "[solver]")
+                        "[[experiments]], [[summaries]], [[validation]], [parameters], "
+                        "[fixed], [priors], [solver]")
     fit = raw.get("fit", {})
     try:
         rig = rig_reference(fit.get("rig", DEFAULT_RIG), src)
         rig_id = rig_identity(load_rig(rig))
     except RigError as exc:
         raise SpecError(f"{src}: fit.rig: {exc}") from None
-    exps = raw.get("experiments")
-    if not exps:
-        raise SpecError(f"{src}: no [[experiments]]; give at least one experiment description")
+    exps = raw.get("experiments", [])
+    summaries = [_summary_entry(e, f"summaries[{i}]", src)
+                 for i, e in enumerate(raw.get("summaries", []))]
+    if not exps and not summaries:
+        raise SpecError(f"{src}: no [[experiments]] and no [[summaries]]; give at least one "
+                        "experiment description or one tabulated test")
     especs = [_experiment_entry(e, f"experiments[{i}]", src) for i, e in enumerate(exps)]
     vspecs = [replace(_experiment_entry(e, f"validation[{i}]", src), drive_gain_sd=0.0)
               for i, e in enumerate(raw.get("validation", []))]
@@ -209,6 +264,7 @@ def load_spec(path: str | Path) -> FitSpec:
     budget = _q(sol["time_budget"], "time", "solver.time_budget", src) \
         if "time_budget" in sol else 600.0
     spec = FitSpec(name=fit.get("name", src.stem), source=src, rig=rig, experiments=especs,
+                   summaries=summaries,
                    free=free, validation=vspecs, fixed=fixed, priors=priors,
                    max_nfev=int(sol.get("max_nfev", 40)),
                    multistart=int(sol.get("multistart", 0)), seed=int(sol.get("seed", 0)),
@@ -229,6 +285,15 @@ def load_spec(path: str | Path) -> FitSpec:
                 raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) has no "
                                 "experiment.frequency")
             entries[i] = resolve_drive(e, ex, f"{src}: {table}[{i}]")
+    for sm in spec.summaries:
+        if sm.drive_gain_sd:
+            name = f"drive.gain[{sm.name}]"
+            if name in spec.priors:
+                raise SpecError(f"{src}: two tests named {sm.name}; give each a unique name")
+            sd = sm.drive_gain_sd
+            spec.free.append(FreeParameter(name, 1.0, max(0.5, 1 - 10 * sd), 1 + 10 * sd,
+                                           "log"))
+            spec.priors[name] = (1.0, sd)
     for e in spec.experiments:
         if e.drive_gain_sd:
             name = drive_gain_name(e.path)

@@ -1,0 +1,88 @@
+"""Fits to tabulated metrics (peak-to-peak, harmonics) instead of traces."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pzh.drives import triangular_charge
+from pzh.identify.experiments import experiment_function, prepare_summary
+from pzh.identify.spec import FitSpec
+from pzh.identify.summaries import SummaryTest, Target, metrics
+from pzh.metrics import harmonics
+from pzh.model import ModelOptions, build_model
+from pzh.rig import load_rig
+from pzh.simulate import SolverOptions, simulate
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*(vapour pressure|amplifier)")
+RIG = "nasser2000-double-ended"
+
+
+def _spec(tmp_path: Path) -> FitSpec:
+    return FitSpec(name="t", source=tmp_path / "t.toml", rig=RIG, experiments=[], free=[])
+
+
+def test_metric_sensitivities_match_central_differences(tmp_path):
+    """d(pp, h1, h3/h1)/d(theta) by the chain rule through IDAS's variational equations,
+    against central differences of plain simulations (a different integrator path)."""
+    model = build_model(load_rig(RIG))
+    test = SummaryTest(name="s", pattern="one-sided-B", freq=30.0, charge=6.5e-3, cycles=2,
+                       points_per_cycle=200, targets=(Target("pp", 0, 1), Target("h1", 0, 1),
+                                                      Target("h3/h1", 0, 1)))
+    pe = prepare_summary(test, _spec(tmp_path))
+    names = ["air.pipe_B", "fluid.viscosity"]
+    values = {"air.pipe_B": 0.004, "fluid.viscosity": 0.05}
+    tight = SolverOptions(method="idas", rtol=1e-7, atol=1e-7)
+    f = experiment_function(model, pe, names, values, tight)
+    y, J = f(np.array([values[n] for n in names]))
+    m, dm = metrics(test, np.asarray(y).ravel(), np.asarray(J))
+    d = triangular_charge(30.0, 6.5e-3, cycles=2, points_per_cycle=200)
+    for j, n in enumerate(names):
+        h = 1e-3 * values[n]
+        ms = []
+        for s in (+1, -1):
+            r = simulate(model, d, "one-sided-B", params={**values, n: values[n] + s * h},
+                         solver=tight)
+            ms.append(metrics(test, np.interp(pe.t, r.t, r.xc_um), np.zeros((pe.t.size, 1)))[0])
+        fd = (ms[0] - ms[1]) / (2 * h)
+        np.testing.assert_allclose(dm[:, j], fd, rtol=2e-3, atol=1e-6 * np.abs(fd).max())
+
+
+@pytest.mark.slow
+def test_a_fit_to_tabulated_metrics_recovers_the_truth(tmp_path):
+    """Peak-to-peak and 3rd-to-1st harmonic ratios at 10, 50 and 90 Hz, tabulated from a
+    network twice as fine as the fit's (pzh.metrics on plain simulations, not the fit's
+    metric code), with 1 % and 5 % uncertainties: air in pipe B and the viscosity come
+    back from a start a factor of 3 off."""
+    from pzh.identify import fit, load_spec
+
+    truth = {"air.pipe_B": 0.004, "fluid.viscosity": 0.05}
+    fine = build_model(load_rig(RIG), ModelOptions(lump_factor=2))
+    entries = []
+    for f in (10.0, 50.0, 90.0):
+        d = triangular_charge(f, 6.5e-3, cycles=4, points_per_cycle=400)
+        r = simulate(fine, d, "one-sided-B", params=truth)
+        last = r.t >= r.t[-1] - 1 / f - 1e-12
+        x = r.xc_um[last][:-1]
+        h = harmonics(r.t[last][:-1], x, f, orders=(1, 3))
+        entries.append(f"""
+[[summaries]]
+name = "osc-B-{f:g}Hz"
+pattern = "one-sided-B"
+frequency = "{f:g} Hz"
+cycles = 4
+targets.pp = {{ value = "{np.ptp(x):.6g} um", sd = "1 %" }}
+targets."h3/h1" = {{ value = {h[3] / h[1]:.6g}, sd = "5 %" }}
+""")
+    spec_file = tmp_path / "tables.toml"
+    spec_file.write_text('[fit]\nname = "tables"\n' + "".join(entries) + """
+[parameters]
+"air.pipe_B" = { guess = 0.012, min = 1e-5, max = 0.1 }
+"fluid.viscosity" = { guess = 0.15, min = 0.005, max = 1.0 }
+""")
+    res = fit(load_spec(spec_file), progress=False, jobs=2)
+    for n, v in truth.items():
+        assert abs(res.estimate[n] / v - 1) < 0.1, (n, res.estimate[n])
+        lo, hi = res.interval95[n]
+        assert lo < v < hi, (n, lo, hi)
+    assert all(abs(tg["z"]) < 2 for sm in res.summaries for tg in sm["targets"])
