@@ -234,9 +234,10 @@ def _plausibility(rig_ref: str, t: np.ndarray, sig: dict[str, np.ndarray],
                 break
         ref = next((sig[k] for k in ("current", "charge", "voltage", "displacement")
                     if k in sig), None)
-        if ref is not None and t.size >= 16:
+        if ref is not None and t.size >= 16 and np.ptp(t) > 0:
             n = t.size
-            y = ref - np.polyval(np.polyfit(t, ref, 1), t)
+            tn = (t - t[0]) / np.ptp(t)  # (a least-squares line on raw times may not converge)
+            y = ref - np.polyval(np.polyfit(tn, ref, 1), tn)
             spec = np.abs(np.fft.rfft(y * np.hanning(n)))
             f = np.fft.rfftfreq(n, d=(t[-1] - t[0]) / (n - 1))
             if spec.size > 2:
@@ -266,11 +267,21 @@ def _pattern(name: Any, kind: str, src: Path) -> Pattern | None:
     return pat
 
 
-def _q(value: Any, dim: str, key: str, src: Path) -> float:
+def _q(value: Any, dim: str, key: str, src: Path, positive: bool = False) -> float:
+    """A quantity of the description (finite; with ``positive`` above zero)."""
     try:
-        return parse_quantity(value, dim, key)
+        v = parse_quantity(value, dim, key)
     except UnitError as exc:
         raise ExperimentError(f"{src}: {exc}") from None
+    if not np.isfinite(v) or (positive and not v > 0):
+        raise ExperimentError(f"{src}: {key} = {value!r}: must be "
+                              + ("> 0" if positive else "finite") + f", e.g. "
+                              f"\"{EXAMPLE_VALUE.get(key.split('.')[-1], '1')}\"")
+    return v
+
+
+EXAMPLE_VALUE = {"resample": "10 kHz", "lowpass": "500 Hz", "vibrometer_half_range": "2500 um",
+                 "debounce": "2 ms", "frequency": "50 Hz"}
 
 
 EXAMPLE_UNIT = {"time": "s", "current": "mA", "charge": "mC", "voltage": "V", "length": "um",
@@ -376,6 +387,11 @@ def load_experiment(path: str | Path) -> Experiment:
     if len(set(names)) != len(names):
         raise ExperimentError(f"{src}: two roles map to the same CSV column; each role needs "
                               "its own column")
+    key = "file" if "file" in exp else "csv"
+    if not csv.is_file():
+        what = "is a folder" if csv.is_dir() else "no such file"
+        raise ExperimentError(f"{src}: experiment.{key}: {csv}: {what}; the path is "
+                              "relative to this description's folder")
     fmt = None
     if source_kind == "csv":
         try:
@@ -439,6 +455,9 @@ def load_experiment(path: str | Path) -> Experiment:
                               "file or remove repeated rows")
     rate_req = conf.get("resample")
     med = float(np.median(dt))
+    if med < 1e-9:
+        raise ExperimentError(f"{csv}, column {roles['time'][0]!r}: a sample every {med:.3g} s "
+                              "(faster than 1 GHz); check the time column's unit")
     # a uniform grid printed with few digits varies its steps by up to two print quanta
     # from their median
     quantum = time_quantum(csv, roles["time"][0], fmt) * roles["time"][1] if fmt else 0.0
@@ -458,7 +477,7 @@ def load_experiment(path: str | Path) -> Experiment:
             report.append(f"gap of {dt[i] * 1e3:.4g} ms ({dt[i] / med - 1:.0f} samples) "
                           f"at {t[i]:.6g} s interpolated")
     if rate_req is not None:
-        rate = _q(rate_req, "frequency", "conditioning.resample", src)
+        rate = _q(rate_req, "frequency", "conditioning.resample", src, positive=True)
         need = 8.0 * (t[-1] - t[0]) * rate * (len(sig) + 2)
         if need > MEMORY_BUDGET:
             raise ExperimentError(
@@ -481,11 +500,11 @@ def load_experiment(path: str | Path) -> Experiment:
     x = sig["displacement"]
     if "vibrometer_half_range" in conf:
         hr = _q(conf["vibrometer_half_range"], "length", "conditioning.vibrometer_half_range",
-                src)
+                src, positive=True)
         x, n = cond.unwrap_range(x, hr)
         report.append(f"vibrometer wrap of +-{hr * 1e6:g} um undone at {n} jump(s)")
     if "lowpass" in conf:
-        fc = _q(conf["lowpass"], "frequency", "conditioning.lowpass", src)
+        fc = _q(conf["lowpass"], "frequency", "conditioning.lowpass", src, positive=True)
         try:
             x = cond.zero_phase_lowpass(x, rate, fc, freq)
         except ValueError as exc:

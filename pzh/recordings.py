@@ -67,9 +67,10 @@ def read_tdms(path: Path, columns: dict[str, tuple[str, str | None]], time_from:
             raise RecordingError(f"{path}: channel {columns[time_from][0]!r} has no "
                                  "wf_increment property; map a time channel as columns.time")
         dt = float(props["wf_increment"])
-        if not dt > 0:
+        if not (np.isfinite(dt) and dt >= 1e-12):
             raise RecordingError(f"{path}: wf_increment = {dt!r} of channel "
-                                 f"{columns[time_from][0]!r} must be > 0")
+                                 f"{columns[time_from][0]!r}: give the sample interval in s "
+                                 "(at least 1e-12)")
         t0 = float(props.get("wf_start_offset", 0.0))
         out[TIME_FROM_WAVEFORM] = t0 + dt * np.arange(out[time_from].size)
     meta = {str(k): str(v) for k, v in f.properties.items()}

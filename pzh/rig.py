@@ -299,17 +299,23 @@ class Rig(_Model):
                     f"paths.{p.name}: starts at junction {p.from_!r}, which no path ends at; "
                     "a junction is the last node of the path whose 'to' names it"
                 )
-        for t in ("pump", "cylinder.A", "cylinder.B"):
-            if t not in ends:
-                raise ValueError(f"paths: no path reaches {t!r}; every cylinder port and the "
-                                 "pump need a path (a port without flow is a path to "
-                                 "'closed')")
-        for p in self.paths:
-            for end in (p.from_, p.to):
-                if _is_junction(end) and ends.count(end) < 2:
-                    raise ValueError(f"paths.{p.name}: junction {end!r} has one connection; "
-                                     "a junction joins two or more paths (check the name, or "
-                                     "end the path at a cylinder port, a reservoir or 'closed')")
+        # a unit (a cylinder port reached) needs the pump and both ports, and every junction
+        # joins two paths; a rig of lines alone (reservoirs, junctions, closed ends: the
+        # analytic cases) needs neither
+        # (a rig of lines alone may end one at a named node: the analytic cases' probes)
+        if {"cylinder.A", "cylinder.B"} & set(ends):
+            for t in ("pump", "cylinder.A", "cylinder.B"):
+                if t not in ends:
+                    raise ValueError(f"paths: no path reaches {t!r}; every cylinder port and "
+                                     "the pump need a path (a port without flow is a path to "
+                                     "'closed')")
+            for p in self.paths:
+                for end in (p.from_, p.to):
+                    if _is_junction(end) and ends.count(end) < 2:
+                        raise ValueError(
+                            f"paths.{p.name}: junction {end!r} has one connection; a junction "
+                            "joins two or more paths (check the name, or end the path at a "
+                            "cylinder port, a reservoir or 'closed')")
         valves = [s.valve for _, _, s in self.segments() if s.valve]
         for v in set(valves):
             if valves.count(v) > 1:

@@ -23,8 +23,9 @@ def _spec(tmp_path: Path) -> FitSpec:
 
 
 def test_metric_sensitivities_match_central_differences(tmp_path):
-    """d(pp, h1, h3/h1)/d(theta) by the chain rule through IDAS's variational equations,
-    against central differences of plain simulations (a different integrator path)."""
+    """d(pp, h1, h3/h1)/d(theta) by the chain rule through the fit's trace Jacobian (at a
+    fixed valve state: the modal integrator on one step plan), against central differences
+    of plain IDAS simulations at tight tolerances (another integrator)."""
     model = build_model(load_rig(RIG))
     test = SummaryTest(name="s", pattern="one-sided-B", freq=30.0, charge=6.5e-3, cycles=2,
                        points_per_cycle=200, targets=(Target("pp", 0, 1), Target("h1", 0, 1),
@@ -32,8 +33,8 @@ def test_metric_sensitivities_match_central_differences(tmp_path):
     pe = prepare_summary(test, _spec(tmp_path))
     names = ["air.pipe_B", "fluid.viscosity"]
     values = {"air.pipe_B": 0.004, "fluid.viscosity": 0.05}
-    tight = SolverOptions(method="idas", rtol=1e-7, atol=1e-7)
-    f = experiment_function(model, pe, names, values, tight)
+    tight = SolverOptions(method="idas", rtol=1e-8, atol=1e-8)
+    f = experiment_function(model, pe, names, values, SolverOptions())
     y, J = f(np.array([values[n] for n in names]))
     m, dm = metrics(test, np.asarray(y).ravel(), np.asarray(J))
     d = triangular_charge(30.0, 6.5e-3, cycles=2, points_per_cycle=200)
