@@ -506,7 +506,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     print(result.table())
     for w in result.warnings:
         print(f"warning: {w}")
-    print("fit quality (residual rms against the trace's noise level):")
+    if result.experiments:
+        print("fit quality (residual rms against the trace's noise level):")
     for e in result.experiments:
         print(f"  {e['name']:24s} rms {e['rms_um']:.3g} um = {e['rms_over_noise']:.2f}x the "
               f"noise ({e['noise_um']:.3g} um), lag-1 autocorrelation {e['residual_lag1']:+.2f}")

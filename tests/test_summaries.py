@@ -49,7 +49,6 @@ def test_metric_sensitivities_match_central_differences(tmp_path):
         np.testing.assert_allclose(dm[:, j], fd, rtol=2e-3, atol=1e-6 * np.abs(fd).max())
 
 
-@pytest.mark.slow
 def test_a_fit_to_tabulated_metrics_recovers_the_truth(tmp_path):
     """Peak-to-peak and 3rd-to-1st harmonic ratios at 10, 50 and 90 Hz, tabulated from a
     network twice as fine as the fit's (pzh.metrics on plain simulations, not the fit's
@@ -87,3 +86,28 @@ targets."h3/h1" = {{ value = {h[3] / h[1]:.6g}, sd = "5 %" }}
         lo, hi = res.interval95[n]
         assert lo < v < hi, (n, lo, hi)
     assert all(abs(tg["z"]) < 2 for sm in res.summaries for tg in sm["targets"])
+
+
+def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):
+    """The thesis-tables set of identification/results (viscosity at MIL-H-5606's low end)
+    has a mode near 251 Hz: on the 5th harmonic of a 50 Hz test it is flagged, on a 40 Hz
+    test it is not; the amplifier's limits are reported per test."""
+    import json
+
+    from pzh.identify.experiments import _models
+    from pzh.identify.plausibility import plausibility
+
+    doc = json.loads((Path(__file__).resolve().parents[1] / "identification" / "results"
+                      / "thesis-tables" / "result.json").read_text())
+    values = {**doc["fixed"], **{k: v["estimate"] for k, v in doc["parameters"].items()
+                                 if not k.startswith("drive.")}}
+    spec = _spec(tmp_path)
+    flags = {}
+    for f in (50.0, 40.0):
+        test = SummaryTest(name=f"osc-{f:g}", pattern="one-sided-B", freq=f, charge=6.5e-3,
+                           cycles=2, points_per_cycle=200, targets=(Target("pp", 1, 1),))
+        exps = [prepare_summary(test, spec)]
+        flags[f] = plausibility(exps, _models(spec, exps), values)
+    assert any("lies on harmonic 5 of the 50 Hz test" in w for w in flags[50.0])
+    assert not any("lies on harmonic" in w for w in flags[40.0])
+    assert any("beyond the amplifier's 150 V" in w for w in flags[40.0])

@@ -23,6 +23,7 @@ from pzh.identify.experiments import (
     compare,
     prepare,
 )
+from pzh.identify.plausibility import plausibility
 from pzh.identify.spec import FitSpec, drive_gain_name
 from pzh.io import load_experiment
 from pzh.metrics import displacement_per_cycle
@@ -128,6 +129,8 @@ class FitResult:
     validation: list[dict] = field(default_factory=list)
     summaries: list[dict] = field(default_factory=list)
     """Per tabulated test: every target with its value, sd, the fitted metric and z."""
+    plausibility: list[str] = field(default_factory=list)
+    """What is unphysical or suspect at the estimate (:mod:`pzh.identify.plausibility`)."""
 
     def table(self) -> str:
         lines = [f"{'parameter':28s} {'estimate':>12s} {'std error':>11s} "
@@ -278,6 +281,10 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         point = objective(phi)
         result = _summarise(spec, exps, names, phi, point, objective.best_cost, objective.nfev,
                             time.perf_counter() - t_start, status)
+        physical = {k: v for k, v in result.estimate.items() if not k.startswith("drive.")}
+        result.plausibility = plausibility(exps, _models(spec, exps),
+                                           {**spec.fixed, **physical}, solver)
+        result.warnings += result.plausibility
         if spec.validation:
             result.validation = validate(spec, result.estimate, solver)
             result.warnings += [v["warning"] for v in result.validation if v.get("warning")]

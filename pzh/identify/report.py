@@ -44,6 +44,7 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
                        for row in result.validation],
         "traces": result.traces,
         "summaries": result.summaries,
+        "plausibility": result.plausibility,
     }
     return write_text(out / "result.json", json.dumps(doc, indent=1))
 

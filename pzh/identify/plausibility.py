@@ -1,0 +1,73 @@
+"""Is a fitted set physical? Checks of the identified model on its own tests, reported with
+the fit (``result.json``: ``plausibility``; the report's warnings).
+
+A fit minimises residuals; it does not know that the lumped model does not cavitate, that
+the amplifier clips, or that a nearly undamped resonance placed on a harmonic of a test
+frequency can fit a table for the wrong reason. Each test is simulated once at the estimate
+and the unit is linearised at rest (valve B open, the one-sided tests' state):
+
+- a node below the vapour pressure, and the stack voltage or current beyond the amplifier's
+  limits (the simulation's own warnings, per test);
+- a mode up to the 5th harmonic of the fastest test with a damping ratio under 0.02:
+  lightly damped enough to ring for tens of cycles where the tests excite it (the line
+  modes far above, lightly damped by the lumped laminar resistance, are not flagged);
+- such a mode (damping under 0.1) within 3 % of a harmonic (1st to 5th) of a test's drive
+  frequency: the fit may be using the resonance to move that test's metrics.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from pzh.identify.experiments import PreparedExperiment, _drive, _schedule, model_key
+from pzh.model import UnitModel
+from pzh.simulate import SolverOptions, simulate
+from pzh.valves import split_timing
+
+LIGHT_DAMPING = 0.02
+COINCIDENT_DAMPING = 0.1
+COINCIDENCE = 0.03
+
+
+def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], UnitModel],
+                 values: dict[str, float], solver: SolverOptions | None = None) -> list[str]:
+    """What is unphysical or suspect about ``values`` on the tests ``exps`` (one line each)."""
+    from pzh.linear import linearize
+
+    model_values, timing = split_timing(values)
+    out: list[str] = []
+    for pe in exps:
+        model = models[model_key(pe)]
+        p = {k: v for k, v in model_values.items() if k in model.p_names}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                r = simulate(model, _drive(model, pe), valves=_schedule(model, pe, timing),
+                             params=p, solver=solver)
+            except RuntimeError as exc:
+                out.append(f"{pe.exp.name}: not simulated at the estimate ({exc})")
+                continue
+        out += [f"{pe.exp.name}: {w}" for w in r.warnings]
+    model = next(iter(models.values()))
+    p = {k: v for k, v in model_values.items() if k in model.p_names}
+    lm = linearize(model, "B-open", "charge", None, p)
+    freqs = sorted({pe.exp.freq for pe in exps if pe.exp.freq})
+    band = 5.0 * (1.0 + COINCIDENCE) * max(freqs, default=0.0)
+    for row in lm.pole_table():
+        fn, zeta = row["fn_hz"], row["zeta"]
+        if fn > band:
+            break
+        if zeta < LIGHT_DAMPING:
+            out.append(f"a lightly damped mode at {fn:.4g} Hz (damping ratio {zeta:.3g}): the "
+                       "fitted set rings for tens of cycles; check that the damping is "
+                       "physical")
+        if zeta < COINCIDENT_DAMPING:
+            for f in freqs:
+                k = int(np.clip(round(fn / f), 1, 5))
+                if abs(fn - k * f) < COINCIDENCE * k * f:
+                    out.append(f"the mode at {fn:.4g} Hz (damping ratio {zeta:.3g}) lies on "
+                               f"harmonic {k} of the {f:g} Hz test: the fit may be using the "
+                               "resonance to move that test's metrics")
+    return out
