@@ -89,25 +89,29 @@ targets."h3/h1" = {{ value = {h[3] / h[1]:.6g}, sd = "5 %" }}
 
 
 def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):
-    """The thesis-tables set of identification/results (viscosity at MIL-H-5606's low end)
-    has a mode near 251 Hz: on the 5th harmonic of a 50 Hz test it is flagged, on a 40 Hz
-    test it is not; the amplifier's limits are reported per test."""
+    """The recorded thesis-tables set with a thin oil (0.004 Pa s): its slowest oscillating
+    mode (found here from the linearisation) on the 3rd harmonic of a test is flagged, the
+    same test a fifth lower in frequency is not; the amplifier's limits are reported."""
     import json
 
     from pzh.identify.experiments import _models
     from pzh.identify.plausibility import plausibility
+    from pzh.linear import linear_model
 
     doc = json.loads((Path(__file__).resolve().parents[1] / "identification" / "results"
                       / "thesis-tables" / "result.json").read_text())
     values = {**doc["fixed"], **{k: v["estimate"] for k, v in doc["parameters"].items()
-                                 if not k.startswith("drive.")}}
+                                 if not k.startswith("drive.")}, "fluid.viscosity": 0.004}
+    lm = linear_model(load_rig(RIG), "B-open", params=values)
+    mode = next(r for r in lm.pole_table() if r["zeta"] < 0.05 and r["imag"] > 0)
     spec = _spec(tmp_path)
     flags = {}
-    for f in (50.0, 40.0):
-        test = SummaryTest(name=f"osc-{f:g}", pattern="one-sided-B", freq=f, charge=6.5e-3,
+    for f in (mode["fn_hz"] / 3, mode["fn_hz"] / 3.6):
+        test = SummaryTest(name=f"osc-{f:.0f}", pattern="one-sided-B", freq=f, charge=6.5e-3,
                            cycles=2, points_per_cycle=200, targets=(Target("pp", 1, 1),))
         exps = [prepare_summary(test, spec)]
         flags[f] = plausibility(exps, _models(spec, exps), values)
-    assert any("lies on harmonic 5 of the 50 Hz test" in w for w in flags[50.0])
-    assert not any("lies on harmonic" in w for w in flags[40.0])
-    assert any("beyond the amplifier's 150 V" in w for w in flags[40.0])
+    on, off = flags.values()
+    assert any("lies on harmonic 3 of the" in w for w in on), on
+    assert not any("lies on harmonic" in w for w in off), off
+    assert any("beyond the amplifier's 150 V" in w for w in on)

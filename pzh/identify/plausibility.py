@@ -8,11 +8,14 @@ and the unit is linearised at rest (valve B open, the one-sided tests' state):
 
 - a node below the vapour pressure, and the stack voltage or current beyond the amplifier's
   limits (the simulation's own warnings, per test);
-- a mode up to the 5th harmonic of the fastest test with a damping ratio under 0.02:
+- a mode up to the 9th harmonic of the fastest test with a damping ratio under 0.02 (a
+  triangular charge's k-th harmonic is 1/k^2 of its fundamental: the 7th and 9th still
+  move the trace where a resonance multiplies them by 25 or more):
   lightly damped enough to ring for tens of cycles where the tests excite it (the line
   modes far above, lightly damped by the lumped laminar resistance, are not flagged);
-- such a mode (damping under 0.1) within 3 % of a harmonic (1st to 5th) of a test's drive
-  frequency: the fit may be using the resonance to move that test's metrics.
+- a mode with a damping ratio under 0.05 (a resonant gain over 10) within 3 % of a
+  harmonic (1st to 9th) of a test's drive frequency: the fit may be using the resonance to
+  move that test's metrics.
 """
 
 from __future__ import annotations
@@ -27,8 +30,9 @@ from pzh.simulate import SolverOptions, simulate
 from pzh.valves import split_timing
 
 LIGHT_DAMPING = 0.02
-COINCIDENT_DAMPING = 0.1
+COINCIDENT_DAMPING = 0.05
 COINCIDENCE = 0.03
+HARMONICS = 9
 
 
 def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], UnitModel],
@@ -54,7 +58,7 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
     p = {k: v for k, v in model_values.items() if k in model.p_names}
     lm = linearize(model, "B-open", "charge", None, p)
     freqs = sorted({pe.exp.freq for pe in exps if pe.exp.freq})
-    band = 5.0 * (1.0 + COINCIDENCE) * max(freqs, default=0.0)
+    band = HARMONICS * (1.0 + COINCIDENCE) * max(freqs, default=0.0)
     for row in lm.pole_table():
         fn, zeta = row["fn_hz"], row["zeta"]
         if fn > band:
@@ -65,7 +69,7 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
                        "physical")
         if zeta < COINCIDENT_DAMPING:
             for f in freqs:
-                k = int(np.clip(round(fn / f), 1, 5))
+                k = int(np.clip(round(fn / f), 1, HARMONICS))
                 if abs(fn - k * f) < COINCIDENCE * k * f:
                     out.append(f"the mode at {fn:.4g} Hz (damping ratio {zeta:.3g}) lies on "
                                f"harmonic {k} of the {f:g} Hz test: the fit may be using the "
