@@ -506,6 +506,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
     print(result.table())
     for w in result.warnings:
         print(f"warning: {w}")
+    if result.plausibility:
+        print("plausibility of the fitted set (each test simulated at the estimate):")
+    for w in result.plausibility:
+        print(f"  {w}")
     if result.experiments:
         print("fit quality (residual rms against the trace's noise level):")
     for e in result.experiments:

@@ -284,7 +284,6 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         physical = {k: v for k, v in result.estimate.items() if not k.startswith("drive.")}
         result.plausibility = plausibility(exps, _models(spec, exps),
                                            {**spec.fixed, **physical}, solver)
-        result.warnings += result.plausibility
         if spec.validation:
             result.validation = validate(spec, result.estimate, solver)
             result.warnings += [v["warning"] for v in result.validation if v.get("warning")]

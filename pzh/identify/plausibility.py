@@ -1,5 +1,6 @@
 """Is a fitted set physical? Checks of the identified model on its own tests, reported with
-the fit (``result.json``: ``plausibility``; the report's warnings).
+the fit beside its statistical warnings (``FitResult.plausibility``, ``result.json``, the
+report and ``pzh fit``'s output).
 
 A fit minimises residuals; it does not know that the lumped model does not cavitate, that
 the amplifier clips, or that a nearly undamped resonance placed on a harmonic of a test
@@ -56,7 +57,8 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
         out += [f"{pe.exp.name}: {w}" for w in r.warnings]
     model = next(iter(models.values()))
     p = {k: v for k, v in model_values.items() if k in model.p_names}
-    lm = linearize(model, "B-open", "charge", None, p)
+    lm = linearize(model, "B-open", "voltage" if model.control == "voltage" else "charge",
+                   None, p)
     freqs = sorted({pe.exp.freq for pe in exps if pe.exp.freq})
     band = HARMONICS * (1.0 + COINCIDENCE) * max(freqs, default=0.0)
     for row in lm.pole_table():

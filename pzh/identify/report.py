@@ -112,6 +112,8 @@ def write_report(result_json: str | Path) -> Path:
         lines.append(f"| `{n}` | " + " | ".join(f"{C[i, j]:+.2f}" for j in range(len(names)))
                      + " |")
     lines += ["", "## Warnings", ""] + ([f"- {w}" for w in doc["warnings"]] or ["- none"])
+    lines += ["", "## Plausibility of the fitted set", ""] + (
+        [f"- {w}" for w in doc.get("plausibility", [])] or ["- nothing unphysical found"])
     lines += ["", "## Experiments", "",
               "| experiment | kind | f [Hz] | samples | noise [um] | rms [um] | rms / noise "
               "| lag-1 | NRMSE |",
