@@ -10,14 +10,14 @@ functions of the last cycle of the trace, and their derivatives follow from the 
 Jacobian by the chain rule (:func:`metrics`). Each residual is ``(metric - value) / sd``, a
 row like a prior's: the stated uncertainty is its scale.
 
-What a table can and cannot give: a quantity measured on the rig (table 5.2's peak-to-peak,
-fig. 5.27's DC gain read off a plot, with the reading's uncertainty) is a target. A quantity
-given only relative to another model (table 5.1 prints simulated/measured - 1 of the
-thesis's own simulation) is not a measurement of the rig: it becomes one only with that
-simulation's own values, which the thesis does not print; it can still check a fitted set
-(the ratio of two harmonics of the measured trace, where both columns are printed against
-one simulation, is the ratio of the simulation's times the ratio of the two (1 + pct/100)
-factors), never replace a measured value.
+What a table can and cannot give: a quantity measured on the rig (table 5.2's peak-to-peak)
+is a target, with the table's uncertainty. A quantity of another model is not: fig. 5.27 is
+the thesis's simulated response (its caption), and table 5.1 prints simulated/measured - 1
+of that simulation, whose own harmonic amplitudes are not printed. Table 5.1 yields a
+measured quantity only through that simulation: the measured ratio of two harmonics is the
+simulation's ratio times the ratio of the two (1 + pct/100) factors, and the simulation's
+ratio has to be read off its response; such a derived target carries the reading's
+uncertainty (identification/thesis-tables.toml, docs/thesis.md).
 """
 
 from __future__ import annotations
