@@ -105,10 +105,6 @@ def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDriv
     if not isinstance(table, dict):
         raise ExperimentError(f"{src}: [drive] must be a table, e.g. [drive] waveform = "
                               "\"square-current\", charge = \"6.5 mC\", tolerance = \"2 %\"")
-    allowed = {"waveform", "charge", "level", "tolerance", "phase"}
-    if set(table) - allowed:
-        raise ExperimentError(f"{src}: unknown key(s) drive.{sorted(set(table) - allowed)}; "
-                              f"allowed: {sorted(allowed)}")
     if table.get("waveform", "square-current") != "square-current":
         raise ExperimentError(f"{src}: drive.waveform = {table['waveform']!r}; pzh knows "
                               "\"square-current\" (a current amplifier with a square command)")
@@ -310,12 +306,8 @@ def load_experiment(path: str | Path) -> Experiment:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ExperimentError(f"{src}: not valid TOML ({exc})") from None
     check(ExperimentFile, spec, str(src), ExperimentError, only_unknown=True)
-    unknown = set(spec) - {"experiment", "columns", "conditioning", "drive", "csv"}
-    if unknown:
-        raise ExperimentError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: "
-                              "[experiment], [columns], [conditioning], [drive], [csv]")
     csv_keys = spec.get("csv", {})
-    if not isinstance(csv_keys, dict) or set(csv_keys) - {"encoding", "delimiter", "decimal"}:
+    if not isinstance(csv_keys, dict):
         raise ExperimentError(f"{src}: [csv] takes encoding, delimiter and decimal, e.g. "
                               "[csv] delimiter = \";\" decimal = \",\"")
     exp = spec.get("experiment")
@@ -328,10 +320,6 @@ def load_experiment(path: str | Path) -> Experiment:
                               ".tdms or .mat recording) is required, one of them")
     recording = (src.parent / str(exp.get("file", exp.get("csv")))).resolve()
     source_kind = {".tdms": "tdms", ".mat": "mat"}.get(recording.suffix.lower(), "csv")
-    allowed_exp = {"name", "csv", "file", "rig", "kind", "pattern", "frequency", "notes"}
-    if set(exp) - allowed_exp:
-        raise ExperimentError(f"{src}: unknown key(s) experiment.{sorted(set(exp) - allowed_exp)};"
-                              f" allowed: {sorted(allowed_exp)}")
     kind = exp["kind"]
     if kind not in ("oscillation", "pumping"):
         raise ExperimentError(f"{src}: experiment.kind = {kind!r}; use 'oscillation' or "
@@ -376,11 +364,6 @@ def load_experiment(path: str | Path) -> Experiment:
         raise ExperimentError(f"{src}: experiment.rig: {exc}") from None
 
     conf = spec.get("conditioning", {})
-    allowed_c = {"vibrometer_half_range", "lowpass", "resample", "gaps", "remove_offset",
-                 "remove_drift", "open_level", "closed_level", "debounce"}
-    if set(conf) - allowed_c:
-        raise ExperimentError(f"{src}: unknown key(s) conditioning.{sorted(set(conf) - allowed_c)};"
-                              f" allowed: {sorted(allowed_c)}")
 
     csv = recording
     names = [c for c, *_ in roles.values()]

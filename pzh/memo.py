@@ -43,11 +43,5 @@ class Memo:
         self._store.pop(key, None)
         self.get(key, lambda: value)
 
-    def __contains__(self, key: Hashable) -> bool:
-        return key in self._store
-
-    def __len__(self) -> int:
-        return len(self._store)
-
     def clear(self) -> None:
         self._store.clear()

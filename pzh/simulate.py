@@ -26,10 +26,8 @@ from pzh.valves import (
     ValveSchedule,
     input_grid,
     make_schedule,
-    recorded_schedule,
     timing_value,
     valve_modes,
-    valve_times,
 )
 
 
@@ -298,24 +296,3 @@ def final_output_gradient(
         grad[n] = float(dy[0, j] + (yp[0, model.p_names.index(n)] if n in model.p_names
                                     else 0.0))
     return float(val.ravel()[0]), grad
-
-
-def simulate_recorded(
-    model: UnitModel,
-    t: np.ndarray,
-    w: np.ndarray,
-    windows: dict[str, list[tuple[float, float]]] | None = None,
-    fixed: dict[str, float] | None = None,
-    kind: str = "charge",
-    params: dict[str, float] | np.ndarray | None = None,
-    transition_time: float | None = None,
-    solver: SolverOptions | None = None,
-) -> SimResult:
-    """Simulate the unit on a recorded test: the conditioned charge (or voltage) ``w`` on the
-    samples ``t``, and the valve command windows taken from the recorded commands (or fixed
-    openings). The result is on the recording's samples (plus the valve switch times)."""
-    drive = Drive(t=np.asarray(t, float) - float(t[0]), w=np.asarray(w, float),
-                  kind="voltage" if kind == "voltage" else "charge", label="recorded drive")
-    sched = recorded_schedule(valve_times(model.rig, transition_time), windows, float(t[0]),
-                              fixed)
-    return simulate(model, drive, valves=sched, params=params, solver=solver)

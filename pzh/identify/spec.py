@@ -118,10 +118,6 @@ def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
     """One ``[[experiments]]`` (or ``[[validation]]``) entry, checked."""
     if "file" not in e:
         raise SpecError(f"{src}: {where}.file is required")
-    extra = set(e) - {"file", "weight", "window", "points_per_cycle", "drive", "drive_gain_sd"}
-    if extra:
-        raise SpecError(f"{src}: {where}: unknown key(s) {sorted(extra)}; allowed: file, "
-                        "weight, window, points_per_cycle, drive, drive_gain_sd")
     w = float(e.get("weight", 1.0))
     if not w > 0:
         raise SpecError(f"{src}: {where}.weight must be > 0")
@@ -201,12 +197,6 @@ def load_spec(path: str | Path) -> FitSpec:
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{src}: not valid TOML ({exc})") from None
     check(FitFile, raw, str(src), SpecError, only_unknown=True)
-    unknown = set(raw) - {"fit", "experiments", "summaries", "validation", "parameters",
-                          "fixed", "priors", "solver"}
-    if unknown:
-        raise SpecError(f"{src}: unknown table(s) {sorted(unknown)}; allowed: [fit], "
-                        "[[experiments]], [[summaries]], [[validation]], [parameters], "
-                        "[fixed], [priors], [solver]")
     fit = raw.get("fit", {})
     try:
         rig = rig_reference(fit.get("rig", DEFAULT_RIG), src)
