@@ -107,6 +107,54 @@ def inertance_factor(frequency: float, mu: float, rho: float, D: float) -> float
     return 4.0 / 3.0 if frequency < critical_frequency(mu, rho, D / 2.0) else 1.0
 
 
+UNSTEADY_FRICTION_TERMS: tuple[tuple[float, float], ...] = (
+    (25.0, 0.52375), (111.8034, 1.28261), (500.0, 2.64903), (2236.068, 5.43967),
+    (10000.0, 14.70275),
+)
+"""``(n_i, c_i)`` of :func:`unsteady_friction_ratio`: rates log-spaced from 25 to 1e4 in
+dimensionless frequency ``s r^2/nu``, weights fitted (non-negative least squares, real and
+imaginary parts each relative to the exact one) to :func:`womersley_impedance_ratio` on
+``|s| r^2/nu`` in [0.01, 1e4]; both parts within 1 % there (tests/test_friction.py). Above
+1e4 the approximation's resistance stays near 26 R_0 while the exact one grows like the
+square root of the frequency."""
+
+
+def womersley_impedance_ratio(sigma: complex | Any) -> complex | Any:
+    r"""Series impedance per length of a round pipe over its steady laminar resistance, exact.
+
+    Fully developed laminar flow oscillating in a pipe of radius ``r`` (Womersley's velocity
+    profile): :math:`Z(s)/R_0 = (\sigma/8)/(1 - 2 I_1(\sqrt\sigma)/(\sqrt\sigma
+    I_0(\sqrt\sigma)))`, :math:`\sigma = s r^2/\nu`, :math:`R_0 = 8\mu/(\pi r^4)` per
+    length. Its low-frequency limit is :math:`R_0 + \tfrac43 \rho s/A` (eq. 3.53's 4/3);
+    at high frequency the resistance grows like :math:`\sqrt\sigma` (the viscous boundary
+    layer) and the inertance tends to :math:`\rho/A` (eq. 3.53's 1).
+
+    >>> z = womersley_impedance_ratio(1e-3j)
+    >>> round(float(z.real), 6), round(float(z.imag) / 1e-3, 4)
+    (1.0, 0.1667)
+    """
+    import numpy as np
+    from scipy.special import ive
+
+    b = np.sqrt(sigma)
+    return (sigma / 8.0) / (1.0 - 2.0 * ive(1, b) / (b * ive(0, b)))
+
+
+def unsteady_friction_ratio(sigma: complex | Any) -> complex | Any:
+    r"""The model's frequency-dependent friction, :math:`Z/R_0 = 1 + \sigma/8 + \sum_i c_i
+    \sigma/(\sigma + n_i)` (an exponential sum for Zielke's weighting function).
+
+    Each term is one state per branch in :mod:`pzh.model` (``fluid.line_friction =
+    "unsteady"``): the branch flow low-pass filtered at the rate :math:`n_i \nu/r^2`, its
+    difference from the flow adding :math:`c_i R_0 l (q - y_i)` to the pressure drop. At
+    steady flow the terms vanish; their low-frequency sum is the 4/3 of the inertance.
+
+    >>> bool(abs(unsteady_friction_ratio(300j) / womersley_impedance_ratio(300j) - 1) < 0.01)
+    True
+    """
+    return 1.0 + sigma / 8.0 + sum(c * sigma / (sigma + n) for n, c in UNSTEADY_FRICTION_TERMS)
+
+
 def thin_wall_compliance(D: float, t: float, E: float) -> float:
     r"""Volumetric compliance of a thin-walled pipe, :math:`C_{pv} = D/(t E)` [1/Pa].
 

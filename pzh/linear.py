@@ -280,16 +280,19 @@ def first_converged(rows: list[dict], threshold_pct: float = 1.0) -> int | None:
 # exact line (telegraph equations)
 
 
-def line_input_impedance(freqs_hz: np.ndarray, R: float, I: float, C: float, L: float):
+def line_input_impedance(freqs_hz: np.ndarray, R: float, I: float, C: float, L: float,
+                         series: np.ndarray | None = None):
     """Input impedance ``p(0)/q(0)`` of a uniform line blocked at ``x = L`` [Pa s/m^3].
 
-    Telegraph equations with per-length resistance ``R``, inertance ``I`` and capacitance
-    ``C``: ``Z_c = sqrt((R + jwI)/(jwC))``, ``gamma = sqrt((R + jwI) jwC)``,
-    ``Z_in = Z_c coth(gamma L)``.
+    Telegraph equations with per-length series impedance ``Z = R + jwI`` (or ``series``,
+    its values at ``freqs_hz``, e.g. the exact laminar one of
+    :func:`pzh.fluid.womersley_impedance_ratio` times ``R``) and capacitance ``C``:
+    ``Z_c = sqrt(Z/(jwC))``, ``gamma = sqrt(Z jwC)``, ``Z_in = Z_c coth(gamma L)``.
     """
     s = 2j * np.pi * np.asarray(freqs_hz)
-    Zc = np.sqrt((R + s * I) / (s * C))
-    g = np.sqrt((R + s * I) * s * C)
+    Z = R + s * I if series is None else np.asarray(series)
+    Zc = np.sqrt(Z / (s * C))
+    g = np.sqrt(Z * s * C)
     return Zc / np.tanh(g * L)
 
 
@@ -306,13 +309,13 @@ def lumped_line_input_impedance(freqs_hz: np.ndarray, R: float, I: float, C: flo
 
 
 def line_rig(D: float, L: float, lumps: int, mu: float = 0.03, rho: float = 860.0,
-             B: float = 1.5e9, p_i: float = 1e6) -> Rig:
+             B: float = 1.5e9, p_i: float = 1e6, line_friction: str = "steady") -> Rig:
     """A uniform dead-ended line (no air, rigid wall) as a rig, for the telegraph check."""
     return Rig.model_validate({
         "name": f"line-{lumps}",
         "fluid": {"density": f"{rho} kg/m^3", "viscosity": f"{mu} Pa*s",
                   "bulk_modulus": f"{B} Pa", "fill_pressure": f"{p_i} Pa",
-                  "air_fraction": 0.0, "air_law": "linear"},
+                  "air_fraction": 0.0, "air_law": "linear", "line_friction": line_friction},
         "stack": {"stiffness": "37 N/um", "free_stroke": "110 um", "rated_voltage": "150 V",
                   "capacitance": "39 uF"},
         "mechanics": {"rod_mass": "0.05 kg", "rod_stiffness": "1e8 N/m",

@@ -80,6 +80,7 @@ class ModelOptions:
     volumes: Literal["variable", "fixed"] | None = None  # None: the rig's cylinder.volumes
     control: Literal["charge", "current", "voltage"] | None = None  # None: the rig's stack
     lump_factor: int = 1
+    line_friction: Literal["steady", "unsteady"] | None = None  # None: the rig's fluid
     inertia_cutoff: float | None = None
     """Hz. Branches whose lump alone resonates above this (``1/(2 pi sqrt(I C))``) lose their
     inertance and become algebraic (``q = dp/R``), as a short pipe with fluid inertia off in
@@ -224,6 +225,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
         air_law = "polytropic" if opts.pumping else "linear"
     volumes = opts.volumes or rig.cylinder.volumes
     control = opts.control or rig.stack.control
+    unsteady = (opts.line_friction or rig.fluid.line_friction) == "unsteady"
     net = build_network(rig, lump_factor=opts.lump_factor)
     groups = rig.groups()
 
@@ -260,9 +262,11 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     x_names = [f"q:{b.name}" for b in branches] + [f"p:{net.nodes[i].name}" for i in state_nodes]
     w_kind = "voltage" if control == "voltage" else "charge"
     x_names += ["w", "x_r", "v_r", "x_p", "v_p", "x_c", "v_c"]
+    terms = fl.UNSTEADY_FRICTION_TERMS if unsteady else ()
+    x_names += [f"y{i + 1}:{b.name}" for b in branches for i in range(len(terms))]
     x_scale = np.array(
         [SCALES["q"]] * nq + [SCALES["p"]] * nn + [SCALES[w_kind]]
-        + [SCALES["x"], SCALES["v"]] * 3
+        + [SCALES["x"], SCALES["v"]] * 3 + [SCALES["q"]] * (nq * len(terms))
     )
     X = ca.SX.sym("x", len(x_names))
     Xp = X * x_scale  # physical (pressures relative to p_i)
@@ -299,7 +303,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     def lump_I(li: int):
         lp = net.lumps[li]
         kappa = 1.0
-        if f_corr is not None:
+        if f_corr is not None and not unsteady:
             kappa = fl.inertance_factor(f_corr, rig.fluid.viscosity, rig.fluid.density, lp.D)
         return fl.inertance(rho, lp.length, lp.A, kappa)
 
@@ -324,9 +328,23 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     piston_disp = {"pump": -x_p, "cylinder.A": -x_c, "cylinder.B": +x_c}
 
     # ------------------------------------------------------------ fluid equations
-    ode_q = []
-    for b in branches:
-        ode_q.append((p_rel(b.up) - p_rel(b.down) - lump_R(b.lump) * q[id(b)]) / lump_I(b.lump))
+    # Frequency-dependent laminar friction (fluid.line_friction = "unsteady"): each term of
+    # fluid.unsteady_friction_ratio is a state y_i, the branch flow low-pass filtered at
+    # n_i nu/r^2; the lump's straight length adds c_i R_l (q - y_i) to its pressure drop
+    # (R_l: Hagen-Poiseuille of that length; the minor losses stay steady).
+    y0 = len(x_names) - nq * len(terms)
+    ode_q, ode_y = [], []
+    for k, b in enumerate(branches):
+        lp = net.lumps[b.lump]
+        drop = lump_R(b.lump) * q[id(b)]
+        if terms:
+            R_l = fl.resistance(mu, lp.length, lp.D, lp.A)
+            rate = mu / rho / (lp.D / 2.0) ** 2
+            for i, (n_i, c_i) in enumerate(terms):
+                y_i = Xp[y0 + k * len(terms) + i]
+                drop = drop + c_i * R_l * (q[id(b)] - y_i)
+                ode_y.append(n_i * rate * (q[id(b)] - y_i))
+        ode_q.append((p_rel(b.up) - p_rel(b.down) - drop) / lump_I(b.lump))
     z_expl = []  # valve flows as explicit functions of x, u, p (scaled)
     for k, b in enumerate(valves):
         G_open = 1.0 / lump_R(b.lump)
@@ -419,7 +437,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
         F_out / m_c,
     ]
 
-    ode_phys = ca.vertcat(*ode_q, *ode_p, *ode_mech)
+    ode_phys = ca.vertcat(*ode_q, *ode_p, *ode_mech, *ode_y)
     ode = ode_phys / x_scale
     z_expl_v = ca.vertcat(*z_expl) if z_expl else ca.SX(0, 1)
     alg_s = Z - z_expl_v

@@ -94,6 +94,20 @@ class Fluid(_Model):
     air_law: Literal["linear", "polytropic", "auto"] = "auto"
     pressure_floor: Pressure = 1000.0
     inertance_correction_frequency: _quantity("frequency", positive=True) | None = None
+    line_friction: Literal["steady", "unsteady"] = "steady"
+    """``steady``: each lump's laminar resistance is Hagen-Poiseuille's at every frequency
+    (the thesis's model). ``unsteady``: the exact frequency dependence of laminar pipe flow
+    (Womersley's profile; more resistance and the 4/3 to 1 inertance of eq. 3.53 as the
+    frequency rises) through five states per branch (:func:`pzh.fluid.unsteady_friction_ratio`).
+    """
+
+    @model_validator(mode="after")
+    def _one_inertance_correction(self) -> Fluid:
+        if self.line_friction == "unsteady" and self.inertance_correction_frequency is not None:
+            raise ValueError("fluid: line_friction = \"unsteady\" already gives the 4/3 "
+                             "inertance at low frequency (eq. 3.53); remove "
+                             "inertance_correction_frequency")
+        return self
 
 
 class Stack(_Model):
@@ -403,7 +417,7 @@ def rig_identity(rig: Rig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _read_toml(rig: str | Path) -> tuple[dict[str, Any], str]:
+def _read_toml(rig: str | Path, _seen: tuple[str, ...] = ()) -> tuple[dict[str, Any], str]:
     text_source: str
     path = Path(rig)
     if path.suffix == ".toml" or path.exists():
@@ -427,7 +441,36 @@ def _read_toml(rig: str | Path) -> tuple[dict[str, Any], str]:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise RigError(f"{text_source}: not valid TOML ({exc})") from None
+    if "base" in data:
+        data = _with_base(data, path if text_source == str(path) else None, text_source,
+                          _seen)
     return data, text_source
+
+
+def _with_base(data: dict[str, Any], path: Path | None, source: str,
+               seen: tuple[str, ...]) -> dict[str, Any]:
+    """A rig file that starts from another (``base = "NAME"`` or a file relative to it):
+    the base's tables with this file's keys in them replaced, a list (``paths``) replaced
+    whole. One rig differing in a few keys is written as those keys."""
+    ref = data.pop("base")
+    if not isinstance(ref, str):
+        raise RigError(f"{source}: base: give a built-in rig's name or a rig file, "
+                       f"e.g. base = \"{DEFAULT_RIG}\"")
+    try:
+        target = rig_reference(ref, path)
+    except RigError as exc:
+        raise RigError(f"{source}: base: {exc}") from None
+    if target in seen:
+        raise RigError(f"{source}: base: {ref!r} starts from this file again "
+                       f"({' -> '.join(seen + (target,))}); remove one base")
+    base, _ = _read_toml(target, _seen=seen + (target,))
+    out = copy.deepcopy(base)
+    for key, value in data.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
 
 
 def _format_errors(source: str, exc: ValidationError, data: Mapping[str, Any]) -> str:

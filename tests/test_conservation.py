@@ -56,13 +56,16 @@ def _cycle_means(r, freq: float, cycles: int) -> np.ndarray:
                      for k in range(cycles)])
 
 
-@pytest.mark.parametrize("law", ["linear", "polytropic"])
-def test_trapped_side_keeps_its_mass_to_solver_tolerance(law):
+@pytest.mark.parametrize("law,friction", [("linear", "steady"), ("polytropic", "steady"),
+                                          ("linear", "unsteady")])
+def test_trapped_side_keeps_its_mass_to_solver_tolerance(law, friction):
     """One-sided B, valve A closed and tight: the fluid between valve A's seat and the piston
     is trapped. Its mass by hand is constant to 1e-11 under tight IDAS (rtol 1e-8; the
     volumetric node equation lost 4e-8 of it per cycle), the model's own diagnostic agrees,
-    and the unit's total mass holds to 1e-9."""
-    rig = load_rig(overrides={**LEAK_FREE, "fluid.air_law": law})
+    and the unit's total mass holds to 1e-9; the frequency-dependent friction's states act
+    on the momentum of the lines only."""
+    rig = load_rig(overrides={**LEAK_FREE, "fluid.air_law": law,
+                              "fluid.line_friction": friction})
     m = build_model(rig)
     r = simulate(m, triangular_charge(50.0, 6.5e-3, cycles=10), "one-sided-B", solver=TIGHT)
     assert np.ptp(r.xc_um) > 20  # the piston strokes and squeezes side A
