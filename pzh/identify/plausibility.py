@@ -15,15 +15,15 @@ and the unit is linearised at rest (valve B open, the one-sided tests' state):
   lightly damped enough to ring for tens of cycles where the tests excite it (the line
   modes far above, lightly damped by the lumped laminar resistance, are not flagged);
 - a mode with a damping ratio under 0.05 (a resonant gain over 10) within 3 % of a
-  harmonic (1st to 9th) of a test's drive frequency: the fit may be using the resonance to
-  move that test's metrics.
+  harmonic ``k`` of a test's drive frequency that the resonance lifts to 5 % of the
+  fundamental or more (``1/(2 zeta k^2)``: the 7th of a triangle under a damping ratio of
+  0.01 reaches 100 %, the 13th 30 %; 5 % moves a peak-to-peak by up to 2.5 times a table's
+  2 %): the fit may be using the resonance to move that test's metrics.
 """
 
 from __future__ import annotations
 
 import warnings
-
-import numpy as np
 
 from pzh.identify.experiments import PreparedExperiment, _drive, _schedule, model_key
 from pzh.model import UnitModel
@@ -34,6 +34,7 @@ LIGHT_DAMPING = 0.02
 COINCIDENT_DAMPING = 0.05
 COINCIDENCE = 0.03
 HARMONICS = 9
+AMPLIFIED = 0.05
 
 
 def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], UnitModel],
@@ -69,11 +70,16 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
             out.append(f"a lightly damped mode at {fn:.4g} Hz (damping ratio {zeta:.3g}): the "
                        "fitted set rings for tens of cycles; check that the damping is "
                        "physical")
-        if zeta < COINCIDENT_DAMPING:
-            for f in freqs:
-                k = int(np.clip(round(fn / f), 1, HARMONICS))
-                if abs(fn - k * f) < COINCIDENCE * k * f:
-                    out.append(f"the mode at {fn:.4g} Hz (damping ratio {zeta:.3g}) lies on "
-                               f"harmonic {k} of the {f:g} Hz test: the fit may be using the "
-                               "resonance to move that test's metrics")
+    for row in lm.pole_table():
+        fn, zeta = row["fn_hz"], row["zeta"]
+        if zeta >= COINCIDENT_DAMPING or row["imag"] <= 0:
+            continue
+        for f in freqs:
+            k = max(1, round(fn / f))
+            gain = 1.0 / (2.0 * zeta * k * k)  # the triangle's 1/k^2 times the resonance
+            if abs(fn - k * f) < COINCIDENCE * k * f and gain >= AMPLIFIED:
+                out.append(f"the mode at {fn:.4g} Hz (damping ratio {zeta:.3g}) lies on "
+                           f"harmonic {k} of the {f:g} Hz test, which it amplifies to "
+                           f"{gain:.0%} of the fundamental: the fit may be using the "
+                           "resonance to move that test's metrics")
     return out

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,13 @@ from pzh import __version__
 from pzh.files import save_figure, write_text
 from pzh.identify.fit import COVARIANCE_METHOD, FitResult
 from pzh.rig import load_rig, rig_identity
+
+
+def _beside(rig: str, out: Path) -> str:
+    """A built-in rig's name, or a rig file's path relative to the result's folder (the
+    result names the same file wherever the folder is read)."""
+    path = Path(rig)
+    return os.path.relpath(path, out.resolve()) if path.is_absolute() else rig
 
 
 def write_result(result: FitResult, out_dir: str | Path) -> Path:
@@ -27,7 +35,7 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
         "spec": spec.raw, "spec_file": str(spec.source) if spec.source else None,
         "spec_sha256": hashlib.sha256(spec.source.read_bytes()).hexdigest()
         if spec.source else None,
-        "rig": spec.rig,
+        "rig": _beside(spec.rig, out),
         "rig_identity": {"name": rig.name, "sha256": rig_identity(rig)},
         "status": result.status, "cost": result.cost, "evaluations": result.nfev,
         "wall_s": result.wall_s,
