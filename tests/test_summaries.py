@@ -91,8 +91,8 @@ targets."h3/h1" = {{ value = {h[3] / h[1]:.6g}, sd = "5 %" }}
 def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):
     """The recorded thesis-tables set with a thin oil (0.004 Pa s): its slowest oscillating
     mode (found here from the linearisation) on the 3rd harmonic of a test is flagged, the
-    same test a fifth lower in frequency is not, and on the 13th harmonic (which the
-    resonance lifts above 5 % of the fundamental) it is again; the amplifier's limits are
+    same test a fifth lower in frequency is not, on the 13th harmonic (which the resonance
+    lifts above 5 % of the fundamental) it is again, on the 4th (a triangle has none) not; the amplifier's limits are
     reported."""
     import json
 
@@ -118,8 +118,12 @@ def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):
     assert any(this in w and "lies on harmonic 3 of the" in w for w in on), on
     assert not any(this in w and "lies on harmonic" in w for w in off), off
     # a triangle's 13th harmonic is 1/169 of its fundamental, but not under a resonance
-    gain = 1 / (2 * mode["zeta"] * 13**2)
-    assert gain > 0.05
-    assert any(this in w and f"harmonic 13 of the {mode['fn_hz'] / 13:g} Hz test, which it "
-               f"amplifies to {gain:.0%}" in w for w in far), far
+    assert any(this in w and "harmonic 13 of the" in w for w in far), far
+    # an even harmonic of a triangle is nil, however sharp the mode on it
+    test = SummaryTest(name="even", pattern="one-sided-B", freq=mode["fn_hz"] / 4,
+                       charge=6.5e-3, cycles=2, points_per_cycle=200,
+                       targets=(Target("pp", 1, 1),))
+    exps = [prepare_summary(test, spec)]
+    even = plausibility(exps, _models(spec, exps), values)
+    assert not any(this in w and "lies on harmonic" in w for w in even), even
     assert any("beyond the amplifier's 150 V" in w for w in on)

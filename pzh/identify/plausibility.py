@@ -15,15 +15,19 @@ and the unit is linearised at rest (valve B open, the one-sided tests' state):
   lightly damped enough to ring for tens of cycles where the tests excite it (the line
   modes far above, lightly damped by the lumped laminar resistance, are not flagged);
 - a mode with a damping ratio under 0.05 (a resonant gain over 10) within 3 % of a
-  harmonic ``k`` of a test's drive frequency that the resonance lifts to 5 % of the
-  fundamental or more (``1/(2 zeta k^2)``: the 7th of a triangle under a damping ratio of
-  0.01 reaches 100 %, the 13th 30 %; 5 % moves a peak-to-peak by up to 2.5 times a table's
-  2 %): the fit may be using the resonance to move that test's metrics.
+  harmonic ``k`` of a test's drive, where the linearised response lifts that harmonic to
+  5 % of the fundamental or more (the drive's own k-th harmonic, for a triangle 1/k^2 at
+  odd k and none at even k, times ``|G(k f)/G(f)|``: under a damping ratio of 0.01 the 7th
+  of a triangle can reach the fundamental; 5 % moves a peak-to-peak by up to 2.5 times a
+  table's 2 %): the fit may be using the resonance to move that test's metrics. A short
+  lump's kilohertz mode that hardly moves the piston is not flagged, however light.
 """
 
 from __future__ import annotations
 
 import warnings
+
+import numpy as np
 
 from pzh.identify.experiments import PreparedExperiment, _drive, _schedule, model_key
 from pzh.model import UnitModel
@@ -44,13 +48,17 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
 
     model_values, timing = split_timing(values)
     out: list[str] = []
+    drives = []
     for pe in exps:
         model = models[model_key(pe)]
         p = {k: v for k, v in model_values.items() if k in model.p_names}
+        drive = _drive(model, pe)
+        if pe.exp.freq:
+            drives.append((pe.exp.name, pe.exp.freq, drive))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                r = simulate(model, _drive(model, pe), valves=_schedule(model, pe, timing),
+                r = simulate(model, drive, valves=_schedule(model, pe, timing),
                              params=p, solver=solver)
             except RuntimeError as exc:
                 out.append(f"{pe.exp.name}: not simulated at the estimate ({exc})")
@@ -74,12 +82,25 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
         fn, zeta = row["fn_hz"], row["zeta"]
         if zeta >= COINCIDENT_DAMPING or row["imag"] <= 0:
             continue
-        for f in freqs:
+        for name, f, drive in drives:
             k = max(1, round(fn / f))
-            gain = 1.0 / (2.0 * zeta * k * k)  # the triangle's 1/k^2 times the resonance
-            if abs(fn - k * f) < COINCIDENCE * k * f and gain >= AMPLIFIED:
-                out.append(f"the mode at {fn:.4g} Hz (damping ratio {zeta:.3g}) lies on "
-                           f"harmonic {k} of the {f:g} Hz test, which it amplifies to "
-                           f"{gain:.0%} of the fundamental: the fit may be using the "
+            if abs(fn - k * f) >= COINCIDENCE * k * f:
+                continue
+            lifted = _drive_share(drive, f, k) * float(
+                np.abs(lm.freqresp(np.array([k * f]))).ravel()[0]
+                / np.abs(lm.freqresp(np.array([f]))).ravel()[0])
+            if lifted >= AMPLIFIED:
+                out.append(f"{name}: the mode at {fn:.4g} Hz (damping ratio {zeta:.3g}) lies "
+                           f"on harmonic {k} of the {f:g} Hz drive, which the response lifts "
+                           f"to {lifted:.0%} of the fundamental: the fit may be using the "
                            "resonance to move that test's metrics")
     return out
+
+
+def _drive_share(drive, freq: float, k: int) -> float:
+    """The drive's k-th harmonic over its fundamental (whole cycles; an ideal triangle's is
+    1/k^2 for odd k and 0 for even k)."""
+    from pzh.metrics import harmonics
+
+    h = harmonics(drive.t, drive.w, freq, orders=(1, k))
+    return h.get(k, 0.0) / h[1] if h.get(1) else 0.0
