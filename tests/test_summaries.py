@@ -89,11 +89,11 @@ targets."h3/h1" = {{ value = {h[3] / h[1]:.6g}, sd = "5 %" }}
 
 
 def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):
-    """The recorded thesis-tables set with a thin oil (0.004 Pa s): its slowest oscillating
-    mode (found here from the linearisation) on the 3rd harmonic of a test is flagged, the
-    same test a fifth lower in frequency is not, on the 13th harmonic (which the resonance
-    lifts above 5 % of the fundamental) it is again, on the 4th (a triangle has none) not; the amplifier's limits are
-    reported."""
+    """The recorded thesis-tables set with a thin oil (0.004 Pa s) and no seal friction: its
+    slowest mode that shows in the piston (found here from the linearisation) is flagged on
+    the 3rd harmonic of a test and on the 13th (which the resonance lifts above 5 % of the
+    fundamental), not a fifth off the 3rd nor on the 4th (a triangle has none); the
+    amplifier's limits are reported."""
     import json
 
     from pzh.identify.experiments import _models
@@ -103,9 +103,18 @@ def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):
     doc = json.loads((Path(__file__).resolve().parents[1] / "identification" / "results"
                       / "thesis-tables" / "result.json").read_text())
     values = {**doc["fixed"], **{k: v["estimate"] for k, v in doc["parameters"].items()
-                                 if not k.startswith("drive.")}, "fluid.viscosity": 0.004}
+                                 if not k.startswith("drive.")}, "fluid.viscosity": 0.004,
+              "friction.viscous": 0.0}
     lm = linear_model(load_rig(RIG), "B-open", params=values)
-    mode = next(r for r in lm.pole_table() if r["zeta"] < 0.05 and r["imag"] > 0)
+
+    def lift(r, k):  # the mode's peak over the response at the k-th subharmonic
+        G = np.abs(np.ravel(lm.freqresp(np.array([r["fn_hz"], r["fn_hz"] / k]))))
+        return G[0] / G[1]
+
+    # a mode that shows in the piston's response: it lifts a triangle's 13th harmonic
+    # (1/169) to over 5 % of the fundamental
+    mode = next(r for r in lm.pole_table() if r["zeta"] < 0.05 and r["imag"] > 0
+                and lift(r, 13) > 0.05 * 169)
     spec = _spec(tmp_path)
     flags = {}
     for f in (mode["fn_hz"] / 3, mode["fn_hz"] / 3.6, mode["fn_hz"] / 13):

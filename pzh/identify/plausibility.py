@@ -14,13 +14,14 @@ and the unit is linearised at rest (valve B open, the one-sided tests' state):
   move the trace where a resonance multiplies them by 25 or more):
   lightly damped enough to ring for tens of cycles where the tests excite it (the line
   modes far above, lightly damped by the lumped laminar resistance, are not flagged);
-- a mode with a damping ratio under 0.05 (a resonant gain over 10) within 3 % of a
-  harmonic ``k`` of a test's drive, where the linearised response lifts that harmonic to
-  5 % of the fundamental or more (the drive's own k-th harmonic, for a triangle 1/k^2 at
-  odd k and none at even k, times ``|G(k f)/G(f)|``: under a damping ratio of 0.01 the 7th
-  of a triangle can reach the fundamental; 5 % moves a peak-to-peak by up to 2.5 times a
-  table's 2 %): the fit may be using the resonance to move that test's metrics. A short
-  lump's kilohertz mode that hardly moves the piston is not flagged, however light.
+- a mode with a damping ratio under 0.05 (a resonant gain over 10) within 3 % (or twice
+  its damping ratio, its half-power band twice over) of a harmonic ``k`` of a test's
+  drive, where the linearised response lifts that harmonic to 5 % of the fundamental or
+  more (the drive's own k-th harmonic, for a triangle 1/k^2 at odd k and none at even k,
+  times ``|G(k f)/G(f)|``: under a damping ratio of 0.01 the 7th of a triangle can reach
+  the fundamental; 5 % moves a peak-to-peak by up to 2.5 times a table's 2 %): the fit
+  may be using the resonance to move that test's metrics. A short lump's kilohertz mode
+  that hardly moves the piston is not flagged, however light.
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
             continue
         for name, f, drive in drives:
             k = max(1, round(fn / f))
-            if abs(fn - k * f) >= COINCIDENCE * k * f:
+            if abs(fn - k * f) >= max(COINCIDENCE, 2.0 * zeta) * k * f:
                 continue
             lifted = _drive_share(drive, f, k) * float(
                 np.abs(lm.freqresp(np.array([k * f]))).ravel()[0]
