@@ -136,3 +136,23 @@ def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):
     even = plausibility(exps, _models(spec, exps), values)
     assert not any(this in w and "lies on harmonic" in w for w in even), even
     assert any("beyond the amplifier's 150 V" in w for w in on)
+
+
+def test_a_drive_on_any_grid_gives_its_harmonic_content():
+    """The plausibility check's drive harmonics: a triangle given only at its corners and at
+    a first sample 1 us in (a non-uniform grid, as a square-wave current estimate is) has
+    the Fourier series' 1/9 and 1/25 at 3f and 5f and nothing at 2f; a drive shorter than
+    one period is taken as an ideal triangle."""
+    from pzh.drives import Drive
+    from pzh.identify.plausibility import _drive_share
+
+    f = 7.0
+    corners = np.arange(0, 4 * 2 + 1) / (2 * f)
+    t = np.sort(np.r_[corners, 1e-6])
+    w = np.interp(t, corners, np.where(np.arange(corners.size) % 2, 1e-3, 0.0))
+    d = Drive(t=t, w=w, kind="charge")
+    assert _drive_share(d, f, 3) == pytest.approx(1 / 9, rel=2e-3)  # sampled: aliasing
+    assert _drive_share(d, f, 5) == pytest.approx(1 / 25, rel=5e-3)
+    assert _drive_share(d, f, 2) < 1e-9
+    short = Drive(t=t[:3], w=w[:3], kind="charge")
+    assert _drive_share(short, f, 3) == pytest.approx(1 / 9)

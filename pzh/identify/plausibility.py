@@ -99,9 +99,18 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
 
 
 def _drive_share(drive, freq: float, k: int) -> float:
-    """The drive's k-th harmonic over its fundamental (whole cycles; an ideal triangle's is
-    1/k^2 for odd k and 0 for even k)."""
+    """The drive's k-th harmonic over its fundamental, over its whole cycles resampled
+    uniformly (a drive is piecewise linear between its samples, which need not be uniform);
+    a drive shorter than one period is taken as an ideal triangle (1/k^2 at odd k, 0 at
+    even k)."""
     from pzh.metrics import harmonics
 
-    h = harmonics(drive.t, drive.w, freq, orders=(1, k))
+    t = np.asarray(drive.t, dtype=float)
+    cycles = int(np.floor((t[-1] - t[0]) * freq + 1e-9))
+    if cycles < 1:
+        return 1.0 / k**2 if k % 2 else 0.0
+    n = max(256, 16 * k)
+    grid = t[0] + np.arange(cycles * n) / (n * freq)
+    h = harmonics(grid, np.interp(grid, t, np.asarray(drive.w, dtype=float)), freq,
+                  orders=(1, k))
     return h.get(k, 0.0) / h[1] if h.get(1) else 0.0
