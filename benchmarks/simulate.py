@@ -8,8 +8,9 @@ every valve mode, IDAS). For each: wall time per simulated second of pzh's defau
 and of scipy's BDF on the same equations (valve flows eliminated, sparse
 Jacobian from CasADi, restarted at every input change), each at the loosest tolerance that
 reaches pzh's accuracy against a tight IDAS reference (max error in x_c). Then the cost of
-the oscillation case versus lumps (every segment's lump count x1, x2, x4, x8). Ratios are
-taken within one run, since the machines are noisy.
+the oscillation case versus lumps (every segment's lump count x1, x2, x4, x8), and with
+frequency-dependent line friction (fluid.line_friction = "unsteady") against steady. Ratios
+are taken within one run, since the machines are noisy.
 """
 
 from __future__ import annotations
@@ -148,6 +149,20 @@ def main() -> None:
               f"{best[k] / m.nx / base:17.2f}")
     slope = np.log(best[8] / best[1]) / np.log(models[8].nx / models[1].nx)
     print(f"  cost ~ states^{slope:.2f} from x1 to x8 (1 = linear)")
+
+    print("\nline friction (one-sided 50 Hz, pzh default solver; interleaved, best of the "
+          "rounds)")
+    laws = {law: build_model(rig, ModelOptions(line_friction=law))
+            for law in ("steady", "unsteady")}
+    solvers = {law: simulate(m, drive).solver for law, m in laws.items()}  # first calls
+    best = dict.fromkeys(laws, np.inf)
+    for _ in range(repeat + 2):
+        for law, m in laws.items():
+            t, _ = best_of(lambda m=m: simulate(m, drive), 1)
+            best[law] = min(best[law], t)
+    for law, m in laws.items():
+        print(f"  {law:>8s} {m.nx:7d} {solvers[law][:30]:>30s} "
+              f"{1e3 * best[law] / drive.duration:13.1f} {best[law] / best['steady']:8.2f}x")
 
 
 if __name__ == "__main__":
