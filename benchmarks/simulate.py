@@ -114,6 +114,18 @@ def case(name, model, drive, valves, repeat, budget_s):
               f"{rows[-1][1] / t_pzh:.0f}x")
 
 
+def interleaved(models: dict, drive, rounds: int) -> tuple[dict, dict]:
+    """Each model's solver (from a first call) and best wall time over ``rounds`` of
+    round-robin runs: the machine's drift hits every model alike."""
+    solvers = {k: simulate(m, drive).solver for k, m in models.items()}
+    best = dict.fromkeys(models, np.inf)
+    for _ in range(rounds):
+        for k, m in models.items():
+            t, _ = best_of(lambda m=m: simulate(m, drive), 1)
+            best[k] = min(best[k], t)
+    return solvers, best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="short form for CI")
@@ -137,12 +149,7 @@ def main() -> None:
           f"{'cost/state vs x1':>17s}")
     factors = (1, 2, 4, 8)
     models = {k: build_model(rig, ModelOptions(lump_factor=k)) for k in factors}
-    solvers = {k: simulate(m, drive).solver for k, m in models.items()}  # first calls
-    best = dict.fromkeys(factors, np.inf)
-    for _ in range(repeat + 2):  # round-robin: the machine's drift hits every count alike
-        for k, m in models.items():
-            t, _ = best_of(lambda m=m: simulate(m, drive), 1)
-            best[k] = min(best[k], t)
+    solvers, best = interleaved(models, drive, repeat + 2)
     base = best[1] / models[1].nx
     for k, m in models.items():
         print(f"  {k:8d} {m.nx:7d} {solvers[k][:30]:>30s} {1e3 * best[k] / drive.duration:13.1f} "
@@ -154,12 +161,7 @@ def main() -> None:
           "rounds)")
     laws = {law: build_model(rig, ModelOptions(line_friction=law))
             for law in ("steady", "unsteady")}
-    solvers = {law: simulate(m, drive).solver for law, m in laws.items()}  # first calls
-    best = dict.fromkeys(laws, np.inf)
-    for _ in range(repeat + 2):
-        for law, m in laws.items():
-            t, _ = best_of(lambda m=m: simulate(m, drive), 1)
-            best[law] = min(best[law], t)
+    solvers, best = interleaved(laws, drive, repeat + 2)
     for law, m in laws.items():
         print(f"  {law:>8s} {m.nx:7d} {solvers[law][:30]:>30s} "
               f"{1e3 * best[law] / drive.duration:13.1f} {best[law] / best['steady']:8.2f}x")

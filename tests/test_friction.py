@@ -65,36 +65,6 @@ def test_line_with_unsteady_friction_converges_to_the_exact_laminar_line():
     assert error(80, "steady")[1] > 0.5
 
 
-def test_unsteady_friction_keeps_hagen_poiseuille_at_steady_flow(line_rig):
-    from pzh.drives import Drive
-    from pzh.simulate import TIGHT, simulate
-
-    D, L, mu, p_i, dP = 1e-3, 0.1, 0.38, 1e6, 2e5
-    text = f"""
-[reservoirs.high]
-pressure = "{p_i + dP} Pa"
-[reservoirs.low]
-pressure = "{p_i} Pa"
-[[paths]]
-name = "line"
-from = "reservoir.high"
-to = "reservoir.low"
-[[paths.components]]
-name = "pipe"
-segments = [{{ D = "{D} m", L = "{L} m", lumps = 5 }}]
-"""
-    rig = line_rig(text, mu=mu, p_i=p_i)
-    rig = rig.model_copy(update={"fluid": rig.fluid.model_copy(
-        update={"line_friction": "unsteady"})})
-    m = build_model(rig)
-    assert sum(n.startswith("y") for n in m.x_names) == 5 * 5
-    t = np.linspace(0, 0.05, 101)
-    r = simulate(m, Drive(t=t, w=np.zeros_like(t), kind="charge"), valves="none", solver=TIGHT)
-    q_hp = dP * math.pi * D**4 / (128 * mu * L)
-    for n in (n for n in m.x_names if n.startswith("q:")):
-        assert r.state(n)[-1] == pytest.approx(q_hp, rel=1e-6)
-
-
 def test_a_rig_file_can_start_from_another(tmp_path):
     (tmp_path / "one.toml").write_text('base = "nasser2000-double-ended"\nname = "one"\n'
                                        '[fluid]\nline_friction = "unsteady"\n'

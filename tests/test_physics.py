@@ -134,7 +134,9 @@ segments = [{{ D = "{D} m", L = "{L} m" }}]
     assert np.abs(p - exact).max() < 1e-4 * dP
 
 
-def test_steady_laminar_flow_is_hagen_poiseuille(line_rig):
+@pytest.mark.parametrize("friction", ["steady", "unsteady"])
+def test_steady_laminar_flow_is_hagen_poiseuille(line_rig, friction):
+    """Also with frequency-dependent friction: its states vanish at steady flow."""
     D, L, mu, p_i, dP = 1e-3, 0.1, 0.38, 1e6, 2e5
     rig = line_rig(f"""
 [reservoirs.high]
@@ -149,7 +151,8 @@ to = "reservoir.low"
 name = "pipe"
 segments = [{{ D = "{D} m", L = "{L} m", lumps = 5 }}]
 """, mu=mu, p_i=p_i)
-    m = build_model(rig)
+    m = build_model(rig, ModelOptions(line_friction=friction))
+    assert sum(n.startswith("y") for n in m.x_names) == (5 * 5 if friction == "unsteady" else 0)
     t = np.linspace(0, 0.05, 101)
     r = simulate(m, Drive(t=t, w=np.zeros_like(t), kind="charge"), valves="none", solver=TIGHT)
     q_hp = dP * math.pi * D**4 / (128 * mu * L)

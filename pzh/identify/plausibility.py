@@ -69,9 +69,9 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
     p = {k: v for k, v in model_values.items() if k in model.p_names}
     lm = linearize(model, "B-open", "voltage" if model.control == "voltage" else "charge",
                    None, p)
-    freqs = sorted({pe.exp.freq for pe in exps if pe.exp.freq})
-    band = HARMONICS * (1.0 + COINCIDENCE) * max(freqs, default=0.0)
-    for row in lm.pole_table():
+    band = HARMONICS * (1.0 + COINCIDENCE) * max((f for _, f, _ in drives), default=0.0)
+    rows = lm.pole_table()  # one eigendecomposition for both checks
+    for row in rows:
         fn, zeta = row["fn_hz"], row["zeta"]
         if fn > band:
             break
@@ -79,7 +79,7 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
             out.append(f"a lightly damped mode at {fn:.4g} Hz (damping ratio {zeta:.3g}): the "
                        "fitted set rings for tens of cycles; check that the damping is "
                        "physical")
-    for row in lm.pole_table():
+    for row in rows:
         fn, zeta = row["fn_hz"], row["zeta"]
         if zeta >= COINCIDENT_DAMPING or row["imag"] <= 0:
             continue
@@ -87,9 +87,8 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
             k = max(1, round(fn / f))
             if abs(fn - k * f) >= max(COINCIDENCE, 2.0 * zeta) * k * f:
                 continue
-            lifted = _drive_share(drive, f, k) * float(
-                np.abs(lm.freqresp(np.array([k * f]))).ravel()[0]
-                / np.abs(lm.freqresp(np.array([f]))).ravel()[0])
+            G_f, G_kf = np.abs(np.ravel(lm.freqresp(np.array([f, k * f]))))
+            lifted = _drive_share(drive, f, k) * float(G_kf / G_f)
             if lifted >= AMPLIFIED:
                 out.append(f"{name}: the mode at {fn:.4g} Hz (damping ratio {zeta:.3g}) lies "
                            f"on harmonic {k} of the {f:g} Hz drive, which the response lifts "
