@@ -18,6 +18,11 @@ at 2 kHz).
              with twice the lumps by IDAS at rtol 1e-7 (not the model a fit uses). Tests:
              one-sided B at 10 Hz (10 cycles) and 50 Hz (20), one-sided A at 50 Hz (20),
              offset25 BA and AB at 3 Hz and onset50 BA at 5 Hz (6 cycles each).
+- lab-amplifier/ : the lab set's unit and tests recorded through a real amplifier: the
+             stack's current follows the square command through a first-order lag of 0.2 ms,
+             and the shunt picks up 50 Hz mains (80 mA, with a 2nd and 3rd harmonic of 20 %
+             and 10 %: 50 Hz is the 5th harmonic of the 10 Hz test); 500 mA rms of shunt
+             noise, otherwise as lab/ (seeds 3000-3005).
 - formats/ : one recording (one-sided B at 50 Hz, 5 cycles, the lab set's current noise) as
              CSV, LabVIEW TDMS and MATLAB MAT, each with its description: how a TDMS or
              MAT recording is described.
@@ -61,6 +66,20 @@ def lab() -> None:
         print("lab", name)
 
 
+def lab_amplifier() -> None:
+    """The lab set through an amplifier with a lag and mains pickup."""
+    out = HERE / "lab-amplifier"
+    for k, (name, pattern, f, cycles) in enumerate(LAB_TESTS):
+        synthesize(out, name, pattern=pattern, freq=f, cycles=cycles, transition_time=0.03,
+                   params=LAB, settings=SynthSettings(
+                       rate=10e3, current_noise=0.5, current_offset=0.015,
+                       displacement_noise_abs=0.3e-6, lump_factor=2, seed=3000 + k,
+                       amplifier_time_constant=0.2e-3, mains_frequency=50.0,
+                       mains_amplitude=0.08),
+                   command=f"python measurements/generate.py lab-amplifier  # {name}")
+        print("lab-amplifier", name)
+
+
 def formats() -> None:
     """One recording in every format pzh reads, from one seed (the same signals)."""
     for fmt in ("csv", "tdms", "mat"):
@@ -76,6 +95,8 @@ def main() -> None:
     only = sys.argv[1:]
     if not only or "lab" in only:
         lab()
+    if not only or "lab-amplifier" in only:
+        lab_amplifier()
     if not only or "formats" in only:
         formats()
     seed = 0

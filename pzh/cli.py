@@ -440,6 +440,13 @@ def cmd_inspect(args: argparse.Namespace) -> int:
                 print(f"    speed: {np.mean(d) * e.freq / 1e3:.4f} mm/s")
     if e.charge is not None:
         print(f"    charge: {e.charge.min() * 1e3:.3f} to {e.charge.max() * 1e3:.3f} mC")
+    if "current" in e.raw and e.freq:
+        from pzh.amplifier import estimate_square_drive
+
+        mains = e.commanded.mains if e.commanded is not None else "auto"
+        tau = e.commanded.time_constant if e.commanded is not None else None
+        est = estimate_square_drive(e.t - e.t[0], e.raw["current"], float(e.freq), tau, mains)
+        print(f"    drive from the current: {est.describe()}")
     if args.simulate:
         import pandas as pd
 
@@ -497,6 +504,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
         spec.profile = args.profile
     print(f"fit {spec.name}: {len(spec.experiments)} experiment(s) on {spec.rig}, "
           f"{len(spec.free)} free parameter(s): {', '.join(p.name for p in spec.free)}")
+    drives = [(e.path.stem, e.drive_estimate) for e in spec.experiments + spec.validation
+              if e.drive_estimate is not None]
+    if drives:
+        print("drives estimated from the shunt currents:")
+    for name, est in drives:
+        print(f"  {name}: {est.describe()}")
+    for note in spec.notes:
+        print(f"  {note}")
     result = fit(spec, progress=not args.quiet, jobs=args.jobs)
     out = Path(args.out or f"out/fit-{spec.name}")
     path = write_result(result, out)

@@ -109,3 +109,119 @@ def sampled(t: np.ndarray, values: np.ndarray, kind: DriveKind) -> Drive:
     if kind == "voltage":
         return Drive(t=t, w=v, kind="voltage", label="sampled voltage")
     raise ValueError(f"unknown drive kind {kind!r}; use charge, current or voltage")
+
+
+# ------------------------------------------------------------ the amplifier's square current
+
+
+def _triangle(phase: np.ndarray) -> np.ndarray:
+    ph = np.mod(phase, 1.0)
+    return np.where(ph <= 0.5, 2.0 * ph, 2.0 * (1.0 - ph))
+
+
+def _corner_term(s: np.ndarray) -> np.ndarray:
+    """``g(s) = exp(-s) - max(0, 1 - s)`` for ``s >= 0``, 0 before: what a first-order lag
+    adds, in units of its time constant, to a unit slope change delayed by it."""
+    s = np.asarray(s, dtype=float)
+    pos = np.maximum(s, 0.0)
+    return np.where(s > 0, np.exp(-pos) - np.maximum(0.0, 1.0 - pos), 0.0)
+
+
+DRIVE_PARAMS = ("gain", "delay", "lag")
+"""The fit's handles on a test's parametric drive: its level's factor, a shift in time [s]
+and the amplifier's time constant [s] (:meth:`AmplifierDrive.directions`)."""
+
+
+@dataclass(frozen=True)
+class AmplifierDrive:
+    """The charge a current amplifier delivers for a square command (thesis fig. 2.5): level
+    ``I0 = 2 Q_pp f``, the command's zero at ``delay`` [s], through a first-order lag of time
+    constant ``time_constant`` [s] (the amplifier's bandwidth ``1 / (2 pi tau)``).
+
+    The command's charge is the triangle ``Q_pp tri(f (t - delay))``, 0 for the discharged
+    stack; the lag delays it by ``tau`` and rounds each corner ``c_k`` (a slope change
+    ``Delta_k = +-2 I0``) by ``tau Delta_k g((t - c_k - ...)/tau)`` with
+    ``g(s) = exp(-s) - max(0, 1 - s)`` (the exact response of the lag to a ramp). The
+    amplifier is taken in its periodic steady state; corners more than two half-periods
+    back contribute ``exp(-T/tau)``, below 1e-8 for ``tau < T/20`` (the estimator's bound).
+    Away from the corners the charge is the triangle delayed by ``delay + tau``.
+
+    >>> d = AmplifierDrive(freq=10.0, charge_pp=6.5e-3, delay=0.0, time_constant=0.0)
+    >>> [round(float(v) * 1e3, 3) for v in d.charge(np.array([0.0, 0.025, 0.05, 0.1]))]
+    [0.0, 3.25, 6.5, 0.0]
+    >>> lag = AmplifierDrive(10.0, 6.5e-3, 0.0, 0.2e-3)
+    >>> round(float(lag.charge(np.array([0.0302]))[0] / d.charge(np.array([0.03]))[0]), 6)
+    1.0
+    """
+
+    freq: float  # [Hz]
+    charge_pp: float  # Q_pp [C] of the command's triangle
+    delay: float  # [s]: the command's triangle is 0 at t = delay
+    time_constant: float = 0.0  # tau [s]
+
+    def charge(self, t: np.ndarray) -> np.ndarray:
+        """The stack's charge [C] at ``t`` [s]."""
+        t = np.asarray(t, dtype=float)
+        f, tau = self.freq, self.time_constant
+        q = _triangle(f * (t - self.delay - tau))
+        if tau > 0:
+            half = 0.5 / f
+            k = np.floor((t - self.delay) / half)  # the last corner at or before t
+            for back in range(3):
+                s = (t - self.delay - (k - back) * half) / tau
+                near = s < 40.0  # exp(-40): nothing left of the corner's rounding
+                if not near.any():
+                    continue
+                sign = np.where(np.mod(k[near] - back, 2) == 0, 1.0, -1.0)  # minimum: +
+                q[near] += tau * (4.0 * f) * sign * _corner_term(s[near])
+        return self.charge_pp * q
+
+    def cell_current(self, t: np.ndarray, dt: float) -> np.ndarray:
+        """The current [A] averaged over each sample's cell ``[t - dt/2, t + dt/2]``."""
+        return (self.charge(np.asarray(t) + 0.5 * dt) - self.charge(np.asarray(t) - 0.5 * dt)) / dt
+
+    def corners(self, t0: float, t1: float) -> np.ndarray:
+        """The command's corners in ``[t0, t1]`` [s] and, under a lag, the knots after each
+        that hold its rounding (0.1-8 time constants) on a grid where the charge is linear
+        between points to 0.2 % of the rounding's size."""
+        half = 0.5 / self.freq
+        k = np.arange(np.floor((t0 - self.delay) / half) - 1,
+                      np.ceil((t1 - self.delay) / half) + 1)
+        c = self.delay + k * half
+        pts = [c]
+        if self.time_constant > 0:
+            for s in (0.1, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.5, 8.0):
+                pts.append(c + s * self.time_constant)
+        out = np.concatenate(pts)
+        return np.unique(out[(out >= t0) & (out <= t1)])
+
+    def knots(self, t: np.ndarray) -> np.ndarray:
+        """``t`` with the corners (and their rounding) added: the drive's grid."""
+        t = np.asarray(t, dtype=float)
+        return np.union1d(t, self.corners(float(t[0]), float(t[-1])))
+
+    def shifted(self, delay: float = 0.0, lag: float | None = None,
+                delay_per_lag: float = 0.0) -> AmplifierDrive:
+        """The drive ``delay`` [s] later with time constant ``lag`` (unchanged if None), the
+        command's delay moved by ``-delay_per_lag`` times the change of the time constant
+        (where the phase is read off the current itself, the current holds its edges, not
+        the command: :class:`pzh.amplifier.DriveEstimate`)."""
+        tau = self.time_constant if lag is None else max(float(lag), 0.0)
+        d = self.delay + delay - delay_per_lag * (tau - self.time_constant)
+        return AmplifierDrive(self.freq, self.charge_pp, d, tau)
+
+    def directions(self, t: np.ndarray, delay_per_lag: float = 0.0,
+                   step: float | None = None) -> dict[str, np.ndarray]:
+        """``dq/d gain``, ``dq/d delay`` [C/s] and ``dq/d lag`` [C/s] at ``t``: central
+        differences of the exact charge (``step`` default a thousandth of the time constant,
+        or of 1 % of a period), the lag's with ``delay_per_lag`` as :meth:`shifted`."""
+        h = step or 1e-3 * max(self.time_constant, 0.01 / self.freq)
+        up, dn = self.shifted(h), self.shifted(-h)
+        out = {"gain": self.charge(t),
+               "delay": (up.charge(t) - dn.charge(t)) / (2 * h)}
+        lo = max(self.time_constant - h, 0.0)
+        hi = self.time_constant + h
+        a = self.shifted(0.0, hi, delay_per_lag)
+        b = self.shifted(0.0, lo, delay_per_lag)
+        out["lag"] = (a.charge(t) - b.charge(t)) / (hi - lo)
+        return out

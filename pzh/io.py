@@ -30,15 +30,17 @@ and says which rig and which test it is::
     delimiter = ";"                      # ",", ";" or "\t"
     decimal = ","                        # "." or ","
 
-    [drive]                              # optional: what the amplifier was set to
+    [drive]                              # optional: what is known of the amplifier
     waveform = "square-current"          # a current amplifier with a square command
-    charge = "6.5 mC"                    # peak to peak (or level = "195 mA")
+    charge = "6.5 mC"                    # peak to peak (or level = "195 mA"); optional
     tolerance = "2 %"                    # the setting's accuracy (one standard deviation)
-    phase = "current"                    # from the recorded current, or "valves"
+    phase = "auto"                       # "auto", "current" or "valves"
+    time_constant = "0.15 ms"            # the amplifier's lag (or bandwidth = "1 kHz")
+    mains = "auto"                       # pickup on the shunt: "50 Hz", "60 Hz", "none"
 
 A fit combines a stated setting with the estimate from the recorded current
-(:func:`pzh.conditioning.estimate_square_drive`) by inverse variance
-(``drive = "commanded"``, the default where ``[drive]`` is given).
+(:func:`pzh.amplifier.estimate_square_drive`) by inverse variance
+(``drive = "commanded"``, the default where ``[drive]`` states a charge or level).
 
 Every error names the file, the line or column, and the fix. A CSV may start with a block of
 metadata lines beginning with ``#`` (``# key: value`` or ``# key = value``).
@@ -48,6 +50,7 @@ from __future__ import annotations
 
 import hashlib
 import io as _io
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -85,21 +88,27 @@ class ExperimentError(ValueError):
 
 @dataclass(frozen=True)
 class CommandedDrive:
-    """What the amplifier was set to (the experiment file's ``[drive]``): a square-wave
-    current whose triangular charge has ``charge_pp`` [C] peak to peak, known to
-    ``tolerance`` (relative standard deviation); the phase from the recorded ``current`` or
-    from the recorded valve commands (``"valves"``: the pattern fixes where in the drive's
-    period each command edge lies)."""
+    """What is known of the amplifier (the experiment file's ``[drive]``): the square-wave
+    current it was set to, whose triangular charge has ``charge_pp`` [C] peak to peak, known
+    to ``tolerance`` (relative standard deviation; None: not stated, the level comes from the
+    current alone); where the drive's phase comes from (``"auto"``: the valve commands of a
+    pumping test that records them, else the current; ``"current"``; ``"valves"``); the
+    amplifier's first-order ``time_constant`` [s] where stated (from its datasheet's
+    bandwidth: ``tau = 1 / (2 pi f_c)``); the ``mains`` frequency [Hz] of the pickup on the
+    shunt (None: none; ``"auto"``: found, 50 or 60 Hz)."""
 
-    charge_pp: float
-    tolerance: float
-    phase: str = "current"
+    charge_pp: float | None = None
+    tolerance: float = 0.02
+    phase: str = "auto"
+    time_constant: float | None = None
+    mains: float | str | None = "auto"
 
 
 def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDrive | None:
     """``[drive] waveform = "square-current", charge = "6.5 mC"`` (or ``level = "195 mA"``,
     the current's amplitude: ``charge = level / (2 f)``), ``tolerance = "2 %"``,
-    ``phase = "current"``."""
+    ``phase = "auto"``, ``time_constant = "0.15 ms"`` or ``bandwidth = "1 kHz"``,
+    ``mains = "auto"`` (or ``"50 Hz"``, ``"60 Hz"``, ``"none"``)."""
     if table is None:
         return None
     if not isinstance(table, dict):
@@ -108,17 +117,22 @@ def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDriv
     if table.get("waveform", "square-current") != "square-current":
         raise ExperimentError(f"{src}: drive.waveform = {table['waveform']!r}; pzh knows "
                               "\"square-current\" (a current amplifier with a square command)")
-    if ("charge" in table) == ("level" in table):
-        raise ExperimentError(f"{src}: [drive] needs one of charge (peak-to-peak, e.g. "
-                              "\"6.5 mC\") or level (the current's amplitude, e.g. \"195 mA\")")
+    if "charge" in table and "level" in table:
+        raise ExperimentError(f"{src}: [drive] gives both charge and level; give one "
+                              "(charge peak-to-peak, e.g. \"6.5 mC\", or level, the current's "
+                              "amplitude, e.g. \"195 mA\")")
+    q = None
     if "charge" in table:
         q = _q(table["charge"], "charge", "drive.charge", src)
-    else:
+    elif "level" in table:
         if not freq:
             raise ExperimentError(f"{src}: drive.level needs experiment.frequency")
         q = _q(table["level"], "current", "drive.level", src) / (2.0 * freq)
-    if not q > 0:
+    if q is not None and not (math.isfinite(q) and q > 0):
         raise ExperimentError(f"{src}: the drive's charge must be > 0")
+    if "tolerance" in table and q is None:
+        raise ExperimentError(f"{src}: drive.tolerance is the accuracy of a stated charge or "
+                              "level; state one (e.g. charge = \"6.5 mC\") or drop it")
     tol = str(table.get("tolerance", "2 %")).strip()
     try:
         tolerance = float(tol[:-1]) / 100 if tol.endswith("%") else float(tol)
@@ -127,12 +141,36 @@ def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDriv
                               "0.02") from None
     if not 0 < tolerance < 0.5:
         raise ExperimentError(f"{src}: drive.tolerance must lie in (0, 50 %), e.g. \"2 %\"")
-    phase = str(table.get("phase", "current"))
-    if phase not in ("current", "valves"):
-        raise ExperimentError(f"{src}: drive.phase = {phase!r}; use \"current\" (the phase "
-                              "fitted to the recorded current) or \"valves\" (from the valve "
-                              "commands and experiment.pattern)")
-    return CommandedDrive(q, tolerance, phase)
+    phase = str(table.get("phase", "auto"))
+    if phase not in ("auto", "current", "valves"):
+        raise ExperimentError(f"{src}: drive.phase = {phase!r}; use \"auto\" (the valve "
+                              "commands where a pumping test records them), \"current\" (the "
+                              "phase fitted to the recorded current) or \"valves\"")
+    if "time_constant" in table and "bandwidth" in table:
+        raise ExperimentError(f"{src}: [drive] gives both time_constant and bandwidth; give "
+                              "one (tau = 1 / (2 pi f_c))")
+    tau = None
+    if "time_constant" in table:
+        tau = _q(table["time_constant"], "time", "drive.time_constant", src)
+        if not (math.isfinite(tau) and tau >= 0):
+            raise ExperimentError(f"{src}: drive.time_constant must be >= 0 s, e.g. "
+                                  "\"0.15 ms\"")
+    elif "bandwidth" in table:
+        fc = _q(table["bandwidth"], "frequency", "drive.bandwidth", src)
+        if not (math.isfinite(fc) and fc > 0):
+            raise ExperimentError(f"{src}: drive.bandwidth must be > 0 Hz, e.g. \"1 kHz\"")
+        tau = 1.0 / (2.0 * math.pi * fc)
+    mains: float | str | None = "auto"
+    if "mains" in table:
+        text = str(table["mains"]).strip()
+        if text == "none":
+            mains = None
+        elif text != "auto":
+            mains = _q(text, "frequency", "drive.mains", src)
+            if not (math.isfinite(mains) and 40.0 <= mains <= 70.0):
+                raise ExperimentError(f"{src}: drive.mains = {text!r}; write \"50 Hz\", "
+                                      "\"60 Hz\", \"auto\" or \"none\"")
+    return CommandedDrive(q, tolerance, phase, tau, mains)
 
 
 @dataclass
@@ -236,6 +274,13 @@ def _plausibility(rig_ref: str, t: np.ndarray, sig: dict[str, np.ndarray],
             y = ref - np.polyval(np.polyfit(tn, ref, 1), tn)
             spec = np.abs(np.fft.rfft(y * np.hanning(n)))
             f = np.fft.rfftfreq(n, d=(t[-1] - t[0]) / (n - 1))
+            # mains pickup on the shunt (50/60 Hz and harmonics) is not the drive: its
+            # bands are left out unless the declared frequency is in one
+            for fm in (50.0, 60.0):
+                for h in (1, 2, 3):
+                    band = np.abs(f - h * fm) <= max(0.02 * h * fm, 2 * f[1])
+                    if abs(h * fm - freq) > 0.05 * freq:
+                        spec[band] = 0.0
             if spec.size > 2:
                 peak = f[1 + int(np.argmax(spec[1:]))]
                 df = f[1]
@@ -534,9 +579,9 @@ def load_experiment(path: str | Path) -> Experiment:
     pressures = {k[len(PRESSURE_PREFIX):]: v for k, v in sig.items()
                  if k.startswith(PRESSURE_PREFIX)}
     commanded = _commanded_drive(spec.get("drive"), freq, src)
-    if commanded is not None:
+    if commanded is not None and commanded.charge_pp is not None:
         report.append(f"amplifier set to a square current of {commanded.charge_pp * 1e3:.4g} "
-                      f"mC p-p +- {commanded.tolerance * 100:.3g} % (phase from "
+                      f"mC p-p +- {commanded.tolerance * 100:.3g} % (phase: "
                       f"{commanded.phase})")
     check(ExperimentFile, spec, str(src), ExperimentError)
     warns = _plausibility(rig, t, sig, charge, freq, meta)

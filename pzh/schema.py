@@ -70,7 +70,13 @@ class DriveTable(_Table):
     charge: Value | None = None
     level: Value | None = None
     tolerance: Value | None = None
-    phase: Literal["current", "valves"] | None = None
+    phase: Literal["auto", "current", "valves"] | None = None
+    time_constant: Value | None = None
+    """The amplifier's first-order lag, where known (else estimated from the current)."""
+    bandwidth: Value | None = None
+    """Its -3 dB bandwidth instead: ``tau = 1 / (2 pi f_c)``."""
+    mains: Value | None = None
+    """``"auto"`` (found, 50 or 60 Hz), ``"50 Hz"``, ``"60 Hz"`` or ``"none"``."""
 
 
 class ExperimentFile(_Table):

@@ -4,8 +4,10 @@
 the states, IDAS integrates both in one run with one error test (:func:`sensitivity_dae`).
 Model parameters act through ``f_p``, the valve transition times through the inputs (the
 opening ramps' ends move with them; ``dU/dtheta`` per interval from CasADi AD of the same
-piecewise-linear opening the simulation uses, :func:`pzh.valves.timing_symbols`), a drive
-gain through the drive. The opening is continuous in time, so no jump terms are needed.
+piecewise-linear opening the simulation uses, :func:`pzh.valves.timing_symbols`), the
+drive's own parameters (its gain, delay and the amplifier's lag,
+:class:`pzh.drives.AmplifierDrive`) through their directions ``dQ/dtheta`` on the drive's
+grid. The opening is continuous in time, so no jump terms are needed.
 
 This is the one sensitivity path: :func:`forward_sensitivities` serves the fit
 (:mod:`pzh.identify`) and :func:`pzh.simulate.final_output_gradient`. CasADi's own forward
@@ -29,7 +31,8 @@ from pzh.valves import TIMING_PARAMS, ValveSchedule, input_grid, timing_symbols,
 
 def sensitivity_dae(model: UnitModel, free: list[str],
                     drive: tuple[np.ndarray, np.ndarray] | None = None,
-                    scale: np.ndarray | None = None, gain: str | None = None) -> dict:
+                    scale: np.ndarray | None = None,
+                    directions: dict[str, np.ndarray] | None = None) -> dict:
     """The DAE augmented with its forward variational equations for the ``free`` parameters.
 
     ``S' = (df/dx) S + (df/dp_free + (df/du) dU/dtheta) c``: one IDAS run gives the trajectory
@@ -42,18 +45,26 @@ def sensitivity_dae(model: UnitModel, free: list[str],
     1 % air fraction is 100 times the states and its error test forced 35x more steps on the
     pumping tests (docs/identification.md).
 
-    With a recorded ``drive``, the charge is ``g Q(t)``: ``g`` (the drive gain, 1 unless
-    fitted) is one more parameter after the model's, and the free name ``gain`` is its
-    sensitivity; other experiments' gains (``drive.gain[...]``) get zero columns.
+    With a recorded ``drive`` ``(t, Q)`` the charge is
+    ``Q(t) + sum_j s_j D_j(t)``, each linear between the drive's samples: ``D_j`` the
+    ``directions`` (``dQ/dtheta_j`` of the drive's parameters at the values the run is built
+    for, e.g. ``drive.gain[NAME]``), ``s_j`` their offsets from those values (parameters
+    after the model's, 0 at the run's own point). Other experiments' drive parameters get
+    zero columns.
     """
     f = model.ode_explicit
-    g = ca.SX.sym("drive_gain")
+    directions = directions or {}
+    s_sym = ca.SX.sym("drive_offsets", len(directions))
     if drive is not None:
         # the recorded drive as a function of time (linear between samples) instead of a
         # rate input that changes at every sample: IDAS then restarts only at valve events
         iw = model.index["w"]
-        Q = g * ca.interpolant("drive", "linear", [np.asarray(drive[0], float)],
-                               np.asarray(drive[1], float))(model.t) / model.x_scale[iw]
+        grid = [np.asarray(drive[0], float)]
+        Q = ca.interpolant("drive", "linear", grid, np.asarray(drive[1], float))(model.t)
+        for j, d in enumerate(directions.values()):
+            Q = Q + s_sym[j] * ca.interpolant(f"drive_d{j}", "linear", grid,
+                                              np.asarray(d, float))(model.t)
+        Q = Q / model.x_scale[iw]
         f = ca.substitute(f, model.x[iw], Q)
         f = ca.vertcat(f[:iw], ca.jacobian(Q, model.t), f[iw + 1:])
     n = len(free)
@@ -61,10 +72,11 @@ def sensitivity_dae(model: UnitModel, free: list[str],
     dU = ca.SX.sym("dU", model.u.numel(), n)
     cols = []
     fp = ca.jacobian(f, model.p)
+    names = list(directions)
     for name in free:
-        if name == gain:
-            cols.append(ca.jacobian(f, g))
-        elif name in TIMING_PARAMS or name.startswith("drive.gain["):
+        if name in directions:
+            cols.append(ca.jacobian(f, s_sym[names.index(name)]))
+        elif name in TIMING_PARAMS or name.startswith("drive."):
             cols.append(ca.SX.zeros(model.nx, 1))
         else:
             cols.append(fp[:, model.p_names.index(name)])
@@ -73,8 +85,13 @@ def sensitivity_dae(model: UnitModel, free: list[str],
         forcing = ca.mtimes(forcing, ca.diag(ca.DM(np.asarray(scale, dtype=float))))
     rhs = ca.mtimes(ca.jacobian(f, model.x), S) + forcing
     return {"t": model.t, "x": ca.vertcat(model.x, ca.vec(S)),
-            "u": ca.vertcat(model.u, ca.vec(dU)), "p": ca.vertcat(model.p, g),
+            "u": ca.vertcat(model.u, ca.vec(dU)), "p": ca.vertcat(model.p, s_sym),
             "ode": ca.vertcat(f, ca.vec(rhs))}
+
+
+DRIVE_SCALE = 1e-3
+"""The scale [s] of a drive delay's sensitivity (its value is 0): a millisecond, the order of
+a drive's phase error, so that IDAS's error test sees it like the states."""
 
 
 @dataclass
@@ -90,10 +107,10 @@ class Trajectory:
 
 def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedule,
                           free: list[str], values: dict[str, float], solver: SolverOptions,
-                          gain: str | None = None):
+                          directions: dict[str, np.ndarray] | None = None):
     """``f(theta) -> Trajectory`` of ``model`` on ``drive`` and ``schedule``, differentiated
     with respect to the ``free`` parameters (model parameters, :data:`TIMING_PARAMS`, and
-    ``gain``, the name of a factor on the drive).
+    the drive's parameters whose ``directions`` ``dQ/dtheta`` on ``drive.t`` are given).
 
     Built for the numeric ``values`` (they decide the split grid: ramp ends move with the
     transition times); ``theta`` are the ``free`` parameters in SI. The drive enters as a
@@ -122,20 +139,24 @@ def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedul
     Uv[0, :] = 0.0  # the drive enters as a function of time (sensitivity_dae)
     U_aug = np.vstack([Uv, dU_all.reshape(nu * len(free), N, order="F")])
     # relative sensitivities (see sensitivity_dae), at the values the function is built for
-    c = np.array([abs(values[n]) if values.get(n) else 1.0 for n in free])
-    dae = sensitivity_dae(model, free, (drive.t, drive.w), c, gain)
+    directions = {n: d for n, d in (directions or {}).items() if n in free}
+    c = np.array([abs(values[n]) if values.get(n) else
+                  (DRIVE_SCALE if n in directions else 1.0) for n in free])
+    dae = sensitivity_dae(model, free, (drive.t, drive.w), c, directions)
     F = idas("sens", dae, t_grid, solver)
     p = model.params({k: v for k, v in values.items() if k in model.p_names})
     x0, _ = model.rest_state(w0=float(drive.w[0]))
     s0 = np.concatenate([x0, np.zeros(model.nx * len(free))])
 
+    drive_names = list(directions)
+
     def evaluate(theta) -> Trajectory:
-        pv = np.append(p, values.get(gain, 1.0) if gain else 1.0)
+        pv = np.append(p, np.zeros(len(drive_names)))
         for j, n in enumerate(free):
             if n in model.p_names:
                 pv[model.p_names.index(n)] = theta[j]
-            elif n == gain:
-                pv[-1] = theta[j]
+            elif n in directions:
+                pv[p.size + drive_names.index(n)] = theta[j] - values.get(n, 0.0)
         try:
             X = np.asarray(F(x0=s0, p=pv, u=U_aug)["xf"])
         except RuntimeError as exc:

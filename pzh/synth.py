@@ -1,7 +1,8 @@
 """Synthetic lab files from the model, with stated true parameters (``pzh synth``).
 
 What a data acquisition would have written while the simulated unit ran: a shunt current
-with noise and an offset (an ideal square wave under the triangular charge), the valve
+with noise and an offset (the square wave under the triangular charge, through the
+amplifier's first-order lag where one is set, with mains pickup where set), the valve
 command voltages (+6 V open, -1.5 V closed), a vibrometer displacement with noise, range wrap
 and quantisation. Each CSV gets an experiment description (TOML) and a sidecar (JSON) with the
 true parameters, the settings and the command that made it, so every file can be made again.
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from pzh import __version__
-from pzh.drives import triangular_charge
+from pzh.drives import AmplifierDrive, Drive, triangular_charge
 from pzh.files import write_text
 from pzh.io import experiment_csv_text
 from pzh.model import ModelOptions, build_model
@@ -59,6 +60,68 @@ class SynthSettings:
     """Lumps per segment times the rig's: above 1 the data come from a finer network than
     the one a fit uses (a different discretisation of the same rig), integrated by IDAS at
     tight tolerances, so that a fit is judged on data its own model did not make."""
+    amplifier_time_constant: float = 0.0
+    """The current amplifier's first-order lag [s]: the stack's current follows the square
+    command through it (the charge's corners rounded, the charge delayed by it)."""
+    mains_frequency: float = 50.0  # [Hz]
+    mains_amplitude: float = 0.0
+    """Amplitude [A] of the mains pickup on the recorded current (the shunt's leads, not the
+    stack): its fundamental; ``mains_harmonics`` scales the harmonics, random phases."""
+    mains_harmonics: tuple[float, ...] = (1.0, 0.2, 0.1)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What the unit did (before recording): the drive on the DAQ's samples and its own
+    grid, and the simulated run."""
+
+    t: np.ndarray  # the DAQ's sample instants [s]
+    drive: Drive  # the charge the stack received (its grid holds t)
+    current: np.ndarray  # the stack's current at t [A]
+    result: object  # SimResult
+    schedule: object  # ValveSchedule
+    air_law: str
+    params: dict[str, float]
+
+
+def simulate_truth(rig: str = "nasser2000-double-ended", pattern: str = "one-sided-B",
+                   freq: float = 50.0, cycles: float = 5, amplitude: float = 6.5e-3,
+                   transition_time: float | None = None,
+                   rig_overrides: dict[str, str] | None = None,
+                   params: dict[str, float] | None = None,
+                   settings: SynthSettings | None = None) -> Truth:
+    """The run a recording is made from (:func:`synthesize`), for recording it more than once
+    with other noise (the settings' rate, network and amplifier lag decide it)."""
+    s = settings or SynthSettings()
+    r = load_rig(rig, rig_overrides)
+    schedule = make_schedule(pattern, r, freq, cycles / freq, transition_time)
+    model = build_model(r, ModelOptions(pumping=schedule.is_pumping,
+                                        lump_factor=s.lump_factor))
+    ppc = max(4, int(round(s.rate / freq / 2.0)) * 2)
+    ideal = triangular_charge(freq, amplitude, cycles=cycles, points_per_cycle=ppc)
+    t = ideal.t  # the DAQ samples (a subset of the drive's grid)
+    if s.amplifier_time_constant > 0:
+        amp = AmplifierDrive(freq, amplitude, 0.0, s.amplifier_time_constant)
+        knots = amp.knots(t)
+        drive = Drive(t=knots, w=amp.charge(knots), kind="charge", freq=freq,
+                      label=f"square current through a {s.amplifier_time_constant * 1e3:g} ms "
+                            f"lag, {amplitude * 1e3:.3g} mC p-p at {freq:g} Hz")
+        h = 1e-3 / s.rate
+        current = (amp.charge(t + h) - amp.charge(t - h)) / (2 * h)  # instantaneous
+    else:
+        drive = ideal
+        # current at each sample instant: the drive's rate, and at a step (the drive's
+        # corners fall on samples) the mean of the rates before and after it, as a sampled
+        # step is. Taking the rate of the interval after the sample instead would make the
+        # trapezoidal integration of the DAQ's current lose I dt of charge at every corner,
+        # a drive error of 0.3-0.5 % of the stroke that the fit would absorb into the air.
+        rr = np.asarray(drive.rate, dtype=float)
+        current = np.concatenate([[rr[0]], 0.5 * (rr[:-1] + rr[1:]), [rr[-1]]])
+    res = simulate(model, drive, valves=schedule, params=params,
+                   solver=REFERENCE if s.lump_factor > 1 else None)
+    return Truth(t=t, drive=drive, current=current, result=res, schedule=schedule,
+                 air_law=model.air_law,
+                 params=dict(zip(model.p_names, map(float, model.params(params)), strict=True)))
 
 
 def synthesize(
@@ -75,39 +138,26 @@ def synthesize(
     settings: SynthSettings | None = None,
     command: str | None = None,
     file_format: str = "csv",
+    truth: Truth | None = None,
 ) -> dict[str, Path]:
     """Simulate, record like a DAQ and write the recording (``NAME.csv``, or ``NAME.tdms``
     as LabVIEW writes it, or ``NAME.mat`` as MATLAB does: ``file_format``), its description
-    ``NAME.toml`` and ``NAME.truth.json``."""
+    ``NAME.toml`` and ``NAME.truth.json``. ``truth`` is the run to record, made by
+    :func:`simulate_truth` with the same arguments (else it is simulated here)."""
     if file_format not in FORMATS:
         raise ValueError(f"format {file_format!r}: use one of {', '.join(FORMATS)}")
     s = settings or SynthSettings()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    r = load_rig(rig, rig_overrides)
     ref = rig_reference(rig, None)  # a rig file: named relative to the experiment file
     rig_entry = ref if ref in builtin_rigs() else \
         Path(os.path.relpath(ref, out.resolve())).as_posix()
-    schedule = make_schedule(pattern, r, freq, cycles / freq, transition_time)
-    model = build_model(r, ModelOptions(pumping=schedule.is_pumping,
-                                        lump_factor=s.lump_factor))
-    ppc = max(4, int(round(s.rate / freq / 2.0)) * 2)
-    drive = triangular_charge(freq, amplitude, cycles=cycles, points_per_cycle=ppc)
-    res = simulate(model, drive, valves=schedule, params=params,
-                   solver=REFERENCE if s.lump_factor > 1 else None)
-    t = drive.t  # the DAQ samples on the drive grid (a subset of the simulation's grid)
+    truth = truth or simulate_truth(rig, pattern, freq, cycles, amplitude, transition_time,
+                                    rig_overrides, params, s)
+    schedule, res, t = truth.schedule, truth.result, truth.t
     rng = np.random.default_rng(s.seed)
-
-    # current at each sample instant: the drive's rate, and at a step (the drive's corners
-    # fall on samples) the mean of the rates before and after it, as a sampled step is.
-    # Taking the rate of the interval after the sample instead would make the trapezoidal
-    # integration of the DAQ's current lose I dt of charge at every corner, a drive error of
-    # 0.3-0.5 % of the stroke that the fit would absorb into the air fractions.
-    r = np.asarray(drive.rate, dtype=float)
-    i_true = np.concatenate([[r[0]], 0.5 * (r[:-1] + r[1:]), [r[-1]]])
     lsb_i = 10.0 / 2**s.adc_bits
-    i_meas = i_true + s.current_offset + rng.normal(0.0, s.current_noise, t.size)
-    i_meas = np.round(i_meas / lsb_i) * lsb_i
+    i_meas = truth.current + s.current_offset + rng.normal(0.0, s.current_noise, t.size)
     # displacement: noise, wrap, quantisation
     x_true = np.interp(t, res.t, res.xc_um) * 1e-6
     sigma_x = s.displacement_noise_abs if s.displacement_noise_abs is not None else \
@@ -118,14 +168,25 @@ def synthesize(
     lsb_x = 2 * hr / 2**s.adc_bits
     x = np.round(x / lsb_x) * lsb_x
     # valve commands
+    # valve commands: a controller's edges on the drive's clock; a sample that falls on an
+    # edge reads the middle level (as a DAQ's input settles through it), so the edge is
+    # read back at that sample, not half a sample early
     cmd = {}
+    eps = 1e-9 * float(t[1] - t[0])
     for v in ("A", "B"):
-        on = np.zeros(t.size, dtype=bool)
+        on = np.zeros(t.size)
         if v in schedule.fixed:
-            on[:] = schedule.fixed[v] > 0
+            on[:] = 1.0 if schedule.fixed[v] > 0 else 0.0
         for a, b in schedule.windows.get(v, []):
-            on |= (t >= a) & (t < b)
-        cmd[v] = np.where(on, 6.0, -1.5) + rng.normal(0.0, s.valve_noise, t.size)
+            inside = (t > a + eps) & (t < b - eps)
+            edge = (np.abs(t - a) <= eps) | (np.abs(t - b) <= eps)
+            on = np.maximum(on, np.where(inside, 1.0, np.where(edge, 0.5, 0.0)))
+        cmd[v] = -1.5 + 7.5 * on + rng.normal(0.0, s.valve_noise, t.size)
+    if s.mains_amplitude > 0:  # drawn last: the other signals keep their noise
+        for h, rel in enumerate(s.mains_harmonics, start=1):
+            i_meas = i_meas + s.mains_amplitude * rel * np.cos(
+                2 * np.pi * h * s.mains_frequency * t + rng.uniform(0, 2 * np.pi))
+    i_meas = np.round(i_meas / lsb_i) * lsb_i
 
     rate = 1.0 / (t[1] - t[0])
     meta = {"generator": f"pzh {__version__} synth", "synthetic": "yes",
@@ -163,7 +224,7 @@ vibrometer_half_range = "{hr * 1e6:g} um"
     if s.commanded_tolerance is not None:
         toml += (f'\n[drive]                  # what the amplifier was set to\n'
                  f'waveform = "square-current"\ncharge = "{amplitude * 1e3:g} mC"\n'
-                 f'tolerance = "{s.commanded_tolerance * 100:g} %"\nphase = "current"\n')
+                 f'tolerance = "{s.commanded_tolerance * 100:g} %"\n')
     truth = {
         "synthetic": True,
         "pzh_version": __version__,
@@ -172,8 +233,8 @@ vibrometer_half_range = "{hr * 1e6:g} um"
         "pattern": pattern, "frequency_hz": freq, "cycles": cycles,
         "amplitude_C": amplitude,
         "transition_time_s": schedule.times["A"].opening,
-        "air_law": model.air_law,
-        "params": dict(zip(model.p_names, map(float, model.params(params)), strict=True)),
+        "air_law": truth.air_law,
+        "params": truth.params,
         "settings": asdict(s), "sample_rate_hz": rate,
         "displacement_noise_m": float(sigma_x),
     }

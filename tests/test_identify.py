@@ -114,28 +114,39 @@ def test_default_spec_loads():
 
     assert DEFAULT_SPEC.name == "lab.toml"
     spec = load_spec(DEFAULT_SPEC)
-    physical = [p for p in spec.free if not p.name.startswith("drive.gain[")]
+    physical = [p for p in spec.free if not p.name.startswith("drive.")]
     kinds = [e.path.stem.split("-")[0] for e in spec.experiments]
     assert kinds.count("osc") >= 3 and len(kinds) - kinds.count("osc") >= 2
     assert len(physical) == 5 and len(spec.validation) == 1
-    assert {p.transform for p in spec.free} == {"log"}
+    assert {p.transform for p in physical} == {"log"}
     assert {e.drive for e in spec.experiments} == {"current-fit"}
-    sd = {p.name: spec.priors[p.name][1] for p in spec.free if p not in physical}
+    sd = {p.name: spec.priors[p.name][1] for p in spec.free if p.name.startswith("drive.gain[")}
     assert len(sd) == 5 and all(0.005 < v < 0.12 for v in sd.values()), sd
     assert max(sd.values()) > 0.05  # a pumping test's level is genuinely uncertain
+    # the pumping tests take their phase from the valve commands (no delay to fit), the
+    # one-sided tests from the current (a delay each, its error the prior); one lag
+    phase = {e.path.stem: e.drive_estimate.phase_source for e in spec.experiments}
+    assert phase == {"osc-B-10Hz": "current", "osc-B-50Hz": "current",
+                     "osc-A-50Hz": "current", "offset25-BA-3Hz": "valves",
+                     "onset50-BA-5Hz": "valves"}, phase
+    delays = [p.name for p in spec.free if p.name.startswith("drive.delay[")]
+    assert sorted(delays) == [f"drive.delay[{n}]" for n in ("osc-A-50Hz", "osc-B-10Hz",
+                                                             "osc-B-50Hz")]
+    assert [p.name for p in spec.free].count("drive.lag") == 1
 
 
 def test_clean_spec_loads():
     from pathlib import Path
 
     spec = load_spec(Path(__file__).resolve().parents[1] / "identification" / "caseII.toml")
-    physical = [p for p in spec.free if not p.name.startswith("drive.gain[")]
+    physical = [p for p in spec.free if not p.name.startswith("drive.")]
     assert len(spec.experiments) == 4 and len(physical) == 6
     # the drive from each recorded current: one gain per experiment, its prior the level's
-    # standard error (10 mA rms of noise: 0.05-0.6 %)
+    # standard error (10 mA rms of noise: 0.05-0.6 %); one amplifier lag for the fit
     assert {e.drive for e in spec.experiments} == {"current-fit"}
-    assert len(spec.free) == 10 and all(0.0003 < spec.priors[p.name][1] < 0.01
-                                        for p in spec.free if p not in physical)
+    gains = [p for p in spec.free if p.name.startswith("drive.gain[")]
+    assert len(gains) == 4 and all(0.0003 < spec.priors[p.name][1] < 0.01 for p in gains)
+    assert "drive.lag" in spec.priors
 
 
 TRUTH_AIR = {"air.pump": 0.009, "air.valves": 0.009, "air.connectors": 0.009,
@@ -363,44 +374,71 @@ def test_a_stated_amplifier_setting_joins_the_current_estimate(tmp_path):
                              'min = 1e-5, max = 0.2 }'))
     e = load_spec(f).experiments[0]
     assert e.drive == "commanded"
-    from pzh.conditioning import estimate_square_drive
+    from pzh.amplifier import estimate_square_drive
 
     alone = estimate_square_drive(ex.t - ex.t[0], ex.raw["current"], 3.0)
     assert alone.relative_se > 0.06
     expect = 1 / math.sqrt(1 / (0.02 * 6.5e-3) ** 2 + 1 / alone.charge_pp_se**2)
-    assert e.drive_estimate.charge_pp_se == pytest.approx(expect)
-    assert e.drive_gain_sd == pytest.approx(expect / e.drive_estimate.charge_pp)
+    # (the level re-fitted at the time constant the fit holds: within a few percent)
+    assert e.drive_estimate.charge_pp_se == pytest.approx(expect, rel=0.03)
+    assert e.drive_gain_sd == pytest.approx(e.drive_estimate.charge_pp_se
+                                            / e.drive_estimate.charge_pp)
     assert abs(e.drive_estimate.charge_pp / 6.5e-3 - 1) < 3 * e.drive_gain_sd
-    assert e.drive_estimate.delay == alone.delay  # the phase from the current
+    assert e.drive_estimate.phase_source == "valves"  # a pumping test that records them
 
 
 def test_the_drive_phase_from_the_valve_commands(tmp_path):
-    """offset25 at 3 Hz, 3 cycles, 400 mA rms: with ``phase = "valves"`` the drive's delay
-    comes from the valve command edges and the pattern (true delay 0: the synthetic drive
-    starts its triangle at the first sample), far more precisely than the current alone
-    gives it; a one-sided test has no edges to take it from and is refused in one line."""
+    """offset25 at 3 Hz, 3 cycles, 400 mA rms, no stated amplitude: by default the drive's
+    delay comes from the valve command edges and the pattern (true delay 0: the synthetic
+    drive starts its triangle at the first sample), far more precisely than the current
+    gives it, and no delay is fitted; ``phase = "current"`` takes the current's, with a
+    delay to fit; commands that contradict the pattern's timing (shifted by a quarter
+    period) leave the current's phase and say why; ``phase = "valves"`` on a one-sided
+    test is refused in one line."""
     p = synthesize(tmp_path, "p3", pattern="offset25", freq=3.0, cycles=3,
                    transition_time=0.05,
-                   settings=SynthSettings(rate=10e3, seed=8, current_noise=0.4,
-                                          commanded_tolerance=0.02))
-    p["toml"].write_text(p["toml"].read_text().replace('phase = "current"', 'phase = "valves"'))
+                   settings=SynthSettings(rate=10e3, seed=8, current_noise=0.4))
     f = tmp_path / "s.toml"
     f.write_text(SPEC.format(exp="p3.toml", params='"air.cylinder" = { guess = 0.01, '
                              'min = 1e-5, max = 0.2 }'))
-    e = load_spec(f).experiments[0]
-    from pzh.conditioning import estimate_square_drive
+    spec = load_spec(f)
+    e = spec.experiments[0]
+    from pzh.amplifier import estimate_square_drive
 
     ex = load_experiment(p["toml"])
     alone = estimate_square_drive(ex.t - ex.t[0], ex.raw["current"], 3.0)
     est = e.drive_estimate
+    assert est.phase_source == "valves" and e.drive_delay_sd == 0
     assert abs(est.delay) < 4 * est.delay_se and abs(est.delay) < 1e-4  # s
     assert est.delay_se < 0.1 * alone.delay_se
+    assert not [q for q in spec.free if q.name.startswith("drive.delay[")]
+    text = p["toml"].read_text()
+    p["toml"].write_text(text + '\n[drive]\nphase = "current"\n')
+    spec = load_spec(f)
+    e = spec.experiments[0]
+    assert e.drive_estimate.phase_source == "current" and e.drive_delay_sd > 0
+    assert spec.priors["drive.delay[p3]"] == (0.0, e.drive_delay_sd)
+    # the commands a quarter period late against the declared pattern
+    import pandas as pd
+
+    csv = p["csv"]
+    lines = csv.read_text().splitlines()
+    head = [x for x in lines if x.startswith("#")]
+    df = pd.read_csv(csv, comment="#")
+    shift = int(round(ex.rate / 3.0 / 4))
+    for c in ("valve_A_V", "valve_B_V"):
+        df[c] = np.roll(df[c].to_numpy(), shift)
+    csv.write_text("\n".join(head) + "\n" + df.to_csv(index=False))
+    p["toml"].write_text(text)
+    e = load_spec(f).experiments[0]
+    assert e.drive_estimate.phase_source == "current"
+    assert any("do not follow the pattern" in n for n in e.drive_estimate.notes)
     o = synthesize(tmp_path, "o", pattern="one-sided-B", freq=50.0, cycles=2,
                    settings=SynthSettings(rate=5e3, seed=1, commanded_tolerance=0.02))
-    o["toml"].write_text(o["toml"].read_text().replace('phase = "current"', 'phase = "valves"'))
+    o["toml"].write_text(o["toml"].read_text() + 'phase = "valves"\n')
     f.write_text(SPEC.format(exp="o.toml", params='"air.cylinder" = { guess = 0.01, '
                              'min = 1e-5, max = 0.2 }'))
-    with pytest.raises(SpecError, match="no valve command edge"):
+    with pytest.raises(SpecError, match='drive.phase = "valves" in o.toml needs the valve'):
         load_spec(f)
 
 
@@ -411,7 +449,11 @@ def test_bad_drive_tables_are_refused(tmp_path):
                    settings=SynthSettings(rate=5e3, seed=1))
     base = p["toml"].read_text()
     for table, match in (('[drive]\ncharge = "6.5 mC"\nslew = 3\n', "unknown key"),
-                         ('[drive]\ntolerance = "2 %"\n', "needs one of charge"),
+                         ('[drive]\ntolerance = "2 %"\n', "accuracy of a stated charge"),
+                         ('[drive]\ncharge = "6.5 mC"\nlevel = "0.6 A"\n', "both charge"),
+                         ('[drive]\ntime_constant = "-1 ms"\n', "time_constant must be"),
+                         ('[drive]\nbandwidth = "0 Hz"\n', "bandwidth must be"),
+                         ('[drive]\nmains = "400 Hz"\n', "drive.mains"),
                          ('[drive]\ncharge = "6.5 mC"\nphase = "trigger"\n', "phase"),
                          ('[drive]\ncharge = "6.5 V"\n', "drive.charge")):
         p["toml"].write_text(base + table)

@@ -15,13 +15,16 @@ from pathlib import Path
 import numpy as np
 
 from pzh import modal
-from pzh.conditioning import estimate_square_drive, square_current_charge
-from pzh.drives import Drive
+from pzh.amplifier import estimate_square_drive
+from pzh.conditioning import square_current_charge
+from pzh.drives import AmplifierDrive, Drive
 from pzh.identify import summaries
 from pzh.identify.spec import (
+    LAG_NAME,
     ExperimentSpec,
     FitSpec,
     SpecError,
+    drive_delay_name,
     drive_gain_name,
     resolve_drive,
 )
@@ -57,6 +60,10 @@ class PreparedExperiment:
     drive_t: np.ndarray  # the drive's own grid [s]: t, the square wave's corners, or every
     drive_w: np.ndarray  # sample of a recorded voltage; the drive is linear in between
     summary: SummaryTest | None = None  # a tabulated test: its targets, not a trace
+    amplifier: AmplifierDrive | None = None
+    """The parametric drive estimated from the current (:mod:`pzh.amplifier`); the fit moves
+    it by the test's drive parameters (:func:`drive_at`)."""
+    delay_per_lag: float = 0.0  # the estimate's: how its delay moves with the time constant
 
 
 def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
@@ -75,8 +82,9 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
         exp.report.append("drive (voltage): the recorded stack voltage, through the stack law")
     elif spec.drive in ("current-fit", "commanded"):
         est = spec.drive_estimate or estimate_square_drive(t_rec, exp.raw["current"], exp.freq)
-        drive_t = np.union1d(t, est.corners(float(t[0]), float(t[-1])))
-        drive_w = est.charge(drive_t)
+        amplifier = est.drive
+        drive_t = amplifier.knots(t)
+        drive_w = amplifier.charge(drive_t)
         exp.report.append(f"drive ({spec.drive}): {est.describe()}")
     elif spec.drive == "square-current":
         if exp.charge is None or not exp.freq:
@@ -94,14 +102,63 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
     if spec.window:
         sel = (t >= spec.window[0]) & (t <= spec.window[1])
     sigma = max(noise_level(exp.xc_um), 1e-6)
-    return PreparedExperiment(exp, spec, t, y, w, sigma, sel, drive_t, drive_w)
+    pe = PreparedExperiment(exp, spec, t, y, w, sigma, sel, drive_t, drive_w)
+    if spec.drive in ("current-fit", "commanded"):
+        pe.amplifier = amplifier
+        pe.delay_per_lag = est.delay_per_lag if est.phase_source == "current" else 0.0
+    return pe
 
 
-def _drive(model: UnitModel, pe: PreparedExperiment) -> Drive:
+def drive_names(pe: PreparedExperiment) -> dict[str, str]:
+    """The fit's names of this test's drive parameters: ``gain`` (a factor on the charge),
+    and for a drive estimated from the current ``delay`` (a shift [s]) and ``lag`` (the
+    amplifier's time constant [s], one for every test of a fit)."""
+    out = {"gain": drive_gain_name(pe.spec.path)}
+    if pe.amplifier is not None:
+        out.update(delay=drive_delay_name(pe.spec.path), lag=LAG_NAME)
+    return out
+
+
+def drive_at(pe: PreparedExperiment, values: dict[str, float]) -> AmplifierDrive | None:
+    """The test's parametric drive at the fit's ``values`` (its delay shifted, the lag set;
+    the gain applies on top), None for a drive taken as recorded."""
+    if pe.amplifier is None:
+        return None
+    names = drive_names(pe)
+    return pe.amplifier.shifted(values.get(names["delay"], 0.0),
+                                values.get(names["lag"], pe.amplifier.time_constant),
+                                pe.delay_per_lag)
+
+
+def _drive(model: UnitModel, pe: PreparedExperiment, values: dict[str, float] | None = None,
+           knots: np.ndarray | None = None) -> Drive:
     """The experiment's drive as the model takes it (charge, or voltage under voltage
-    control)."""
-    return Drive(t=pe.drive_t, w=pe.drive_w,
-                 kind="charge" if model.control != "voltage" else "voltage")
+    control) at the fit's ``values``: a parametric drive on ``knots`` (default its own
+    corners and the fit samples), a recorded one on its samples, times the gain."""
+    values = values or {}
+    g = values.get(drive_gain_name(pe.spec.path), 1.0)
+    amp = drive_at(pe, values)
+    if amp is None:
+        t, w = pe.drive_t, pe.drive_w
+    else:
+        t = amp.knots(pe.t) if knots is None else knots
+        w = amp.charge(t)
+    return Drive(t=t, w=g * w, kind="charge" if model.control != "voltage" else "voltage")
+
+
+def _drive_directions(pe: PreparedExperiment, values: dict[str, float], t: np.ndarray,
+                      free: list[str]) -> dict[str, np.ndarray]:
+    """``dQ/dtheta`` on ``t`` of the test's free drive parameters at ``values``."""
+    names = drive_names(pe)
+    g = values.get(names["gain"], 1.0)
+    amp = drive_at(pe, values)
+    if amp is None:
+        base = {"gain": pe.drive_w}
+        t = pe.drive_t
+    else:
+        base = amp.directions(t, pe.delay_per_lag)
+    return {names[k]: (v if k == "gain" else g * v) for k, v in base.items()
+            if names.get(k) in free}
 
 
 def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]):
@@ -126,9 +183,9 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
     """
     timing_vals = {n: values[n] for n in TIMING_PARAMS if n in values}
     sched = _schedule(model, pe, timing_vals)
-    gain = drive_gain_name(pe.spec.path)
+    own = set(drive_names(pe).values())
     timing_names = [n for n in free if n in TIMING_PARAMS and sched.windows]
-    active = [n for n in free if n in model.p_names or n == gain or n in timing_names]
+    active = [n for n in free if n in model.p_names or n in own or n in timing_names]
     if uses_modal(solver, sched):
         return _zero_padded(modal_sensitivities(model, pe, active, values, solver, sched),
                             free, active)
@@ -151,6 +208,9 @@ def _zero_padded(f, free: list[str], active: list[str]):
 
 FD_STEP = 1e-4
 """Relative step of :func:`modal_sensitivities`' central differences."""
+DRIVE_TIME_STEP = 1e-7
+"""Their step [s] in a drive's delay and time constant (a thousandth of a sample at 10 kHz;
+the charge is smooth in both, :class:`pzh.drives.AmplifierDrive`)."""
 
 
 def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str],
@@ -167,22 +227,19 @@ def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
     (``tests/test_identify.py``; docs/identification.md). Falls back to IDAS where the modal
     iteration does not converge.
     """
-    drive = _drive(model, pe)
-    t_grid, U, _ = input_grid(drive, sched)
-    U = np.asarray(U, dtype=float)
-    gain = drive_gain_name(pe.spec.path)
-    rows = np.searchsorted(t_grid, pe.t - 1e-12)
+    knots = _drive(model, pe, values).t  # held for the perturbed runs: one step plan
     ix = model.index["x_c"]
     scale = model.x_scale[ix] * 1e6
     fallback = []
 
     def trace(v: dict[str, float], plan=None):
-        g = v.get(gain, 1.0)
-        Ug = U.copy()
-        Ug[0] *= g
-        x0, _ = model.rest_state(w0=g * float(pe.w[0]))
+        drive = _drive(model, pe, v, knots)
+        t_grid, U, _ = input_grid(drive, sched)
+        rows = np.searchsorted(t_grid, pe.t - 1e-12)
+        x0, _ = model.rest_state(w0=float(drive.w[0]))
         p = model.params({k: x for k, x in v.items() if k in model.p_names})
-        run = modal.integrate(model, t_grid, Ug, x0, p, tol=solver.atol, rtol=solver.rtol,
+        run = modal.integrate(model, t_grid, np.asarray(U, dtype=float), x0, p,
+                              tol=solver.atol, rtol=solver.rtol,
                               options=solver.modal_options, plan=plan)
         return run.X[ix, rows] * scale, run.plan
 
@@ -195,11 +252,14 @@ def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
             y, plan = trace(v)
             J = np.zeros((y.size, len(free)))
             for j, n in enumerate(free):
-                h = FD_STEP * (abs(v[n]) or 1.0)
+                if n.startswith("drive.delay[") or n == LAG_NAME:
+                    h = DRIVE_TIME_STEP  # times of the drive: a fixed step in seconds
+                else:
+                    h = FD_STEP * (abs(v[n]) or 1.0)
                 up, down = dict(v), dict(v)
                 up[n] += h
-                down[n] -= h
-                J[:, j] = (trace(up, plan)[0] - trace(down, plan)[0]) / (2 * h)
+                down[n] = v[n] - h if n != LAG_NAME else max(v[n] - h, 0.0)
+                J[:, j] = (trace(up, plan)[0] - trace(down, plan)[0]) / (up[n] - down[n])
         except modal.ModalError:
             fallback.append(_idas_sensitivities(model, pe, free, values, solver, sched))
             return fallback[0](theta)
@@ -211,10 +271,11 @@ def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
 def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str],
                         values: dict[str, float], solver: SolverOptions, sched):
     """``f(theta) -> (x_c [um], d x_c / d theta)`` at the fit samples, from
-    :func:`pzh.sensitivity.forward_sensitivities` (the recorded drive scaled by its gain)."""
-    drive = _drive(model, pe)
+    :func:`pzh.sensitivity.forward_sensitivities` (the drive at ``values``, its parameters'
+    directions beside it)."""
+    drive = _drive(model, pe, values)
     f = forward_sensitivities(model, drive, sched, free, values, solver,
-                              gain=drive_gain_name(pe.spec.path))
+                              directions=_drive_directions(pe, values, drive.t, free))
     ix = model.index["x_c"]
     scale = model.x_scale[ix] * 1e6
 

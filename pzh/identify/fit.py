@@ -24,7 +24,7 @@ from pzh.identify.experiments import (
     prepare,
 )
 from pzh.identify.plausibility import plausibility
-from pzh.identify.spec import FitSpec, drive_gain_name
+from pzh.identify.spec import LAG_NAME, FitSpec, drive_gain_name
 from pzh.io import load_experiment
 from pzh.metrics import displacement_per_cycle
 from pzh.simulate import SolverOptions
@@ -491,6 +491,53 @@ def lack_of_fit(exps: list[PreparedExperiment], r: np.ndarray, J: np.ndarray
     return out
 
 
+SHAPE_ALPHA = 0.01
+"""The probability that white residuals and a right drive raise a shape warning anywhere in
+a fit (over all its tests together: each test is judged at ``SHAPE_ALPHA / tests``)."""
+
+
+def shape_warnings(rows: list[LackOfFit], estimates: list) -> list[str]:
+    """A model that misses a test's shape leaves residuals larger than the noise, or
+    correlated from sample to sample at the noise's size; a drive that is not the
+    amplifier's leaves a periodic residual in the current (its ``misfit``). A residual over
+    1.5x the noise warns; so does a lag-1 autocorrelation above the one-sided bound of
+    white noise ``z(1 - a/m) / sqrt(n)`` and a drive misfit above
+    :func:`pzh.amplifier.misfit_threshold`, with ``a`` = :data:`SHAPE_ALPHA` over the ``m``
+    tests of the fit (the bundled default's tests stay below at their truth: lag-1 0.13
+    against 0.152 on 358 samples)."""
+    from scipy.stats import norm
+
+    from pzh.amplifier import misfit_threshold
+
+    out = []
+    m = max(len(rows), 1)
+    z = float(norm.ppf(1 - SHAPE_ALPHA / m))
+    for f in rows:
+        bound = z / math.sqrt(max(f.samples, 1))
+        if f.ratio > 1.5:
+            out.append(f"the model or its inputs do not explain {f.name}: residual "
+                       f"{f.ratio:.1f}x the noise (lag-1 autocorrelation {f.lag1:.2f}); "
+                       "the intervals assume they do")
+        elif f.lag1 > bound:
+            out.append(f"{f.name}: the residual is correlated from sample to sample (lag-1 "
+                       f"{f.lag1:.2f}, above {bound:.3f}, what white noise passes with "
+                       f"{100 * (1 - SHAPE_ALPHA):g} % over the {m} tests): the model or its "
+                       "drive misses the trace's shape; the intervals are widened for it, "
+                       "the estimates may be biased")
+    shown = [e for e in estimates if e is not None and e.misfit_bins > 0]
+    for f, e in zip(rows, estimates, strict=True):
+        if e is None or not e.misfit_bins or not math.isfinite(e.misfit):
+            continue
+        thr = misfit_threshold(e.misfit_bins, len(shown), SHAPE_ALPHA)
+        if e.misfit > thr:
+            out.append(f"{f.name}: the drive estimated from the current leaves a periodic "
+                       f"residual (misfit {e.misfit:.2f}, above {thr:.2f}): the amplifier is "
+                       "not a square-current source through a first-order lag here; give "
+                       "the stack voltage or the charge (drive = \"voltage\" or "
+                       "\"recorded\")")
+    return out
+
+
 def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
                phi: np.ndarray, point: _Point, cost: float, nfev: int, wall: float,
                status: str) -> FitResult:
@@ -513,11 +560,8 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
     J_prior = J[sum(f.samples for f in fit_rows):]
     meat = meat + J_prior.T @ J_prior
     cov_phi = bread @ meat @ bread
-    for f in fit_rows:
-        if f.ratio > 1.5:
-            warn.append(f"the model or its inputs do not explain {f.name}: residual "
-                        f"{f.ratio:.1f}x the noise (lag-1 autocorrelation {f.lag1:.2f}); "
-                        "the intervals assume they do")
+    warn += shape_warnings(fit_rows, [pe.spec.drive_estimate for pe in exps
+                                      if pe.summary is None])
     se_phi = np.sqrt(np.maximum(np.diag(cov_phi), 0))
     d = np.where(se_phi > 0, se_phi, 1)
     corr = cov_phi / np.outer(d, d)
@@ -535,7 +579,7 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
             ci[fp.name] = (v - 1.96 * se_phi[i], v + 1.96 * se_phi[i])
     # what the data alone can separate: the data rows and the physical parameters (a drive
     # gain is held by its prior by design, and prior rows would set the scale)
-    phys = [j for j, nm in enumerate(names) if not nm.startswith("drive.gain[")]
+    phys = [j for j, nm in enumerate(names) if not nm.startswith("drive.")]
     n_data = sum(_rows(pe) for pe in exps)
     _, S, Vt = np.linalg.svd(J[:n_data][:, phys], full_matrices=False)
     if S.size and S[-1] < 1e-3 * S[0]:
@@ -553,6 +597,8 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
         if spec.free[i].transform == "log" and se_phi[i] > 0.5:
             warn.append(f"{nme} is poorly determined (relative standard error "
                         f"{se_phi[i] * 100:.0f} %)")
+        if nme == LAG_NAME and est[nme] < 1e-6 * max(spec.priors[nme][1], 1e-12):
+            continue  # an amplifier without lag sits at zero by nature
         if abs(phi[i] - spec.free[i].to_phi(spec.free[i].lower)) < 1e-6 or \
                 abs(phi[i] - spec.free[i].to_phi(spec.free[i].upper)) < 1e-6:
             warn.append(f"{nme} is at a bound ({est[nme]:.4g}); its interval is not valid")

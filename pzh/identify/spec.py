@@ -13,7 +13,15 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from pzh.conditioning import DriveEstimate, estimate_square_drive, phase_from_valve_commands
+from pzh.amplifier import (
+    LAG_MAX,
+    LAG_MAX_PERIODS,
+    DriveEstimate,
+    estimate_square_drive,
+    phase_from_valve_commands,
+    pool_time_constants,
+    with_time_constant,
+)
 from pzh.identify.summaries import SummaryTest, Target, check_metric
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.model import build_model
@@ -49,6 +57,21 @@ def drive_gain_name(path: Path) -> str:
     return f"drive.gain[{Path(path).stem}]"
 
 
+def drive_delay_name(path: Path) -> str:
+    """Name of the drive-delay nuisance parameter [s] of the experiment in ``path``: a
+    shift of its drive against the estimate, where the phase came from the current."""
+    return f"drive.delay[{Path(path).stem}]"
+
+
+LAG_NAME = "drive.lag"
+"""The amplifier's time constant [s] as a parameter of the fit: one amplifier behind every
+test of a fit, its prior the tests' pooled estimate."""
+
+PHASE_AGREEMENT = 5.0
+"""How many standard errors the valve commands' phase may differ from the current's before
+the current's is taken (the commands then do not follow the declared pattern's timing)."""
+
+
 @dataclass
 class ExperimentSpec:
     path: Path
@@ -79,6 +102,10 @@ class ExperimentSpec:
     relative standard error for ``"current-fit"`` (the noise's own figure), else 0; 0 holds
     the gain at 1."""
     drive_estimate: DriveEstimate | None = None  # "current-fit", "commanded": load_spec
+    drive_delay_sd: float = 0.0
+    """Standard deviation [s] of the drive's delay: above 0 the fit estimates a shift
+    ``drive.delay[NAME]`` with that prior (the estimate's error where the phase came from
+    the current; 0, held, where the valve commands fixed it)."""
 
 
 @dataclass
@@ -100,6 +127,8 @@ class FitSpec:
     seed: int = 0
     time_budget: float = 600.0
     raw: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    """What loading decided that the report says (the amplifier's pooled time constant)."""
 
 
 # ------------------------------------------------------------------------- the spec
@@ -262,6 +291,7 @@ def load_spec(path: str | Path) -> FitSpec:
                    time_budget=budget, raw=raw)
     check(FitFile, raw, str(src), SpecError)
     # every experiment must load and be on this rig
+    loaded: dict[int, Experiment] = {}
     for table, entries in (("experiments", spec.experiments), ("validation", spec.validation)):
         for i, e in enumerate(entries):
             try:
@@ -275,6 +305,8 @@ def load_spec(path: str | Path) -> FitSpec:
                 raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) has no "
                                 "experiment.frequency")
             entries[i] = resolve_drive(e, ex, f"{src}: {table}[{i}]")
+            loaded[i if table == "experiments" else len(spec.experiments) + i] = ex
+    spec.notes = pool_lag(spec, loaded)
     for sm in spec.summaries:
         if sm.drive_gain_sd:
             name = f"drive.gain[{sm.name}]"
@@ -294,16 +326,67 @@ def load_spec(path: str | Path) -> FitSpec:
             spec.free.append(FreeParameter(name, 1.0, max(0.5, 1 - 10 * sd), 1 + 10 * sd,
                                            "log"))
             spec.priors[name] = (1.0, sd)
+        if e.drive_delay_sd:
+            name, sd = drive_delay_name(e.path), e.drive_delay_sd
+            spec.free.append(FreeParameter(name, 0.0, -10 * sd, 10 * sd, "linear"))
+            spec.priors[name] = (0.0, sd)
     return spec
 
 
-def resolve_drive(e: ExperimentSpec, ex: Experiment, where: str) -> ExperimentSpec:
+def _valve_phase(est: DriveEstimate, ex: Experiment, phase: str, where: str
+                 ) -> DriveEstimate:
+    """``est`` with its phase from the valve commands where ``phase`` asks for it (``"auto"``:
+    a pumping test that records the commands of a declared pattern) and they agree with the
+    current's within :data:`PHASE_AGREEMENT` standard errors; else the current's, with a
+    note saying why."""
+    from dataclasses import replace as _replace
+
+    def keep(why: str) -> DriveEstimate:
+        return _replace(est, notes=(*est.notes, f"phase from the current: {why}"))
+
+    if phase == "current":
+        return est
+    if ex.kind != "pumping" or not ex.valve_windows or not ex.pattern:
+        if phase == "valves":
+            raise SpecError(f"{where}: drive.phase = \"valves\" in {ex.source.name} needs "
+                            "the valve command columns and experiment.pattern")
+        if ex.kind == "pumping":
+            return keep("no valve commands or no experiment.pattern to take it from")
+        return est
+    try:
+        d, d_se, n = phase_from_valve_commands(ex.valve_windows, ex.pattern, float(ex.freq),
+                                               float(ex.t[0]), 1.0 / ex.rate)
+    except (ValueError, PatternError) as exc:
+        if phase == "valves":
+            raise SpecError(f"{where}: drive.phase = \"valves\" in {ex.source.name}: "
+                            f"{exc}") from None
+        return keep(str(exc))
+    T = 1.0 / float(ex.freq)
+    diff = (d - est.delay + 0.5 * T) % T - 0.5 * T
+    se = math.hypot(est.delay_se, est.time_constant_se, d_se)
+    if abs(diff) > PHASE_AGREEMENT * se and phase == "auto":
+        return keep(f"the valve commands put it {diff * 1e3:+.3g} ms from the current's "
+                    f"({abs(diff) / se:.1f} standard errors): they do not follow the pattern "
+                    f"{ex.pattern}'s timing of the drive (or the delay exceeds half the gap "
+                    "between its edges); set drive.phase to choose")
+    return _replace(est, delay=d, delay_se=d_se, phase_source="valves", delay_per_lag=0.0,
+                    charge_delay_se=math.hypot(d_se, est.time_constant_se),
+                    notes=(*est.notes, f"phase from {n} valve command edges"))
+
+
+def resolve_drive(e: ExperimentSpec, ex: Experiment, where: str,
+                  time_constant: tuple[float, float, str] | None = None) -> ExperimentSpec:
     """The drive an experiment spec means for the experiment as recorded (``"auto"`` made
-    concrete, the current's square wave estimated, the gain's prior set)."""
+    concrete, the current's square wave estimated with the amplifier's lag and the mains
+    pickup, its phase from the valve commands where they fix it, the priors of its gain and
+    delay set). ``time_constant`` ``(tau, se, source)`` holds the lag (a fit's pooled
+    estimate); a ``[drive] time_constant`` in the experiment file holds it first."""
     drive = e.drive
+    c = ex.commanded
     if drive == "auto":  # a stack voltage alone is the drive; beside a current, on request
         if "current" in ex.raw:
-            drive = "commanded" if ex.commanded is not None else "current-fit"
+            drive = "commanded" if c is not None and c.charge_pp is not None else \
+                "current-fit"
         elif ex.charge is None and ex.voltage is not None:
             drive = "voltage"
         else:
@@ -316,31 +399,69 @@ def resolve_drive(e: ExperimentSpec, ex: Experiment, where: str) -> ExperimentSp
         if "current" not in ex.raw:
             raise SpecError(f"{where}: drive = \"{drive}\" needs a current column "
                             f"({e.path.name} maps none); use drive = \"recorded\"")
-        est = estimate_square_drive(ex.t - ex.t[0], ex.raw["current"], float(ex.freq))
+        t, i = ex.t - ex.t[0], ex.raw["current"]
+        mains = c.mains if c is not None else "auto"
+        if c is not None and c.time_constant is not None:
+            est = estimate_square_drive(t, i, float(ex.freq), c.time_constant, mains)
+        elif time_constant is not None:
+            tau, tau_se, source = time_constant
+            first = e.drive_estimate or estimate_square_drive(t, i, float(ex.freq), None, mains)
+            est = with_time_constant(t, i, first, tau, tau_se, source)
+        else:
+            est = estimate_square_drive(t, i, float(ex.freq), None, mains)
     if drive == "commanded":
-        c = ex.commanded
-        if c is None:
-            raise SpecError(f"{where}: drive = \"commanded\" needs a [drive] table in "
-                            f"{e.path.name} (e.g. charge = \"6.5 mC\", tolerance = \"2 %\")")
+        if c is None or c.charge_pp is None:
+            raise SpecError(f"{where}: drive = \"commanded\" needs a [drive] table with the "
+                            f"setting in {e.path.name} (e.g. charge = \"6.5 mC\", tolerance "
+                            "= \"2 %\")")
         w_c, w_e = 1.0 / (c.tolerance * c.charge_pp) ** 2, 1.0 / est.charge_pp_se**2
         q = (w_c * c.charge_pp + w_e * est.charge_pp) / (w_c + w_e)
         est = replace(est, charge_pp=q, charge_pp_se=1.0 / math.sqrt(w_c + w_e))
-        if c.phase == "valves":
-            if not ex.valve_windows or not ex.pattern:
-                raise SpecError(f"{where}: drive.phase = \"valves\" in {e.path.name} needs "
-                                "the valve command columns and experiment.pattern")
-            try:
-                d, d_se, _ = phase_from_valve_commands(ex.valve_windows, ex.pattern,
-                                                       float(ex.freq), float(ex.t[0]),
-                                                       1.0 / ex.rate)
-            except (ValueError, PatternError) as exc:
-                raise SpecError(f"{where}: drive.phase = \"valves\" in {e.path.name}: "
-                                f"{exc}") from None
-            est = replace(est, delay=d, delay_se=d_se)
+    if est is not None:
+        est = _valve_phase(est, ex, c.phase if c is not None else "auto", where)
     sd = e.drive_gain_sd
     if sd is None:
         sd = est.relative_se if est is not None else 0.0
-    return replace(e, drive=drive, drive_gain_sd=sd, drive_estimate=est)
+    delay_sd = est.delay_se if est is not None and est.phase_source == "current" else 0.0
+    return replace(e, drive=drive, drive_gain_sd=sd, drive_estimate=est,
+                   drive_delay_sd=delay_sd)
+
+
+def pool_lag(spec: FitSpec, experiments: dict[int, Experiment]) -> list[str]:
+    """One amplifier behind the fit's tests: their time constants pooled
+    (:func:`pzh.amplifier.pool_time_constants`), every estimated drive re-fitted with the
+    pooled one, and the lag made a parameter of the fit (``drive.lag``, the pooled value
+    and its error as the prior). Tests whose file states the time constant keep it. Where
+    the tests disagree (chi-square probability below 0.001) each keeps its own and the
+    lag is held; the lines returned say so."""
+    entries = spec.experiments + spec.validation
+    est = [en.drive_estimate for en in entries if en.drive_estimate is not None]
+    tau, se, p = pool_time_constants(est)
+    if not est or se == 0:
+        return []
+    if p < 1e-3:
+        return [f"the tests' amplifier time constants disagree (chi-square probability "
+                f"{p:.2g}): each test keeps its own, held; check that one amplifier drove "
+                "them all, or state drive.time_constant"]
+    for k, en in enumerate(entries):
+        if en.drive_estimate is None or en.drive_estimate.time_constant_source != "current":
+            continue
+        ex = experiments[k]
+        derived = k < len(spec.experiments) and \
+            en.drive_gain_sd == en.drive_estimate.relative_se  # not stated: from the estimate
+        new = resolve_drive(replace(en, drive_gain_sd=None) if derived else en, ex,
+                            str(spec.source), (tau, se, "pooled"))
+        if k < len(spec.experiments):
+            spec.experiments[k] = new
+        else:
+            spec.validation[k - len(spec.experiments)] = replace(new, drive_gain_sd=0.0)
+    t_max = min([LAG_MAX] + [LAG_MAX_PERIODS / float(en.drive_estimate.freq) for en in entries
+                             if en.drive_estimate is not None])
+    spec.free.append(FreeParameter(LAG_NAME, max(tau, 1e-3 * se), 0.0,
+                                   max(min(tau + 10 * se, t_max), 2 * tau + 1e-6), "linear"))
+    spec.priors[LAG_NAME] = (tau, se)
+    return [f"amplifier time constant pooled over {len(est)} tests: {tau * 1e3:.3g} +- "
+            f"{se * 1e3:.2g} ms (chi-square probability {p:.2g})"]
 
 
 # --------------------------------------------------------------- one experiment's model
