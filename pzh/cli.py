@@ -371,6 +371,8 @@ def cmd_convergence(args: argparse.Namespace) -> int:
 def cmd_synth(args: argparse.Namespace) -> int:
     import shlex
 
+    import numpy as np
+
     from pzh.synth import SynthSettings, synthesize
 
     def q(v, dim, key):
@@ -380,13 +382,22 @@ def cmd_synth(args: argparse.Namespace) -> int:
             raise RigError(str(exc)) from None
 
     params = _param_values(args)
+    tau = q(args.amplifier_lag, "time", "--amplifier-lag")
+    mains_f = q(args.mains, "frequency", "--mains")
+    mains_a = q(args.mains_amplitude, "current", "--mains-amplitude")
+    for flag, v, lo in (("--amplifier-lag", tau, 0.0), ("--mains-amplitude", mains_a, 0.0)):
+        if not (np.isfinite(v) and v >= lo):
+            raise RigError(f"{flag} must be finite and >= 0")
+    if not (np.isfinite(mains_f) and 40.0 <= mains_f <= 70.0):
+        raise RigError("--mains is the mains frequency: 50 Hz or 60 Hz")
     settings = SynthSettings(
         rate=q(args.rate, "frequency", "--rate"),
         current_noise=q(args.current_noise, "current", "--current-noise"),
         current_offset=q(args.current_offset, "current", "--current-offset"),
         displacement_noise=args.displacement_noise,
         vibrometer_half_range=q(args.vibrometer_range, "length", "--vibrometer-range"),
-        seed=args.seed,
+        seed=args.seed, amplifier_time_constant=tau, mains_frequency=mains_f,
+        mains_amplitude=mains_a,
     )
     t_tr = q(args.transition_time, "time", "--transition-time") if args.transition_time else None
     paths = synthesize(args.out, args.name, rig=args.rig, pattern=args.pattern, freq=args.freq,
@@ -749,6 +760,11 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--displacement-noise", type=float, default=0.01,
                      help="standard deviation as a fraction of the trace's range (0.01)")
     syn.add_argument("--vibrometer-range", default="2500 um", help="half range (wraps beyond)")
+    syn.add_argument("--amplifier-lag", default="0 ms",
+                     help="the amplifier's first-order time constant (0 ms: ideal)")
+    syn.add_argument("--mains", default="50 Hz", help="mains frequency of the pickup")
+    syn.add_argument("--mains-amplitude", default="0 mA",
+                     help="mains pickup on the recorded current (0 mA: none)")
     syn.add_argument("--seed", type=int, default=0)
     syn.add_argument("--name", default="synthetic")
     syn.add_argument("--format", default="csv", choices=["csv", "tdms", "mat"],

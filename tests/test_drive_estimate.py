@@ -161,3 +161,22 @@ def test_no_pickup_is_reported_where_there_is_none():
     for _ in range(10):
         t, i = _amplifier(10.0, 10, 0.45, 0.0, 50.0, 0.0, rng)
         assert estimate_square_drive(t, i, 10.0).mains is None
+
+
+def test_mains_pickup_is_not_taken_for_the_drive(tmp_path):
+    """A 4 Hz pumping test whose shunt picks up 60 Hz at 80 mA (the square wave's level is
+    52 mA): the experiment's frequency check does not report the pickup as the drive, and
+    the drive's estimate names the pickup."""
+    from pzh.io import load_experiment
+    from pzh.synth import SynthSettings, synthesize
+
+    p = synthesize(tmp_path, "hum", pattern="offset25-BA", freq=4.0, cycles=4,
+                   transition_time=0.05,
+                   settings=SynthSettings(rate=5e3, current_noise=0.4, seed=4,
+                                          mains_frequency=60.0, mains_amplitude=0.08))
+    e = load_experiment(p["toml"])
+    assert not [w for w in e.warnings if "spectrum" in w], e.warnings
+    d = estimate_square_drive(e.t - e.t[0], e.raw["current"], 4.0)
+    assert d.mains is not None and abs(d.mains.freq - 60.0) < 0.3
+    assert abs(d.mains.amplitude[0] - 0.08) < 3 * d.mains.amplitude_se[0]
+    assert 15 in d.mains.coincident

@@ -84,6 +84,67 @@ def test_modal_jacobian_of_a_one_sided_test_matches_the_variational_equations(tm
     assert not J[:, 3].any() and not J_ref[:, 3].any()  # the valves do not move
 
 
+def test_drive_parameters_jacobian_matches_central_differences(tmp_path):
+    """The directions of a drive's gain, delay and amplifier lag (a lagged square current,
+    0.2 ms, fitted from its current) in both paths, the modal integrator's central
+    differences on one step plan (one-sided test) and IDAS's variational equations
+    (pumping test), against central differences of tight IDAS runs whose drive grid moves
+    with the parameters: within 1 % of each column's scale (the Jacobian holds the grid's
+    knots where the perturbed corners are not)."""
+    from pzh.identify import ExperimentSpec
+    from pzh.identify.spec import LAG_NAME, drive_delay_name, drive_gain_name, resolve_drive
+
+    tight = SolverOptions(method="idas", rtol=1e-9, atol=1e-9, max_order=5)
+    for pat, f, cycles, pumping in (("one-sided-B", 20.0, 2, False),
+                                    ("offset25-BA", 4.0, 1, True)):
+        p = synthesize(tmp_path, pat[:3], pattern=pat, freq=f, cycles=cycles,
+                       transition_time=0.05,
+                       settings=SynthSettings(rate=4e3, seed=3, current_noise=0.05,
+                                              amplifier_time_constant=0.2e-3))
+        ex = load_experiment(p["toml"])
+        es = resolve_drive(ExperimentSpec(p["toml"], points_per_cycle=40), ex, "x")
+        pe = prepare(ex, es)
+        assert pe.amplifier is not None
+        m = build_model(load_rig(), ModelOptions(pumping=pumping))
+        gain, delay = drive_gain_name(p["toml"]), drive_delay_name(p["toml"])
+        names = ["air.pipe_B", gain, delay, LAG_NAME]
+        vals = {"air.pipe_B": 0.005, gain: 1.02, delay: 1e-5, LAG_NAME: 0.18e-3}
+        theta = np.array([vals[n] for n in names])
+        _, J = experiment_function(m, pe, names, vals, SolverOptions())(theta)
+        steps = {"air.pipe_B": 1e-6, gain: 1e-5, delay: 1e-6, LAG_NAME: 1e-6}
+        for j, n in enumerate(names):
+            vp, vm = dict(vals), dict(vals)
+            vp[n] += steps[n]
+            vm[n] -= steps[n]
+            yp, _ = experiment_function(m, pe, names, vp, tight)(np.array([vp[k] for k in names]))
+            ym, _ = experiment_function(m, pe, names, vm, tight)(np.array([vm[k] for k in names]))
+            fd = (yp - ym) / (2 * steps[n])
+            scale = np.abs(fd).max()
+            assert scale > 0
+            assert np.abs(J[:, j] - fd).max() < 1e-2 * scale, (pat, n)
+
+
+def test_the_default_fit_raises_no_shape_warning_at_its_estimate():
+    """pzh fit's default spec evaluated once at the recorded estimate: no experiment's
+    residual is correlated beyond what white noise passes over the five tests, and no drive
+    leaves a periodic residual in its current."""
+    import json
+    from dataclasses import replace
+
+    from pzh.cli import DEFAULT_SPEC
+    from pzh.identify import fit
+
+    spec = load_spec(DEFAULT_SPEC)
+    rec = json.loads((DEFAULT_SPEC.parent / "results" / "lab" / "result.json").read_text())
+    est = {k: v["estimate"] for k, v in rec["parameters"].items()}
+    spec.free = [replace(p, guess=est[p.name]) if p.name in est else p for p in spec.free]
+    spec.max_nfev, spec.validation = 1, []
+    r = fit(spec, progress=False, jobs=2)
+    assert max(e["rms_over_noise"] for e in r.experiments) < 1.5
+    shape = [w for w in r.warnings if "correlated" in w or "periodic residual" in w]
+    assert not shape, shape
+
+
 def test_bad_specs_fail_before_simulating(tmp_path, pump_exp):
     def spec(params, exp=pump_exp, extra=""):
         f = tmp_path / "s.toml"
@@ -305,11 +366,14 @@ def test_random_walk_of_the_integrated_current_does_not_reach_the_model(tmp_path
     assert used < walk / 3
 
 
-@pytest.mark.parametrize("mass, warned", [(None, False), (0.65, True)])
+@pytest.mark.parametrize("mass, warned", [(None, None), (0.3, "shape"), (0.65, "size")])
 def test_a_fit_says_when_the_model_does_not_explain_the_data(tmp_path, mass, warned):
     """A one-sided test fitted with a wrong output-piston mass (10x) leaves a residual 1.8x
     the noise, correlated from sample to sample: the fit warns and names the experiment;
-    with the true mass the residual is at the noise (1.1x) and there is no such warning."""
+    with 4.6x the residual stays below 1.5x the noise (1.37) but its lag-1
+    autocorrelation (0.29) is above what white noise passes (0.150 on 241 samples): the
+    shape warning names it; with the true mass the residual is at the noise (1.1x) and
+    there is no warning."""
     from pzh.identify import fit
 
     p = synthesize(tmp_path, "osc50", pattern="one-sided-B", freq=50.0, cycles=6,
@@ -323,10 +387,14 @@ def test_a_fit_says_when_the_model_does_not_explain_the_data(tmp_path, mass, war
     r = fit(load_spec(f), progress=False)
     lof = [w for w in r.warnings if "do not explain" in w]
     ratio = r.experiments[0]["rms_over_noise"]
-    if warned:
+    shape = [w for w in r.warnings if "correlated from sample to sample" in w]
+    if warned == "size":
         assert ratio > 1.5 and len(lof) == 1 and "osc50" in lof[0]
+    elif warned == "shape":
+        assert 1.2 < ratio < 1.5 and not lof
+        assert len(shape) == 1 and shape[0].startswith("osc50:"), r.warnings
     else:
-        assert ratio < 1.3 and not lof
+        assert ratio < 1.3 and not lof and not shape
 
 
 def test_validation_experiments_are_predicted_not_fitted(tmp_path):
@@ -565,3 +633,24 @@ max_nfev = 20
     for n, v in truth.items():
         assert abs(r.estimate[n] / v - 1) < 0.02, (n, r.estimate[n])
     assert all(e["drive"]["source"] == "voltage" for e in r.experiments)
+
+
+def test_a_low_frequency_pumping_tests_transition_time_interval_covers_the_truth(tmp_path):
+    """docs/scripts/phase_coverage.py's design: offset25 BA at 4 Hz, 6 cycles, 600 mA rms
+    of shunt noise, made on a network twice as fine as the fit's, fitted the default way
+    (the phase from the valve commands). The transition time's 95 % interval holds the truth
+    in a share consistent with 95 %: in CI over 5 seeds at least 4 (a calibrated interval
+    fails that with probability 0.023); ``PZH_FULL=1`` runs the script's 50 seeds and asks
+    for the binomial central 95 % range (44-50)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "scripts" / "phase_coverage.py"
+    spec = importlib.util.spec_from_file_location("phase_coverage", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    full = os.environ.get("PZH_FULL") == "1"
+    seeds = list(range(5000, 5050 if full else 5005))
+    study.make(tmp_path, seeds)
+    rows = [study.fit_one(tmp_path, s) for s in seeds]
+    k, n, (lo, hi) = study.coverage(rows)
+    assert (lo <= k <= n) if full else k >= 4, rows

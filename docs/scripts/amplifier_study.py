@@ -10,7 +10,8 @@ first run and written here:
 - tests: one-sided B at 10 Hz (10 cycles) and 20 Hz (20), one-sided A at 30 Hz (20),
   offset25 BA at 4 Hz and onset50 AB at 3 Hz (6 cycles each) fitted; onset50 BA at 6 Hz
   (6 cycles) held out; 10 kHz, 15 mA current offset, 0.3 um vibrometer noise;
-- faults: the amplifier's first-order lag (0.12 or 0.28 ms), mains pickup (60 Hz at 90 mA:
+- a control with an ideal amplifier (what the design itself determines), and the faults:
+  the amplifier's first-order lag (0.12 or 0.28 ms), mains pickup (60 Hz at 90 mA:
   the 3rd harmonic of 20 Hz, the 15th of 4 Hz; 50 Hz at 70 mA: the 5th of 10 Hz; each with a
   2nd and 3rd harmonic of 20 % and 10 %), and both; 450-600 mA rms of shunt noise.
 
@@ -50,6 +51,7 @@ TESTS = [("osc-B-10Hz", "one-sided-B", 10.0, 10, 40), ("osc-B-20Hz", "one-sided-
          ("onset50-AB-3Hz", "onset50-AB", 3.0, 6, 60)]
 HELD_OUT = ("onset50-BA-6Hz", "onset50-BA", 6.0, 6, 60)
 SETS = {  # name: (time constant [s], mains [Hz], pickup [A], shunt noise [A], seed)
+    "ideal": (0.0, 50.0, 0.0, 0.50, 2000),  # the control: the same design, no fault
     "lag-a": (0.12e-3, 50.0, 0.0, 0.45, 2100),
     "lag-b": (0.28e-3, 50.0, 0.0, 0.60, 2200),
     "hum-a": (0.0, 60.0, 0.09, 0.50, 2300),
@@ -147,7 +149,7 @@ def run(name: str, out: Path, truths: dict, jobs: int) -> dict:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sets", default=",".join(SETS))
+    ap.add_argument("--sets", default=",".join(SETS))  # the control first
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--make-only", action="store_true")

@@ -53,6 +53,7 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
         "traces": result.traces,
         "summaries": result.summaries,
         "plausibility": result.plausibility,
+        "notes": list(spec.notes),
     }
     return write_text(out / "result.json", json.dumps(doc, indent=1))
 
@@ -131,6 +132,24 @@ def write_report(result_json: str | Path) -> Path:
                      f"{e['noise_um']:.3g} | {e['rms_um']:.3g} | "
                      f"{e.get('rms_over_noise', float('nan')):.2f} | "
                      f"{e.get('residual_lag1', float('nan')):+.2f} | {e['nrmse']:.4f} |")
+    drives = [(e["name"], e["drive"]["estimate"]) for e in doc["experiments"]
+              if e.get("drive", {}).get("estimate")]
+    if drives:
+        lines += ["", "## Drives from the shunt currents", "",
+                  "| experiment | Q_pp [mC] | phase from | delay [ms] | time constant [ms] | "
+                  "mains pickup | misfit |", "|---|---|---|---|---|---|---|"]
+        for name, d in drives:
+            m = d.get("mains")
+            hum = (f"{m['amplitude'][0] * 1e3:.3g} +- {m['amplitude_se'][0] * 1e3:.2g} mA at "
+                   f"{m['freq']:.2f} Hz" if m else "none found")
+            lines.append(f"| {name} | {d['charge_pp'] * 1e3:.4g} +- "
+                         f"{d['charge_pp_se'] * 1e3:.2g} | {d.get('phase_source', 'current')} | "
+                         f"{d['delay'] * 1e3:.3f} +- {d['delay_se'] * 1e3:.2g} | "
+                         f"{d.get('time_constant', 0) * 1e3:.3g} +- "
+                         f"{d.get('time_constant_se', 0) * 1e3:.2g} "
+                         f"({d.get('time_constant_source', '-')}) | {hum} | "
+                         f"{d['misfit']:.2f} |")
+        lines += [""] + [f"- {n}" for n in doc.get("notes", [])]
     if doc.get("summaries"):
         lines += ["", "## Tabulated tests", "",
                   "| test | metric | target | sd | fitted | (fitted - target) / sd |",
