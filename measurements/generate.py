@@ -54,30 +54,28 @@ LAB_TESTS = [("osc-B-10Hz", "one-sided-B", 10.0, 10), ("osc-B-50Hz", "one-sided-
              ("onset50-BA-5Hz", "onset50-BA", 5.0, 6)]
 
 
+def _lab_tests(folder: str, seed: int, **amplifier) -> None:
+    """The lab set's unit and tests, recorded into ``folder`` with seeds from ``seed``."""
+    noise = amplifier.pop("current_noise", 0.45)
+    for k, (name, pattern, f, cycles) in enumerate(LAB_TESTS):
+        synthesize(HERE / folder, name, pattern=pattern, freq=f, cycles=cycles,
+                   transition_time=0.03, params=LAB, settings=SynthSettings(
+                       rate=10e3, current_noise=noise, current_offset=0.015,
+                       displacement_noise_abs=0.3e-6, lump_factor=2, seed=seed + k,
+                       **amplifier),
+                   command=f"python measurements/generate.py {folder}  # {name}")
+        print(folder, name)
+
+
 def lab() -> None:
     """The lab-like set: thesis-like current noise, a finer network than the fit's."""
-    out = HERE / "lab"
-    for k, (name, pattern, f, cycles) in enumerate(LAB_TESTS):
-        synthesize(out, name, pattern=pattern, freq=f, cycles=cycles, transition_time=0.03,
-                   params=LAB, settings=SynthSettings(
-                       rate=10e3, current_noise=0.45, current_offset=0.015,
-                       displacement_noise_abs=0.3e-6, lump_factor=2, seed=1000 + k),
-                   command=f"python measurements/generate.py lab  # {name}")
-        print("lab", name)
+    _lab_tests("lab", 1000)
 
 
 def lab_amplifier() -> None:
     """The lab set through an amplifier with a lag and mains pickup."""
-    out = HERE / "lab-amplifier"
-    for k, (name, pattern, f, cycles) in enumerate(LAB_TESTS):
-        synthesize(out, name, pattern=pattern, freq=f, cycles=cycles, transition_time=0.03,
-                   params=LAB, settings=SynthSettings(
-                       rate=10e3, current_noise=0.5, current_offset=0.015,
-                       displacement_noise_abs=0.3e-6, lump_factor=2, seed=3000 + k,
-                       amplifier_time_constant=0.2e-3, mains_frequency=50.0,
-                       mains_amplitude=0.08),
-                   command=f"python measurements/generate.py lab-amplifier  # {name}")
-        print("lab-amplifier", name)
+    _lab_tests("lab-amplifier", 3000, current_noise=0.5, amplifier_time_constant=0.2e-3,
+               mains_frequency=50.0, mains_amplitude=0.08)
 
 
 def formats() -> None:

@@ -208,10 +208,18 @@ class _Design:
 
 
 def _best_delay(d: _Design, tau: float, around: float, half: float) -> tuple[float, float]:
-    """The delay minimising the sum of squares within ``around +- half`` at lag ``tau``."""
-    res = minimize_scalar(lambda g: d.sse(g, tau), bounds=(around - half, around + half),
+    """The delay minimising the sum of squares within ``around +- half`` at lag ``tau``: 21
+    values across the bracket, then a bounded search within a step of the best (in noise
+    the sum of squares has local minima a sample or two apart)."""
+    grid = around + np.linspace(-half, half, 21)
+    vals = [d.sse(g, tau) for g in grid]
+    k = int(np.argmin(vals))
+    step = grid[1] - grid[0]
+    res = minimize_scalar(lambda g: d.sse(g, tau), bounds=(grid[k] - step, grid[k] + step),
                           method="bounded", options={"xatol": 2e-3 * d.dt})
-    return float(res.x), float(res.fun)
+    if res.fun < vals[k]:
+        return float(res.x), float(res.fun)
+    return float(grid[k]), float(vals[k])
 
 
 def _scan_delay(d: _Design, tau: float) -> float:
@@ -262,13 +270,13 @@ def _lag_profile(d: _Design, delay: float, tau_max: float):
         return _best_delay(d, tau, centroid - 0.8 * tau, 0.4 * tau + 3 * d.dt)
 
     grid = tau_max * (np.arange(25) / 24.0) ** 2
-    vals = [prof(g)[1] for g in grid]
+    vals = np.array([prof(g)[1] for g in grid])
     k = int(np.argmin(vals))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     res = minimize_scalar(lambda g: prof(g)[1], bounds=(lo, hi), method="bounded",
                           options={"xatol": 1e-3 * d.dt})
     tau = float(res.x) if res.fun < vals[k] else float(grid[k])
-    return tau, prof
+    return tau, prof, (grid, vals)
 
 
 def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float,
@@ -331,16 +339,14 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float,
             d0 = _scan_delay(des, 0.0)
     tau_max = min(LAG_MAX_PERIODS * T, LAG_MAX)
     if time_constant is None:
-        tau, prof = _lag_profile(des, d0, tau_max)
+        tau, prof, (grid, vals) = _lag_profile(des, d0, tau_max)
         source = "current"
+        delay = prof(tau)[0]
     else:
         tau = float(time_constant)
         prof = None
         source = "stated"
-    if start is not None:
-        delay, _ = _best_delay(des, tau, d0 - start.delay_per_lag * tau, 0.4 * tau + 3 * dt)
-    else:
-        delay, _ = _best_delay(des, tau, d0 - tau, 3 * dt + 0.02 * T)
+        delay = _scan_delay(des, tau) if tau > 0 or start is not None else d0
     A, coef, e = des.solve(delay, tau)
     if A < 0:  # the same wave half a period later, with the opposite sign
         delay, A = delay + 0.5 * T, -A
@@ -376,6 +382,11 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float,
         hi_end = min(tau_max, tau + max(tau, 5 * dt))
         up = tau_max if rise(hi_end) < 0 else _root(rise, tau, hi_end)
         down = 0.0 if tau == 0 or rise(0.0) < 0 else _root(rise, 0.0, tau)
+        # a profile with more than one valley: every time constant within one noise
+        # variance of the best counts
+        within = grid[(vals - base) / sigma2 <= 1.0]
+        if within.size:
+            up, down = max(up, float(within.max())), min(down, float(within.min()))
         tau_se = float(max(up - tau, tau - down))
         if up >= tau_max and rise(tau_max) < 0:
             notes.append(f"the current does not bound the time constant below T/20 "
