@@ -37,11 +37,22 @@ MAINS = (50.0, 60.0)
 MAINS_HARMONICS = 3
 """Harmonics of the mains fitted (pickup from rectifiers and transformers has a 3rd)."""
 MAINS_SPAN = 0.01
-"""How far the mains frequency may be from its nominal value (relative): grids hold it to
-+-0.2 %; over a 2 s record a 0.1 Hz error turns the pickup by 0.2 cycles."""
+"""How far the mains frequency is searched from its nominal value (relative): large grids
+hold it within +-0.2 %, small ones stray further; over a 2 s record a 0.1 Hz error turns the
+pickup by 0.2 cycles. A frequency found at the edge of the search is not taken."""
+LAG_MAX_STATED = 0.1
+"""The largest stated time constant, in periods: :class:`pzh.drives.AmplifierDrive` sums the
+last three corners' rounding, exact to 1e-7 of the stroke up to T/10."""
+
+
+class DriveError(ValueError):
+    """The current holds no drive that pzh can estimate; the message says what was found."""
 LAG_MAX_PERIODS = 1.0 / 20.0
 """The largest time constant estimated, in periods: beyond T/20 the amplifier is no longer
 a square-current source at that frequency (its own response is the drive)."""
+DELAY_PER_LAG = 0.69
+"""Where no profile says it: a lagged step crosses zero ``ln 2`` time constants after the
+command (:attr:`DriveEstimate.delay_per_lag`)."""
 LAG_MAX = 2e-3
 """...and in seconds [s]: an amplifier of less than 80 Hz bandwidth is not a current source
 for the tests of a unit run up to 90 Hz; a low-frequency test alone would otherwise trade a
@@ -107,7 +118,7 @@ class DriveEstimate:
     time_constant_se: float = 0.0
     time_constant_source: str = "current"  # "current", "stated", "pooled" or "none"
     charge_delay_se: float = 0.0
-    delay_per_lag: float = 1.0
+    delay_per_lag: float = 0.69
     """How the command's delay the current fixes moves with the time constant (``-dd/dtau``
     along the profile, about 0.6-0.7: the edges sit where the lagged current crosses zero);
     0 where the phase came from the valve commands."""
@@ -240,23 +251,26 @@ def _mains(t: np.ndarray, i: np.ndarray, freq: float, dt: float, delay: float,
     sse0 = base.sse(delay, 0.0)
     sigma2 = sse0 / t.size
     best, best_sse = None, sse0
-    for nominal in ([stated] if stated else MAINS):
+    if stated:
+        return stated  # as stated: the user knows the grid
+    for nominal in MAINS:
         span = MAINS_SPAN * nominal
         if nominal * MAINS_HARMONICS >= 0.5 / dt:
             continue
         grid = nominal + np.linspace(-span, span, 41)
         vals = [_Design(t, i, freq, dt, m).sse(delay, 0.0) for m in grid]
         k = int(np.argmin(vals))
+        if k in (0, grid.size - 1):
+            continue  # at the edge of the search: not this mains
         res = minimize_scalar(lambda m: _Design(t, i, freq, dt, m).sse(delay, 0.0),
-                              bounds=(grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]),
+                              bounds=(grid[k - 1], grid[k + 1]),
                               method="bounded", options={"xatol": 1e-6 * nominal})
         if res.fun < best_sse:
             best, best_sse = float(res.x), float(res.fun)
     if best is None:
         return None
-    if stated:
-        return best
-    threshold = stats.chi2.ppf(1 - DETECTION, 2 * MAINS_HARMONICS + 1)
+    # a frequency searched on two nominal values: the false-alarm rate over both
+    threshold = stats.chi2.ppf(1 - DETECTION / len(MAINS), 2 * MAINS_HARMONICS + 1)
     return best if (sse0 - best_sse) / sigma2 > threshold else None
 
 
@@ -321,6 +335,16 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float,
     dt = float(np.median(np.diff(t)))
     T = 1.0 / freq
     notes = []
+    if t.size < 8 or not np.all(np.isfinite(i)):
+        raise DriveError("the current has fewer than 8 finite samples over whole cycles")
+    if np.ptp(i) <= 0:
+        raise DriveError(f"the current is constant ({i[0] * 1e3:.4g} mA): no square wave to "
+                         "estimate the drive from; check the current's column")
+    if time_constant is not None and not 0 <= time_constant <= LAG_MAX_STATED * T:
+        raise DriveError(f"a time constant of {time_constant * 1e3:.3g} ms is beyond T/10 "
+                         f"({LAG_MAX_STATED * T * 1e3:.3g} ms) at {freq:g} Hz: the amplifier "
+                         "is no longer a square-current source; record the stack voltage and "
+                         "take it as the drive (drive = \"voltage\")")
 
     if start is not None:
         fm = start.mains.freq if start.mains is not None else None
@@ -351,6 +375,9 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float,
     if A < 0:  # the same wave half a period later, with the opposite sign
         delay, A = delay + 0.5 * T, -A
         A, coef, e = des.solve(delay, tau)
+    if not A > 0:
+        raise DriveError("the current holds no square wave at the declared frequency; "
+                         "check experiment.frequency and the current's column")
     # the linearised covariance of (level, nuisances, delay): sandwich with the residual's
     # own spectrum
     x = des.column(delay, tau)
@@ -395,7 +422,7 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float,
         a, b = min(tau + hd, tau_max), max(tau - hd, 0.0)
         kappa = float(np.clip(-(prof(a)[0] - prof(b)[0]) / (a - b), 0.0, 1.5))
     else:
-        kappa = 1.0
+        kappa = start.delay_per_lag if start is not None else DELAY_PER_LAG
     # the charge's delay moves by (1 - kappa) dtau along the profile
     charge_delay_se = math.hypot(delay_cond_se, (1.0 - kappa) * tau_se)
     pickup = None
@@ -412,6 +439,11 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float,
                                    if abs(hh * fm - round(hh * fm / freq) * freq) < res_bin
                                    and round(hh * fm / freq) % 2 == 1}))
         pickup = MainsPickup(float(fm), tuple(amp), tuple(amp_se), coincident)
+    if se[0] > 0 and A < 3 * se[0]:
+        raise DriveError(f"the square wave's level {A * 1e3:.3g} mC p-p is within 3 standard "
+                         f"errors ({se[0] * 1e3:.2g} mC) of none: the current holds no drive "
+                         "pzh can find at the declared frequency; check experiment.frequency "
+                         "and the current's column and unit")
     misfit, bins = _misfit(t, e, freq, n)
     delay = float(np.mod(delay + 0.5 * T, T) - 0.5 * T)  # in [-T/2, T/2)
     return DriveEstimate(freq=freq, charge_pp=float(A), charge_pp_se=float(se[0]),
@@ -469,7 +501,8 @@ def with_time_constant(t: np.ndarray, current: np.ndarray, est: DriveEstimate, t
     new = estimate_square_drive(t, current, est.freq, time_constant=tau, start=est)
     return replace(new, time_constant_se=tau_se, time_constant_source=source,
                    delay_per_lag=est.delay_per_lag,
-                   notes=tuple(n for n in est.notes if not n.startswith("phase from")),
+                   notes=new.notes + tuple(n for n in est.notes
+                                           if not n.startswith("phase from")),
                    charge_delay_se=math.hypot(new.delay_se, (1 - est.delay_per_lag) * tau_se))
 
 

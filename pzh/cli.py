@@ -390,6 +390,11 @@ def cmd_synth(args: argparse.Namespace) -> int:
             raise RigError(f"{flag} must be finite and >= 0")
     if not (np.isfinite(mains_f) and 40.0 <= mains_f <= 70.0):
         raise RigError("--mains is the mains frequency: 50 Hz or 60 Hz")
+    if tau > 0.1 / args.freq:
+        raise RigError(f"--amplifier-lag {args.amplifier_lag} is beyond a tenth of the "
+                       f"{args.freq:g} Hz period: give at most {100 / args.freq:.3g} ms")
+    if args.mains != "50 Hz" and mains_a == 0:
+        raise RigError("--mains sets the pickup's frequency; give --mains-amplitude too")
     settings = SynthSettings(
         rate=q(args.rate, "frequency", "--rate"),
         current_noise=q(args.current_noise, "current", "--current-noise"),
@@ -452,12 +457,15 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if e.charge is not None:
         print(f"    charge: {e.charge.min() * 1e3:.3f} to {e.charge.max() * 1e3:.3f} mC")
     if "current" in e.raw and e.freq:
-        from pzh.amplifier import estimate_square_drive
+        from pzh.identify.spec import ExperimentSpec, SpecError, resolve_drive
 
-        mains = e.commanded.mains if e.commanded is not None else "auto"
-        tau = e.commanded.time_constant if e.commanded is not None else None
-        est = estimate_square_drive(e.t - e.t[0], e.raw["current"], float(e.freq), tau, mains)
-        print(f"    drive from the current: {est.describe()}")
+        try:  # what a fit of this test alone takes as its drive
+            es = resolve_drive(ExperimentSpec(path=e.source), e, str(e.source))
+            if es.drive_estimate is not None:
+                print(f"    drive as a fit takes it ({es.drive}): "
+                      f"{es.drive_estimate.describe()}")
+        except SpecError as exc:
+            print(f"  warning: no drive estimated from the current: {exc}")
     if args.simulate:
         import pandas as pd
 

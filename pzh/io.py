@@ -160,13 +160,23 @@ def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDriv
         if not (math.isfinite(fc) and fc > 0):
             raise ExperimentError(f"{src}: drive.bandwidth must be > 0 Hz, e.g. \"1 kHz\"")
         tau = 1.0 / (2.0 * math.pi * fc)
+    if tau is not None and freq and tau > 0.1 / freq:
+        key = "time_constant" if "time_constant" in table else "bandwidth"
+        raise ExperimentError(f"{src}: drive.{key}: a time constant of {tau * 1e3:.3g} ms is "
+                              f"beyond a tenth of the {freq:g} Hz period: the amplifier is no "
+                              "longer a square-current source there; map the stack voltage "
+                              "and fit with drive = \"voltage\"")
     mains: float | str | None = "auto"
     if "mains" in table:
-        text = str(table["mains"]).strip()
+        raw = table["mains"]
+        if isinstance(raw, bool) or not isinstance(raw, (str, int, float)):
+            raise ExperimentError(f"{src}: drive.mains = {raw!r}; write \"auto\", \"none\", "
+                                  "\"50 Hz\" or \"60 Hz\"")
+        text = str(raw).strip().lower()
         if text == "none":
             mains = None
         elif text != "auto":
-            mains = _q(text, "frequency", "drive.mains", src)
+            mains = _q(str(raw), "frequency", "drive.mains", src)
             if not (math.isfinite(mains) and 40.0 <= mains <= 70.0):
                 raise ExperimentError(f"{src}: drive.mains = {text!r}; write \"50 Hz\", "
                                       "\"60 Hz\", \"auto\" or \"none\"")

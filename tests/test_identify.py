@@ -511,6 +511,8 @@ def test_the_drive_phase_from_the_valve_commands(tmp_path):
 
 
 def test_bad_drive_tables_are_refused(tmp_path):
+    """Each malformed [drive] table is refused in one line naming the key (a 50 Hz test:
+    a time constant beyond T/10 = 2 ms is no square-current source)."""
     from pzh.io import ExperimentError
 
     p = synthesize(tmp_path, "o", pattern="one-sided-B", freq=50.0, cycles=2,
@@ -522,6 +524,13 @@ def test_bad_drive_tables_are_refused(tmp_path):
                          ('[drive]\ntime_constant = "-1 ms"\n', "time_constant must be"),
                          ('[drive]\nbandwidth = "0 Hz"\n', "bandwidth must be"),
                          ('[drive]\nmains = "400 Hz"\n', "drive.mains"),
+                         ('[drive]\nmains = false\n', "drive.mains = False; write"),
+                         ('[drive]\nmains = ["50 Hz"]\n', "drive.mains"),
+                         ('[drive]\ntime_constant = "3 V"\n', "drive.time_constant"),
+                         ('[drive]\ntime_constant = "5 ms"\n', "beyond a tenth"),
+                         ('[drive]\nbandwidth = "10 Hz"\n', "drive.bandwidth: a time"),
+                         ('[drive]\ntime_constant = "1 ms"\nbandwidth = "1 kHz"\n',
+                          "both time_constant and bandwidth"),
                          ('[drive]\ncharge = "6.5 mC"\nphase = "trigger"\n', "phase"),
                          ('[drive]\ncharge = "6.5 V"\n', "drive.charge")):
         p["toml"].write_text(base + table)
@@ -654,3 +663,48 @@ def test_a_low_frequency_pumping_tests_transition_time_interval_covers_the_truth
     rows = [study.fit_one(tmp_path, s) for s in seeds]
     k, n, (lo, hi) = study.coverage(rows)
     assert (lo <= k <= n) if full else k >= 4, rows
+
+
+def test_a_stated_time_constant_and_mains_are_held(tmp_path):
+    """Two one-sided tests on one amplifier (0.2 ms, 60 Hz pickup): one file states the time
+    constant and the mains frequency, the other does not. The stated test keeps its own time
+    constant, held (no drive.lag in its directions), and its pickup exactly at the stated
+    60 Hz; the other's time constant is the fit's drive.lag, pooled from its current alone;
+    a current without a square wave is refused naming the file."""
+    from pzh.identify.experiments import drive_at, drive_names
+
+    for name, seed in (("s", 1), ("u", 2)):
+        synthesize(tmp_path, name, pattern="one-sided-B", freq=30.0, cycles=10,
+                   settings=SynthSettings(rate=10e3, seed=seed, current_noise=0.3,
+                                          amplifier_time_constant=0.2e-3,
+                                          mains_frequency=60.0, mains_amplitude=0.08))
+    f = tmp_path / "s.toml"
+    f.write_text(f.read_text() + '\n[drive]\ntime_constant = "0.2 ms"\nmains = "60 Hz"\n')
+    spec = tmp_path / "fit.toml"
+    spec.write_text(SPEC.format(exp="s.toml", params='"air.cylinder" = { guess = 0.01, '
+                                'min = 1e-5, max = 0.2 }')
+                    + '[[experiments]]\nfile = "u.toml"\n')
+    sp = load_spec(spec)
+    s_, u_ = sp.experiments
+    assert s_.drive_estimate.time_constant_source == "stated"
+    assert s_.drive_estimate.time_constant == pytest.approx(0.2e-3)
+    assert s_.drive_estimate.mains.freq == 60.0
+    assert u_.drive_estimate.time_constant_source == "pooled"
+    assert sp.priors["drive.lag"][0] == pytest.approx(
+        u_.drive_estimate.time_constant)
+    pe_s = prepare(load_experiment(s_.path), s_)
+    pe_u = prepare(load_experiment(u_.path), u_)
+    assert "lag" not in drive_names(pe_s) and drive_names(pe_u)["lag"] == "drive.lag"
+    assert drive_at(pe_s, {"drive.lag": 1e-3}).time_constant == pytest.approx(0.2e-3)
+    assert drive_at(pe_u, {"drive.lag": 1e-3}).time_constant == pytest.approx(1e-3)
+    # a current column that holds no square wave
+    import pandas as pd
+
+    csv = tmp_path / "u.csv"
+    lines = csv.read_text().splitlines()
+    head = [x for x in lines if x.startswith("#")]
+    df = pd.read_csv(csv, comment="#")
+    df["current_mA"] = 5.0
+    csv.write_text("\n".join(head) + "\n" + df.to_csv(index=False))
+    with pytest.raises(SpecError, match="u.toml: the current is constant"):
+        load_spec(spec)

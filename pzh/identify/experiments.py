@@ -115,7 +115,10 @@ def drive_names(pe: PreparedExperiment) -> dict[str, str]:
     amplifier's time constant [s], one for every test of a fit)."""
     out = {"gain": drive_gain_name(pe.spec.path)}
     if pe.amplifier is not None:
-        out.update(delay=drive_delay_name(pe.spec.path), lag=LAG_NAME)
+        out["delay"] = drive_delay_name(pe.spec.path)
+        est = pe.spec.drive_estimate
+        if est is not None and est.time_constant_source == "pooled":
+            out["lag"] = LAG_NAME  # a stated time constant, or one kept apart, is held
     return out
 
 
@@ -125,9 +128,8 @@ def drive_at(pe: PreparedExperiment, values: dict[str, float]) -> AmplifierDrive
     if pe.amplifier is None:
         return None
     names = drive_names(pe)
-    return pe.amplifier.shifted(values.get(names["delay"], 0.0),
-                                values.get(names["lag"], pe.amplifier.time_constant),
-                                pe.delay_per_lag)
+    lag = values.get(names["lag"], pe.amplifier.time_constant) if "lag" in names else None
+    return pe.amplifier.shifted(values.get(names["delay"], 0.0), lag, pe.delay_per_lag)
 
 
 def _drive(model: UnitModel, pe: PreparedExperiment, values: dict[str, float] | None = None,

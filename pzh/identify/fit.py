@@ -501,17 +501,17 @@ def shape_warnings(rows: list[LackOfFit], estimates: list) -> list[str]:
     correlated from sample to sample at the noise's size; a drive that is not the
     amplifier's leaves a periodic residual in the current (its ``misfit``). A residual over
     1.5x the noise warns; so does a lag-1 autocorrelation above the one-sided bound of
-    white noise ``z(1 - a/m) / sqrt(n)`` and a drive misfit above
-    :func:`pzh.amplifier.misfit_threshold`, with ``a`` = :data:`SHAPE_ALPHA` over the ``m``
-    tests of the fit (the bundled default's tests stay below at their truth: lag-1 0.13
-    against 0.152 on 358 samples)."""
+    white noise ``z(1 - a/(2m)) / sqrt(n)`` and a drive misfit above
+    :func:`pzh.amplifier.misfit_threshold` at ``a/2``, with ``a`` = :data:`SHAPE_ALPHA`
+    over the ``m`` tests of the fit: white residuals and right drives raise neither in any
+    test with probability ``1 - a`` (0.163 on 358 samples over five tests)."""
     from scipy.stats import norm
 
     from pzh.amplifier import misfit_threshold
 
     out = []
     m = max(len(rows), 1)
-    z = float(norm.ppf(1 - SHAPE_ALPHA / m))
+    z = float(norm.ppf(1 - SHAPE_ALPHA / (2 * m)))  # half the rate to each of the two checks
     for f in rows:
         bound = z / math.sqrt(max(f.samples, 1))
         if f.ratio > 1.5:
@@ -528,7 +528,7 @@ def shape_warnings(rows: list[LackOfFit], estimates: list) -> list[str]:
     for f, e in zip(rows, estimates, strict=True):
         if e is None or not e.misfit_bins or not math.isfinite(e.misfit):
             continue
-        thr = misfit_threshold(e.misfit_bins, len(shown), SHAPE_ALPHA)
+        thr = misfit_threshold(e.misfit_bins, len(shown), SHAPE_ALPHA / 2)
         if e.misfit > thr:
             out.append(f"{f.name}: the drive estimated from the current leaves a periodic "
                        f"residual (misfit {e.misfit:.2f}, above {thr:.2f}): the amplifier is "

@@ -16,6 +16,7 @@ from typing import Any
 from pzh.amplifier import (
     LAG_MAX,
     LAG_MAX_PERIODS,
+    DriveError,
     DriveEstimate,
     estimate_square_drive,
     phase_from_valve_commands,
@@ -369,7 +370,7 @@ def _valve_phase(est: DriveEstimate, ex: Experiment, phase: str, where: str
                     f"({abs(diff) / se:.1f} standard errors): they do not follow the pattern "
                     f"{ex.pattern}'s timing of the drive (or the delay exceeds half the gap "
                     "between its edges); set drive.phase to choose")
-    return _replace(est, delay=d, delay_se=d_se, phase_source="valves", delay_per_lag=0.0,
+    return _replace(est, delay=d, delay_se=d_se, phase_source="valves",
                     charge_delay_se=math.hypot(d_se, est.time_constant_se),
                     notes=(*est.notes, f"phase from {n} valve command edges"))
 
@@ -401,14 +402,18 @@ def resolve_drive(e: ExperimentSpec, ex: Experiment, where: str,
                             f"({e.path.name} maps none); use drive = \"recorded\"")
         t, i = ex.t - ex.t[0], ex.raw["current"]
         mains = c.mains if c is not None else "auto"
-        if c is not None and c.time_constant is not None:
-            est = estimate_square_drive(t, i, float(ex.freq), c.time_constant, mains)
-        elif time_constant is not None:
-            tau, tau_se, source = time_constant
-            first = e.drive_estimate or estimate_square_drive(t, i, float(ex.freq), None, mains)
-            est = with_time_constant(t, i, first, tau, tau_se, source)
-        else:
-            est = estimate_square_drive(t, i, float(ex.freq), None, mains)
+        try:
+            if c is not None and c.time_constant is not None:
+                est = estimate_square_drive(t, i, float(ex.freq), c.time_constant, mains)
+            elif time_constant is not None:
+                tau, tau_se, source = time_constant
+                first = e.drive_estimate or estimate_square_drive(t, i, float(ex.freq), None,
+                                                                  mains)
+                est = with_time_constant(t, i, first, tau, tau_se, source)
+            else:
+                est = estimate_square_drive(t, i, float(ex.freq), None, mains)
+        except DriveError as exc:
+            raise SpecError(f"{where}: {e.path.name}: {exc}") from None
     if drive == "commanded":
         if c is None or c.charge_pp is None:
             raise SpecError(f"{where}: drive = \"commanded\" needs a [drive] table with the "
@@ -435,7 +440,8 @@ def pool_lag(spec: FitSpec, experiments: dict[int, Experiment]) -> list[str]:
     the tests disagree (chi-square probability below 0.001) each keeps its own and the
     lag is held; the lines returned say so."""
     entries = spec.experiments + spec.validation
-    est = [en.drive_estimate for en in entries if en.drive_estimate is not None]
+    est = [en.drive_estimate for en in entries if en.drive_estimate is not None
+           and en.drive_estimate.time_constant_source == "current"]
     tau, se, p = pool_time_constants(est)
     if not est or se == 0:
         return []
@@ -460,7 +466,7 @@ def pool_lag(spec: FitSpec, experiments: dict[int, Experiment]) -> list[str]:
     spec.free.append(FreeParameter(LAG_NAME, max(tau, 1e-3 * se), 0.0,
                                    max(min(tau + 10 * se, t_max), 2 * tau + 1e-6), "linear"))
     spec.priors[LAG_NAME] = (tau, se)
-    return [f"amplifier time constant pooled over {len(est)} tests: {tau * 1e3:.3g} +- "
+    return [f"amplifier time constant pooled over {len(est)} tests' currents: {tau * 1e3:.3g} +- "
             f"{se * 1e3:.2g} ms (chi-square probability {p:.2g})"]
 
 
