@@ -219,10 +219,10 @@ class _Design:
 
 
 def _best_delay(d: _Design, tau: float, around: float, half: float) -> tuple[float, float]:
-    """The delay minimising the sum of squares within ``around +- half`` at lag ``tau``: 21
+    """The delay minimising the sum of squares within ``around +- half`` at lag ``tau``: 13
     values across the bracket, then a bounded search within a step of the best (in noise
     the sum of squares has local minima a sample or two apart)."""
-    grid = around + np.linspace(-half, half, 21)
+    grid = around + np.linspace(-half, half, 13)
     vals = [d.sse(g, tau) for g in grid]
     k = int(np.argmin(vals))
     step = grid[1] - grid[0]

@@ -1,5 +1,7 @@
 """The drive estimated from a noisy shunt current (thesis sec. 5.4.1, fig. 5.3-5.5)."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -23,13 +25,14 @@ def _shunt(freq: float, cycles: int, noise: float, rng, rate: float = 10e3,
 
 @pytest.mark.parametrize("freq, cycles", [(3.0, 6), (50.0, 20)])
 def test_standard_errors_match_the_spread_of_repeated_recordings(freq, cycles):
-    """40 recordings with 400 mA rms at 10 kHz: the stated standard errors of the level and
-    the delay are within 0.6-1.6 of the estimates' real spread, the level is unbiased, and
-    the level's error is sigma / (I0 sqrt N) (7 % at 3 Hz over 6 cycles, 1 % at 50 Hz over
-    20)."""
+    """24 recordings (40 with ``PZH_FULL=1``) with 400 mA rms at 10 kHz: the stated
+    standard errors of the level and the charge's delay are within 0.6-1.6 of the estimates'
+    spread, the level is unbiased, and the level's error is sigma / (I0 sqrt N) (7 % at 3 Hz
+    over 6 cycles, 1 % at 50 Hz over 20)."""
     rng = np.random.default_rng(7)
     amp, amp_se, dly, dly_se = [], [], [], []
-    for _ in range(40):
+    n_rec = 40 if os.environ.get("PZH_FULL") == "1" else 24
+    for _ in range(n_rec):
         t, i, _ = _shunt(freq, cycles, 0.4, rng)
         d = estimate_square_drive(t, i, freq)
         amp.append(d.charge_pp)
@@ -42,9 +45,9 @@ def test_standard_errors_match_the_spread_of_repeated_recordings(freq, cycles):
     theory = 0.4 / (2 * freq * Q_PP * np.sqrt(t.size))
     assert np.mean(amp_se) / Q_PP == pytest.approx(theory, rel=0.2)
     assert 0.6 < np.std(amp) / np.mean(amp_se) < 1.6
-    assert abs(np.mean(amp) / Q_PP - 1) < 3 * theory / np.sqrt(40)
+    assert abs(np.mean(amp) / Q_PP - 1) < 3 * theory / np.sqrt(n_rec)
     assert 0.6 < np.std(dly) / np.mean(dly_se) < 1.6
-    assert abs(np.mean(dly) - 0.0123) < 3 * np.std(dly) / np.sqrt(40)
+    assert abs(np.mean(dly) - 0.0123) < 3 * np.std(dly) / np.sqrt(n_rec)
 
 
 def test_the_estimate_keeps_the_random_walk_out_of_the_charge():
@@ -129,15 +132,16 @@ def _amplifier(freq, cycles, noise, tau, mains, hum, rng, rate=10e3, delay=0.004
 @pytest.mark.parametrize("freq, cycles, tau, mains", [(20.0, 20, 0.15e-3, 60.0),
                                                        (30.0, 20, 0.25e-3, 50.0)])
 def test_lag_and_mains_pickup_are_found_with_honest_errors(freq, cycles, tau, mains):
-    """20 recordings at 600 mA rms with 80 mA of pickup, 60 Hz on the 3rd harmonic of 20 Hz
-    (an exact coincidence) or 50 Hz beside 30 Hz: the mains frequency is found, and the
-    level, the charge's delay, the time constant and the pickup's amplitude scatter about
-    their truths as their standard errors say (z-scores' rms 0.6-1.6, mean within 0.8).
+    """12 recordings (20 with ``PZH_FULL=1``) at 600 mA rms with 80 mA of pickup, 60 Hz on
+    the 3rd harmonic of 20 Hz (an exact coincidence) or 50 Hz beside 30 Hz: the mains
+    frequency is found, and the level, the charge's delay, the time constant and the
+    pickup's amplitude scatter about their truths as their standard errors say (z-scores'
+    rms 0.6-1.6, mean within 0.8).
     The mains frequency is found within 0.3 Hz: over 0.7-1 s of record its own error is
     0.05-0.08 Hz."""
     rng = np.random.default_rng(11)
     z = []
-    for _ in range(20):
+    for _ in range(20 if os.environ.get("PZH_FULL") == "1" else 12):
         t, i = _amplifier(freq, cycles, 0.6, tau, mains, 0.08, rng)
         d = estimate_square_drive(t, i, freq)
         assert d.mains is not None and abs(d.mains.freq - mains) < 0.3
