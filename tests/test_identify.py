@@ -103,6 +103,10 @@ def test_drive_parameters_jacobian_matches_central_differences(tmp_path):
                                               amplifier_time_constant=0.2e-3))
         ex = load_experiment(p["toml"])
         es = resolve_drive(ExperimentSpec(p["toml"], points_per_cycle=40), ex, "x")
+        from dataclasses import replace
+
+        es = replace(es, drive_estimate=replace(es.drive_estimate,  # as a fit pools it
+                                                time_constant_source="pooled"))
         pe = prepare(ex, es)
         assert pe.amplifier is not None
         m = build_model(load_rig(), ModelOptions(pumping=pumping))
@@ -261,6 +265,8 @@ def test_synthetic_recovery_from_a_factor_3_start(tmp_path):
     assert r.status == "converged"
     sharp = []
     for n in r.names:
+        if n.startswith("drive.delay[") or n == "drive.lag":
+            continue  # the drives are exact; their shift and lag are nuisances at 0
         lo, hi = r.interval95[n]
         assert lo <= truth[n] <= hi, (n, r.estimate[n], lo, hi)
         if 1.96 * r.std_error[n] <= 0.05 * r.estimate[n]:
@@ -413,7 +419,8 @@ def test_validation_experiments_are_predicted_not_fitted(tmp_path):
                                  "[parameters]", "points_per_cycle = 40\n[[validation]]\n"
                                  "file = \"oA.toml\"\npoints_per_cycle = 40\n[parameters]"))
     spec = load_spec(f)
-    assert [p.name for p in spec.free] == ["air.cylinder", "drive.gain[oB]"]  # not oA's
+    assert [p.name for p in spec.free] == ["air.cylinder", "drive.lag", "drive.gain[oB]",
+                                           "drive.delay[oB]"]  # not oA's
     r = fit(spec, progress=False)
     (v,) = r.validation
     assert v["name"] == "oA" and v["kind"] == "oscillation"
@@ -590,8 +597,8 @@ max_nfev = 30
     # pipe B's air is poorly determined from these tests (and says so); nothing else warns
     assert not [w for w in r.warnings if "pipe_B is poorly determined" not in w], r.warnings
     for p in spec.free:
-        if p.name.startswith("drive.gain["):
-            continue
+        if p.name.startswith("drive."):
+            continue  # the drives' nuisances (gains, delays, the lag)
         lo, hi = r.interval95[p.name]
         assert lo < truth[p.name] < hi, (p.name, lo, truth[p.name], hi)
     for n in ("valves.transition_time", "fluid.viscosity"):

@@ -545,11 +545,16 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
     fit and identifiability warnings, and the traces."""
     r, J, ys = point.r, point.J, point.ys
     n, p = J.shape
-    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    # (J^T J)^-1 with the columns scaled to unit norm first, so that the pseudo-inverse's
+    # cut does not depend on the parameters' units (a drive delay in seconds has a column
+    # 1e5 times a log air fraction's and would cut the physical directions away)
+    norm = np.linalg.norm(J, axis=0)
+    norm = np.where(norm > 0, norm, 1.0)
+    U, S, Vt = np.linalg.svd(J / norm, full_matrices=False)
     warn = []
     tol = S[0] * 1e-8 if S.size else 0
     Sinv = np.where(S > tol, 1.0 / np.where(S > 0, S, 1), 0.0)
-    bread = (Vt.T * Sinv**2) @ Vt  # (J^T J)^-1
+    bread = ((Vt.T * Sinv**2) @ Vt) / np.outer(norm, norm)
     fit_rows = lack_of_fit([pe for pe in exps if pe.summary is None], r, J)
     dof = n / max(n - p, 1)
     meat = sum((dof * f.variance * f.inflation * (Jb.T @ Jb) for f, Jb in
