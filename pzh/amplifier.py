@@ -284,9 +284,7 @@ def _lag_profile(d: _Design, delay: float, tau_max: float):
         return _best_delay(d, tau, centroid - 0.8 * tau, 0.4 * tau + 3 * d.dt)
 
     grid = tau_max * (np.arange(25) / 24.0) ** 2
-    pts = [prof(g) for g in grid]
-    vals = np.array([v for _, v in pts])
-    prof.delays = np.array([d for d, _ in pts])  # the command's delay along the grid
+    vals = np.array([prof(g)[1] for g in grid])
     k = int(np.argmin(vals))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     res = minimize_scalar(lambda g: prof(g)[1], bounds=(lo, hi), method="bounded",
@@ -418,10 +416,6 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float,
         if within.size:
             up, down = max(up, float(within.max())), min(down, float(within.min()))
         tau_se = float(max(up - tau, tau - down))
-        # the charge's delay over the same interval of time constants: how far it moves
-        # along the profile (this, not a linearisation, where the profile is flat)
-        moved = np.abs(prof.delays[inside] + grid[inside] - (delay + tau)) \
-            if within.size else np.zeros(1)
         if up >= tau_max and rise(tau_max) < 0:
             notes.append(f"the current does not bound the time constant below T/20 "
                          f"({tau_max * 1e3:.3g} ms)")
@@ -431,10 +425,7 @@ def estimate_square_drive(t: np.ndarray, current: np.ndarray, freq: float,
     else:
         kappa = start.delay_per_lag if start is not None else DELAY_PER_LAG
     # the charge's delay moves by (1 - kappa) dtau along the profile
-    if prof is not None:
-        charge_delay_se = math.hypot(delay_cond_se, float(moved.max()))
-    else:
-        charge_delay_se = math.hypot(delay_cond_se, (1.0 - kappa) * tau_se)
+    charge_delay_se = math.hypot(delay_cond_se, (1.0 - kappa) * tau_se)
     pickup = None
     if fm is not None:
         amp, amp_se = [], []

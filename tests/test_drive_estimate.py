@@ -25,20 +25,22 @@ def _shunt(freq: float, cycles: int, noise: float, rng, rate: float = 10e3,
 
 @pytest.mark.parametrize("freq, cycles", [(3.0, 6), (50.0, 20)])
 def test_standard_errors_match_the_spread_of_repeated_recordings(freq, cycles):
-    """24 recordings (40 with ``PZH_FULL=1``) with 400 mA rms at 10 kHz: the stated
-    standard errors of the level and the charge's delay are within 0.6-1.6 of the estimates'
-    spread, the level is unbiased, and the level's error is sigma / (I0 sqrt N) (7 % at 3 Hz
-    over 6 cycles, 1 % at 50 Hz over 20)."""
+    """24 recordings (40 with ``PZH_FULL=1``) with 400 mA rms at 10 kHz, the time constant
+    held (at 0): the stated standard errors of the level and the delay are within 0.6-1.6 of
+    the estimates' spread, the level is unbiased, and the level's error is
+    sigma / (I0 sqrt N) (7 % at 3 Hz over 6 cycles, 1 % at 50 Hz over 20)."""
     rng = np.random.default_rng(7)
     amp, amp_se, dly, dly_se = [], [], [], []
     n_rec = 40 if os.environ.get("PZH_FULL") == "1" else 24
     for _ in range(n_rec):
         t, i, _ = _shunt(freq, cycles, 0.4, rng)
-        d = estimate_square_drive(t, i, freq)
+        # the amplifier's time constant known (here none), as a fit holds it at the pooled
+        # value: the delay's error is then the one a fit takes as its prior
+        d = estimate_square_drive(t, i, freq, time_constant=0.0)
         amp.append(d.charge_pp)
         amp_se.append(d.charge_pp_se)
-        dly.append(d.charge_delay)  # where the charge is: the command's delay + the lag
-        dly_se.append(d.charge_delay_se)
+        dly.append(d.delay)
+        dly_se.append(d.delay_se)
     T = 1.0 / freq
     amp = np.array(amp)
     dly = np.mod(np.array(dly) - 0.0123 + 0.5 * T, T) - 0.5 * T + 0.0123  # one period
