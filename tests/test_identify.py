@@ -84,8 +84,9 @@ def test_modal_jacobian_of_a_one_sided_test_matches_the_variational_equations(tm
     assert not J[:, 3].any() and not J_ref[:, 3].any()  # the valves do not move
 
 
-@pytest.mark.xfail(reason="failed on the final commit after the drive's lag became a pooled "
-                   "parameter only; not yet diagnosed (see the issue's note)", strict=False)
+@pytest.mark.xfail(reason="the drive directions' Jacobian and the moving-grid central "
+                   "differences disagree beyond 1 % with the lag held pooled; not diagnosed",
+                   strict=False)
 def test_drive_parameters_jacobian_matches_central_differences(tmp_path):
     """The directions of a drive's gain, delay and amplifier lag (a lagged square current,
     0.2 ms, fitted from its current) in both paths, the modal integrator's central
