@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
-import os
 import sys
 from pathlib import Path
 
@@ -21,7 +20,7 @@ import casadi as ca
 import numpy as np
 
 from pzh.fastcall import call
-from pzh.files import write_text
+from pzh.files import numba_cache, user_cache, write_text
 from pzh.memo import Memo
 
 _BINARY = {
@@ -85,15 +84,8 @@ def kernel_source(f: ca.Function) -> str:
 
 
 def _cache_dir() -> Path | None:
-    d = Path(os.environ.get("PZH_CACHE", Path.home() / ".cache" / "pzh")) / "kernels"
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        probe = d / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-        return d
-    except OSError:
-        return None
+    numba_cache()
+    return user_cache("kernels")
 
 
 def _name(source: str) -> str:

@@ -51,6 +51,36 @@ def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:
     return write_atomic(path, lambda p: fig.savefig(p, dpi=dpi, format=fmt))
 
 
+def user_cache(name: str) -> Path | None:
+    """The folder ``name`` in the user's cache (``$PZH_CACHE``, default ``~/.cache/pzh``),
+    created; None where it cannot be written (callers then keep their results in memory).
+    Nothing pzh computes is ever cached inside the installed package."""
+    d = Path(os.environ.get("PZH_CACHE", Path.home() / ".cache" / "pzh")) / name
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f".write-test-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+        return d
+    except OSError:
+        return None
+
+
+def numba_cache() -> None:
+    """Point numba's on-disk caches (``cache=True``) at the user's cache, unless the user set
+    ``NUMBA_CACHE_DIR``: by default numba writes them into ``__pycache__`` beside the source,
+    that is inside the installed package. Called before the first ``numba.njit``; it sets the
+    environment variable so that worker processes compile into the same folder."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    d = user_cache("numba") or Path(tempfile.gettempdir()) / f"pzh-numba-{os.getuid()}"
+    d.mkdir(parents=True, exist_ok=True)
+    os.environ["NUMBA_CACHE_DIR"] = str(d)
+    import numba.core.config
+
+    numba.core.config.CACHE_DIR = str(d)  # numba read its environment at import
+
+
 class OutputError(ValueError):
     """An output that cannot be written; the message names it and the fix."""
 

@@ -72,3 +72,31 @@ def test_untranslated_operation_falls_back_to_casadi():
     X = np.random.default_rng(0).uniform(-0.5, 0.5, (2, n))
     got = compiled.evaluate(f, {"x": X}, n, compiled.Evaluations())["y"]
     assert np.allclose(got, _casadi_map(f, {"x": X}, n)["y"])
+
+
+def test_a_modal_simulation_writes_nothing_inside_the_package(tmp_path):
+    """A new process (its interpreter told not to write bytecode) runs the modal integrator's
+    numba loops and the compiled output map: every file it writes is in the user's cache
+    (``PZH_CACHE``), none beside pzh's sources, where an installed package would be changed."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import pzh
+
+    package = Path(pzh.__file__).parent
+    before = {p: p.stat().st_mtime_ns for p in package.rglob("*") if p.is_file()}
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PZH_CACHE=str(tmp_path / "cache"), PYTHONDONTWRITEBYTECODE="1")
+    code = ("from pzh.cli import main; raise SystemExit(main(['simulate', '--pattern', "
+            f"'one-sided-B', '--freq', '50', '--cycles', '2', '--solver', 'modal', '--out', {str(tmp_path / 'o.csv')!r}]))")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    after = {p: p.stat().st_mtime_ns for p in package.rglob("*") if p.is_file()}
+    changed = sorted(str(p.relative_to(package)) for p in after if before.get(p) != after[p])
+    assert not changed, changed
+    assert not list(package.rglob("*.nb[ic]"))  # nor numba caches from an earlier run
+    written = [p.name for p in (tmp_path / "cache").rglob("*") if p.is_file()]
+    assert any(n.endswith(".nbi") for n in written), written  # the numba loops were cached there

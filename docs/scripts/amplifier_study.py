@@ -26,14 +26,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pickle
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
 
-from pzh.files import write_atomic
+from pzh.files import user_cache, write_atomic
 from pzh.synth import SynthSettings, simulate_truth, synthesize
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -62,7 +62,7 @@ SETS = {  # name: (time constant [s], mains [Hz], pickup [A], shunt noise [A], s
 
 
 def _cache() -> Path:
-    return Path(os.environ.get("PZH_CACHE", Path.home() / ".cache" / "pzh")) / "amplifier-study"
+    return user_cache("amplifier-study") or Path(tempfile.mkdtemp())
 
 
 def make_set(name: str, out: Path, truths: dict) -> Path:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import warnings
 from pathlib import Path
@@ -94,11 +93,15 @@ def coverage(rows: list[dict]) -> tuple[int, int, tuple[int, int]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=50)
-    ap.add_argument("--out", type=Path, default=Path(os.environ.get(
-        "PZH_CACHE", Path.home() / ".cache" / "pzh")) / "phase-coverage")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="recordings kept here (default: the user's cache folder)")
     ap.add_argument("--fit-only", action="store_true")
     ap.add_argument("--results", type=Path, default=None, help="JSON lines written here")
     a = ap.parse_args(argv)
+    if a.out is None:
+        from pzh.files import user_cache
+
+        a.out = user_cache("phase-coverage") or Path.cwd() / "phase-coverage"
     seeds = list(range(5000, 5000 + a.seeds))
     if not a.fit_only:
         make(a.out, seeds)

@@ -12,6 +12,10 @@ import math
 import numba
 import numpy as np
 
+from pzh.files import numba_cache
+
+numba_cache()  # before the first njit: its caches go to the user's cache folder
+
 _SERIES5 = tuple(1.0 / math.factorial(j + 5) for j in range(14))
 
 

@@ -9,10 +9,13 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from pzh.files import numba_cache
 from pzh.modal.form import ModalForm, phi_functions
 from pzh.modal.kernels import amplitude_kernel, inner_kernel, mean_kernel, sweep_kernel
 from pzh.modal.store import Lease
 from pzh.model import UnitModel
+
+numba_cache()  # before the first njit: its caches go to the user's cache folder
 
 
 @dataclass(frozen=True)
