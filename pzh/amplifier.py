@@ -30,6 +30,7 @@ from scipy import stats
 from scipy.optimize import minimize_scalar
 
 from pzh.drives import AmplifierDrive
+from pzh.errors import InputError
 from pzh.valves import parse_pattern
 
 MAINS = (50.0, 60.0)
@@ -45,7 +46,7 @@ LAG_MAX_STATED = 0.1
 last three corners' rounding, exact to 1e-7 of the stroke up to T/10."""
 
 
-class DriveError(ValueError):
+class DriveError(InputError):
     """The current holds no drive that pzh can estimate; the message says what was found."""
 LAG_MAX_PERIODS = 1.0 / 20.0
 """The largest time constant estimated, in periods: beyond T/20 the amplifier is no longer
@@ -541,7 +542,7 @@ def phase_from_valve_commands(windows: dict[str, list[tuple[float, float]]],
                 if cand:
                     shifts.append(min(cand, key=abs))
     if not shifts:
-        raise ValueError(f"no valve command edge to take the phase from (pattern {pattern}: "
+        raise InputError(f"no valve command edge to take the phase from (pattern {pattern}: "
                          "its valves hold still); take it from the current, "
                          "phase = \"current\"")
     ang = 2 * np.pi * np.asarray(shifts) / T

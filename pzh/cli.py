@@ -857,13 +857,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupted_note(args: argparse.Namespace) -> str:
+    """What an interruption left behind: every output is written whole or not at all, and a
+    fit keeps its best point in its folder as it goes."""
+    if args.func is cmd_fit:
+        return "the fit's folder holds what it had written (its best point so far, if any)"
+    if args.func is cmd_sweep:
+        return "the finished runs are kept; run the same command again to resume"
+    return "nothing written"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     args.argv = argv
     shown, warnings.formatwarning = warnings.formatwarning, _warning_line
-    from pzh.files import OutputError, check_writable
+    from pzh.errors import InputError
+    from pzh.files import check_writable
     from pzh.simulate import SimulationError
 
     try:
@@ -878,11 +889,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (RigError, UnitError, ValueError, KeyError, OutputError,
-            SimulationError) as exc:  # Sweep/ExperimentError too
-        text = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"pzh: error: {text}", file=sys.stderr)
+    except (InputError, SimulationError) as exc:  # any other exception is pzh's fault
+        print(f"pzh: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"pzh: interrupted; {_interrupted_note(args)}", file=sys.stderr)
+        return 130
     except OSError as exc:  # a file that cannot be read or written
         name = f"{exc.filename}: " if exc.filename else ""
         print(f"pzh: error: {name}{exc.strerror or exc}", file=sys.stderr)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
+from pzh.errors import InputError
+
 
 def _cycle_slices(t: np.ndarray, freq: float | None) -> list[slice]:
     if freq is None:
@@ -91,7 +93,7 @@ def zero_phase_lowpass(x: np.ndarray, rate: float, cutoff: float, fundamental: f
     the harmonics that tables 5.1-5.2 compare are not distorted.
     """
     if fundamental is not None and cutoff < 12.5 * fundamental:
-        raise ValueError(f"low-pass cutoff {cutoff:g} Hz is below 12.5 x the fundamental "
+        raise InputError(f"low-pass cutoff {cutoff:g} Hz is below 12.5 x the fundamental "
                          f"{fundamental:g} Hz: it would distort the harmonics up to 5f; use "
                          f"at least {12.5 * fundamental:g} Hz or no filter")
     if cutoff >= rate / 2:

@@ -16,12 +16,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pzh.errors import InputError
+
 DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab"}
 ENCODINGS = ("utf-8", "utf-8-sig", "utf-16", "latin-1")
 NA_VALUES = ["", "nan", "NaN", "NA"]
 
 
-class CsvError(ValueError):
+class CsvError(InputError):
     """A CSV that cannot be read as it is; the message names the file, the line and the fix."""
 
 

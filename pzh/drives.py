@@ -14,6 +14,8 @@ from typing import Literal
 
 import numpy as np
 
+from pzh.errors import InputError
+
 DriveKind = Literal["charge", "current", "voltage"]
 
 
@@ -35,11 +37,11 @@ class Drive:
         t = np.asarray(self.t, dtype=float)
         w = np.asarray(self.w, dtype=float)
         if t.ndim != 1 or t.size < 2 or w.shape != t.shape:
-            raise ValueError("a drive needs matching 1-D arrays t and w with at least 2 samples")
+            raise InputError("a drive needs matching 1-D arrays t and w with at least 2 samples")
         if not np.all(np.isfinite(t)) or not np.all(np.isfinite(w)):
-            raise ValueError("drive samples must be finite")
+            raise InputError("drive samples must be finite")
         if np.any(np.diff(t) <= 0):
-            raise ValueError("drive time must be strictly increasing")
+            raise InputError("drive time must be strictly increasing")
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "w", w)
 
@@ -55,15 +57,15 @@ class Drive:
 
 def _grid(freq: float, cycles: float | None, duration: float | None, points_per_cycle: int):
     if freq <= 0:
-        raise ValueError(f"frequency must be > 0 Hz (got {freq})")
+        raise InputError(f"frequency must be > 0 Hz (got {freq})")
     if points_per_cycle < 4 or points_per_cycle % 2:
-        raise ValueError("points_per_cycle must be an even number >= 4 (corners on the grid)")
+        raise InputError("points_per_cycle must be an even number >= 4 (corners on the grid)")
     if (cycles is None) == (duration is None):
-        raise ValueError("give either cycles or duration")
+        raise InputError("give either cycles or duration")
     T = 1.0 / freq
     total = cycles * T if cycles is not None else duration
     if not total > 0:
-        raise ValueError("the drive must last longer than 0 s")
+        raise InputError("the drive must last longer than 0 s")
     n = int(round(total / T * points_per_cycle))
     return np.linspace(0.0, n * T / points_per_cycle, n + 1)
 
@@ -101,14 +103,14 @@ def sampled(t: np.ndarray, values: np.ndarray, kind: DriveKind) -> Drive:
     v = np.asarray(values, dtype=float)
     if kind == "current":
         if t.shape != v.shape or t.size < 2:
-            raise ValueError("current samples need a matching time vector of >= 2 samples")
+            raise InputError("current samples need a matching time vector of >= 2 samples")
         w = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
         return Drive(t=t, w=w, kind="charge", label="sampled current")
     if kind == "charge":
         return Drive(t=t, w=v, kind="charge", label="sampled charge")
     if kind == "voltage":
         return Drive(t=t, w=v, kind="voltage", label="sampled voltage")
-    raise ValueError(f"unknown drive kind {kind!r}; use charge, current or voltage")
+    raise InputError(f"unknown drive kind {kind!r}; use charge, current or voltage")
 
 
 # ------------------------------------------------------------ the amplifier's square current

@@ -14,6 +14,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from pzh.errors import InputError
+
 _UMASK = os.umask(0)
 os.umask(_UMASK)  # (read once, at import, before any thread could create a file)
 
@@ -81,7 +83,7 @@ def numba_cache() -> None:
     numba.core.config.CACHE_DIR = str(d)  # numba read its environment at import
 
 
-class OutputError(ValueError):
+class OutputError(InputError):
     """An output that cannot be written; the message names it and the fix."""
 
 

@@ -61,6 +61,7 @@ import pandas as pd
 
 from pzh import conditioning as cond
 from pzh.csvfile import CsvError, CsvFormat, read_columns, sniff, time_quantum
+from pzh.errors import InputError
 from pzh.recordings import TIME_FROM_WAVEFORM, RecordingError, read_mat, read_tdms
 from pzh.rig import DEFAULT_RIG, RigError, rig_reference
 from pzh.schema import ExperimentFile, check
@@ -82,7 +83,7 @@ MEMORY_BUDGET = 2e9
 with the size it would need, not a MemoryError)."""
 
 
-class ExperimentError(ValueError):
+class ExperimentError(InputError):
     """An experiment description or its CSV is not usable; the message says where and how."""
 
 

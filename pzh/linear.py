@@ -15,6 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from pzh.errors import InputError
 from pzh.model import INPUT_ROWS, U_ROW, ModelOptions, UnitModel, build_model
 from pzh.rig import Rig
 from pzh.valves import VALVE_STATES
@@ -112,12 +113,12 @@ def linearize(
     outputs (default ``["xc_um"]``; node pressures are ``"p:NODE"``).
     """
     if valves not in VALVE_STATES:
-        raise ValueError(f"unknown valve state {valves!r}; use one of {', '.join(VALVE_STATES)}")
+        raise InputError(f"unknown valve state {valves!r}; use one of {', '.join(VALVE_STATES)}")
     flow_node = input.removeprefix("flow:") if input.startswith("flow:") else None
     if input not in INPUT_UNITS and flow_node is None:
-        raise ValueError(f"unknown input {input!r}; use charge, current, voltage or flow:NODE")
+        raise InputError(f"unknown input {input!r}; use charge, current, voltage or flow:NODE")
     if flow_node is None and (input == "voltage") != (model.control == "voltage"):
-        raise ValueError(f"input {input!r} needs a model built with control="
+        raise InputError(f"input {input!r} needs a model built with control="
                          f"{'voltage' if input == 'voltage' else 'charge'}; use linear_model()")
     outputs = outputs or ["xc_um"]
     s_A, s_B = VALVE_STATES[valves]
@@ -138,7 +139,7 @@ def linearize(
     if flow_node is not None:  # a flow [cm^3/s] injected into one node: dp/dt += q / C
         key = f"p:{flow_node}"
         if key not in model.x_names:
-            raise ValueError(f"no node {flow_node!r}; nodes are "
+            raise InputError(f"no node {flow_node!r}; nodes are "
                              f"{[n[2:] for n in model.x_names if n.startswith('p:')]}")
         k = model.x_names.index(key)
         nq = sum(1 for n in model.x_names if n.startswith("q:"))

@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from pzh.errors import InputError
+
 
 def _cycles(t: np.ndarray, freq: float) -> np.ndarray:
     """Index of the sample that starts each whole cycle (t measured from t[0])."""
@@ -113,7 +115,7 @@ def harmonics(t: np.ndarray, x: np.ndarray, freq: float, orders=(1, 2, 3, 5)) ->
     n_cyc = int(np.floor(len(t) / n_per + 1e-9))
     n = int(round(n_cyc * n_per))
     if n_cyc < 1:
-        raise ValueError("the trace is shorter than one period")
+        raise InputError("the trace is shorter than one period")
     X = np.fft.rfft(x[:n] - np.mean(x[:n]))
     return {k: float(2.0 * abs(X[k * n_cyc]) / n) for k in orders if k * n_cyc < X.size}
 

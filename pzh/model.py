@@ -40,6 +40,7 @@ import numpy as np
 from pzh import fluid as fl
 from pzh import stack as st
 from pzh.compiled import Evaluations
+from pzh.errors import InputError
 from pzh.memo import Memo
 from pzh.network import Network, build_network
 from pzh.rig import Rig
@@ -148,7 +149,7 @@ class UnitModel:
         out = self.p_default.copy()
         for k, v in (values or {}).items():
             if k not in self.p_names:
-                raise KeyError(f"unknown model parameter {k!r}; parameters are: "
+                raise InputError(f"unknown model parameter {k!r}; parameters are: "
                                f"{', '.join(self.p_names)}")
             out[self.p_names.index(k)] = float(v)
         return out
@@ -419,7 +420,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     k_il = 0.0
     if rig.cylinder.kind == "single-ended":
         if rig.cylinder.initial_offset is None:
-            raise ValueError("cylinder.initial_offset (x_il of eq. 2.41) is needed for a "
+            raise InputError("cylinder.initial_offset (x_il of eq. 2.41) is needed for a "
                              "single-ended cylinder, e.g. initial_offset = \"2500 um\"")
         k_il = abs(p_i * (A_B - A_A)) / rig.cylinder.initial_offset  # eq. 2.41
     F_rod = k_r * (x_r - x_p)

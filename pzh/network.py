@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pzh import fluid as fl
+from pzh.errors import InputError
 from pzh.rig import Rig, Segment, group_of
 
 
@@ -94,7 +95,7 @@ class Network:
         for i, n in enumerate(self.nodes):
             if n.name == name:
                 return i
-        raise KeyError(f"no node named {name!r}; nodes are {[n.name for n in self.nodes]}")
+        raise InputError(f"no node named {name!r}; nodes are {[n.name for n in self.nodes]}")
 
     def piston_area(self, terminal: str) -> float:
         """Area of the piston face at ``terminal``: the area of the lump it bounds [m^2]."""

@@ -16,11 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from pzh.errors import InputError
+
 TIME_FROM_WAVEFORM = "(wf_increment)"
 """The column name under which a TDMS channel's waveform time base is returned."""
 
 
-class RecordingError(ValueError):
+class RecordingError(InputError):
     """A recording that cannot be read as mapped; the message names the file and channel."""
 
 

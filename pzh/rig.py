@@ -22,12 +22,13 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from pzh import fluid as fl
+from pzh.errors import InputError
 from pzh.units import UnitError, parse_quantity
 
 DEFAULT_RIG = "nasser2000-double-ended"
 
 
-class RigError(ValueError):
+class RigError(InputError):
     """A rig file or an override is invalid; the message names the file, the key and the fix."""
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from pzh import modal
 from pzh.compiled import evaluate
 from pzh.drives import Drive
+from pzh.errors import InputError
 from pzh.fastcall import call
 from pzh.model import UnitModel
 from pzh.results import SimResult
@@ -90,7 +91,7 @@ def uses_modal(solver: SolverOptions, schedule: ValveSchedule) -> bool:
 def _check_drive(model: UnitModel, drive: Drive) -> None:
     want = "voltage" if model.control == "voltage" else "charge"
     if drive.kind != want:
-        raise ValueError(
+        raise InputError(
             f"the model is {model.control}-controlled, so it needs a {want} drive "
             f"(got a {drive.kind} drive); build the model with ModelOptions(control=...)"
         )
@@ -159,7 +160,7 @@ def simulate(
     fixed = not schedule.windows and not solver.keep_algebraic
     if solver.method == "modal" or uses_modal(solver, schedule):
         if not fixed:
-            raise ValueError("method='modal' needs a fixed valve state (no switching) and "
+            raise InputError("method='modal' needs a fixed valve state (no switching) and "
                              "keep_algebraic=False; use method='idas' or 'auto'")
         try:
             run = modal.integrate(model, t, U, np.asarray(x0, float), p, tol=solver.atol,
@@ -273,7 +274,7 @@ def final_output_gradient(
     wrt = list(wrt)
     for n in wrt:
         if n not in model.p_names and n not in TIMING_PARAMS:
-            raise KeyError(f"unknown parameter {n!r}; model parameters are "
+            raise InputError(f"unknown parameter {n!r}; model parameters are "
                            f"{', '.join(model.p_names)}; timing: {', '.join(TIMING_PARAMS)}")
     p = model.params(params)
     values = dict(zip(model.p_names, map(float, p), strict=True))

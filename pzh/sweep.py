@@ -61,6 +61,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
+from pzh.errors import InputError
 from pzh.files import write_atomic
 from pzh.units import registry
 
@@ -71,7 +72,7 @@ OUTPUTS = ("dx_per_cycle_um", "return_um", "speed_mm_s", "max_voltage_V", "max_c
 SPECIAL = ("valves.transition_time", "amplitude")
 
 
-class SweepError(ValueError):
+class SweepError(InputError):
     """A sweep spec that cannot be run; the message names the file and key."""
 
 

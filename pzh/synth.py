@@ -21,6 +21,7 @@ import numpy as np
 
 from pzh import __version__
 from pzh.drives import AmplifierDrive, Drive, triangular_charge
+from pzh.errors import InputError
 from pzh.files import write_text
 from pzh.io import experiment_csv_text
 from pzh.model import ModelOptions, build_model
@@ -145,7 +146,7 @@ def synthesize(
     ``NAME.toml`` and ``NAME.truth.json``. ``truth`` is the run to record, made by
     :func:`simulate_truth` with the same arguments (else it is simulated here)."""
     if file_format not in FORMATS:
-        raise ValueError(f"format {file_format!r}: use one of {', '.join(FORMATS)}")
+        raise InputError(f"format {file_format!r}: use one of {', '.join(FORMATS)}")
     s = settings or SynthSettings()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -11,6 +11,8 @@ from functools import lru_cache
 
 import pint
 
+from pzh.errors import InputError
+
 # Dimensions we accept, by name, as pint dimensionality strings.
 DIMENSIONS: dict[str, str] = {
     "length": "[length]",
@@ -55,7 +57,7 @@ SI_UNIT: dict[str, str] = {
 }
 
 
-class UnitError(ValueError):
+class UnitError(InputError):
     """A value in a rig or experiment file has no unit, a wrong unit or cannot be parsed."""
 
 
@@ -83,7 +85,7 @@ def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
     37000000.0
     """
     if dimension not in DIMENSIONS:
-        raise KeyError(f"unknown dimension {dimension!r}")
+        raise InputError(f"unknown dimension {dimension!r}")
     example = f'"1 {SI_UNIT[dimension]}"'
     if isinstance(value, bool) or not isinstance(value, (str, int, float)):
         raise UnitError(f"{key}: expected a quantity with a unit such as {example}, got {value!r}")

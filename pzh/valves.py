@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from pzh.drives import Drive
+from pzh.errors import InputError
 
 Num = Any
 
@@ -37,7 +38,7 @@ PATTERNS = ("one-sided-A", "one-sided-B", "onset50", "onset50-BA", "onset50-AB",
             "offset25-BA", "offset25-AB")
 
 
-class PatternError(ValueError):
+class PatternError(InputError):
     """A timing pattern or transition time that cannot be realised; the message says why."""
 
 
@@ -419,7 +420,7 @@ def make_schedule(
     if isinstance(valves, tuple):
         s_A, s_B = (float(v) for v in valves)
         if not (0.0 <= s_A <= 1.0 and 0.0 <= s_B <= 1.0):
-            raise ValueError(f"valve openings must be in [0, 1] (got {valves})")
+            raise InputError(f"valve openings must be in [0, 1] (got {valves})")
         return ValveSchedule({}, times, f"s_A={s_A:g}, s_B={s_B:g}", fixed={"A": s_A, "B": s_B})
     if isinstance(valves, str) and valves in VALVE_STATES:
         s_A, s_B = VALVE_STATES[valves]
@@ -430,7 +431,7 @@ def make_schedule(
         return ValveSchedule({}, times, pattern.name, fixed={"A": s_A, "B": s_B},
                              pattern=pattern)
     if freq is None:
-        raise ValueError(f"pattern {pattern.name} needs the drive frequency")
+        raise InputError(f"pattern {pattern.name} needs the drive frequency")
     check_timing(pattern, freq, times)
     return ValveSchedule(pattern.command_windows(freq, t_end), times,
                          f"{pattern.name} at {freq:g} Hz", pattern=pattern, freq=freq)
@@ -522,7 +523,8 @@ TIMING_PARAMS = (
 def _timing_key(name: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """The valves and the ``ValveTimes`` fields a timing parameter name sets."""
     if name not in TIMING_PARAMS:
-        raise KeyError(f"unknown timing parameter {name!r}; use one of {', '.join(TIMING_PARAMS)}")
+        raise InputError(f"unknown timing parameter {name!r}; use one of "
+                         f"{', '.join(TIMING_PARAMS)}")
     if name == "valves.transition_time":
         return ("A", "B"), ("opening", "closing")
     _, v, kind = name.split(".")

@@ -23,6 +23,7 @@ from pzh.amplifier import (
     pool_time_constants,
     with_time_constant,
 )
+from pzh.errors import InputError
 from pzh.identify.summaries import SummaryTest, Target, check_metric
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.model import build_model
@@ -31,7 +32,7 @@ from pzh.schema import FitFile, check
 from pzh.valves import TIMING_PARAMS, PatternError
 
 
-class SpecError(ValueError):
+class SpecError(InputError):
     """A fit specification is invalid; the message names the key and the fix."""
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from pzh.drives import triangular_charge
+from pzh.errors import InputError
 from pzh.io import Experiment
 from pzh.valves import parse_pattern
 
@@ -65,7 +66,7 @@ class SummaryTest:
 def check_metric(name: str) -> str:
     """``name`` if it is a metric :func:`metrics` knows, else ValueError naming the forms."""
     if not METRIC.match(name) or ("/" in name and not name.startswith("h")):
-        raise ValueError(f"unknown metric {name!r}: use pp, dx, h<k> or h<k>/h<j> "
+        raise InputError(f"unknown metric {name!r}: use pp, dx, h<k> or h<k>/h<j> "
                          "(e.g. h3/h1)")
     return name
 

@@ -10,6 +10,7 @@ from functools import lru_cache
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from pzh.errors import InputError
 from pzh.modal.form import ModalError, ModalForm, ModalOptions, modal_form
 from pzh.modal.remainder import iterate
 from pzh.modal.steps import (
@@ -131,7 +132,7 @@ def _integrate_run(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarra
                    given: StepPlan | None = None) -> ModalRun:
     slopes = U[[U_ROW["b_A"], U_ROW["b_B"]]]
     if U.shape[0] > 1 and (np.ptp(U[1:], axis=1).max() > 0 or np.abs(slopes).max() > 0):
-        raise ValueError("modal integration needs fixed valve openings (no valve switching)")
+        raise InputError("modal integration needs fixed valve openings (no valve switching)")
     x0 = np.asarray(x0, float)
     u_ref = U[:, 0].copy()
     u_ref[0] = 0.0
