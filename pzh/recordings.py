@@ -8,10 +8,19 @@ name) or a MAT variable (a vector). A TDMS recording needs no time channel: with
 ``wf_start_offset``), the waveform properties LabVIEW's DAQmx writes. A MAT recording names
 its time vector. File properties (TDMS) and scalar or text variables (MAT) are the
 recording's metadata, as a CSV's ``#`` header lines are.
+
+Before a reader is given a file, its first bytes say what it is (:func:`identify`): a file
+of another format is refused as what it is (a spreadsheet, an HDF5 file that is not a MAT
+file, a TDMS file named ``.csv``), and the segments of a TDMS file and the data elements of
+a MAT v5 file are walked so that a file cut short is refused as truncated, with the bytes
+it has and the bytes its own headers declare, rather than read in part.
 """
 
 from __future__ import annotations
 
+import re
+import struct
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +35,163 @@ class RecordingError(InputError):
     """A recording that cannot be read as mapped; the message names the file and channel."""
 
 
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+MAT5_TEXT = b"MATLAB 5.0 MAT-file"
+MAT73_TEXT = b"MATLAB 7.3 MAT-file"
+
+
+def _hdf5_at(head: bytes) -> int | None:
+    """Where the HDF5 signature is (at 0, 512, 1024, ... bytes: a user block before it)."""
+    at = 0
+    while at + 8 <= len(head):
+        if head[at:at + 8] == HDF5_SIGNATURE:
+            return at
+        at = 512 if at == 0 else 2 * at
+    return None
+
+
+def identify(path: Path, head: bytes | None = None) -> tuple[str, str]:
+    """What the file at ``path`` is by its first bytes: ``(kind, words)``, ``kind`` one of
+    ``"empty"``, ``"tdms"``, ``"tdms_index"``, ``"mat5"``, ``"mat73"``, ``"hdf5"``,
+    ``"xlsx"``, ``"ods"``, ``"zip"``, ``"xls"``, ``"gzip"``, ``"other-binary"`` (a format
+    named in ``words``), ``"binary"`` (NUL or control bytes, no known format) or ``"text"``
+    (maybe a MAT v4 file, which has no signature)."""
+    if head is None:
+        with path.open("rb") as fh:
+            head = fh.read(1 << 16)
+    if not head:
+        return "empty", "an empty file (0 bytes)"
+    for magic, kind in ((b"TDSm", "tdms"), (MAT5_TEXT, "mat5"), (MAT73_TEXT, "mat73")):
+        if len(head) < len(magic) and magic.startswith(head):
+            return kind, f"the first {len(head)} bytes of a file"  # (its reader says: cut)
+    if head.startswith(b"TDSm"):
+        return "tdms", "a LabVIEW TDMS file"
+    if head.startswith(b"TDSh"):
+        return "tdms_index", "a TDMS index file (.tdms_index), not the recording"
+    if head.startswith(MAT73_TEXT):
+        return "mat73", "a MATLAB v7.3 MAT file"
+    if head.startswith(MAT5_TEXT):
+        return "mat5", "a MATLAB MAT file"
+    if _hdf5_at(head) is not None:
+        return "hdf5", "an HDF5 file"
+    if head.startswith(b"PK\x03\x04"):
+        try:
+            with zipfile.ZipFile(path) as z:
+                names = " ".join(z.namelist())
+        except (zipfile.BadZipFile, OSError, EOFError):
+            names = head.decode("latin-1")
+        if "xl/" in names:
+            return "xlsx", "an Excel workbook (.xlsx)"
+        if "opendocument.spreadsheet" in names or "content.xml" in names:
+            return "ods", "an OpenDocument spreadsheet (.ods)"
+        return "zip", "a zip archive"
+    if head.startswith(b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1"):
+        return "xls", "an Excel 97-2003 workbook (.xls, an OLE2 file)"
+    if head.startswith(b"\x1f\x8b"):
+        return "gzip", "a gzip-compressed file"
+    for magic, words in ((b"%PDF", "a PDF document"), (b"PAR1", "a Parquet file"),
+                         (b"\x89PNG", "a PNG image"), (b"\xff\xd8\xff", "a JPEG image"),
+                         (b"\x93NUMPY", "a NumPy .npy file"), (b"7z\xbc\xaf", "a 7-zip archive"),
+                         (b"SQLite format 3", "an SQLite database")):
+        if head.startswith(magic):
+            return "other-binary", words
+    sample = head[:4096]
+    control = sum(b < 32 and b not in (9, 10, 13) for b in sample)
+    if control:
+        return "binary", "a binary file"
+    return "text", "a text file"
+
+
+def _refuse_other(path: Path, kind: str, words: str, expected: str) -> RecordingError:
+    """The refusal of a file that is not the ``expected`` format, saying what it is."""
+    fix = {
+        "empty": "copy the recording again from the acquisition computer",
+        "tdms": f"rename it to {path.stem}.tdms and name that in experiment.file",
+        "tdms_index": f"name the .tdms file beside it ({path.stem}.tdms) in experiment.file",
+        "mat5": f"rename it to {path.stem}.mat and name that in experiment.file",
+        "mat73": f"rename it to {path.stem}.mat and name that in experiment.file",
+        "hdf5": "export the signals as CSV (experiment.csv), or save them from MATLAB as a "
+                ".mat file",
+        "xlsx": "export the sheet as CSV (Save As, CSV UTF-8) and name that in experiment.csv",
+        "ods": "export the sheet as CSV and name that in experiment.csv",
+        "xls": "export the sheet as CSV (Save As, CSV UTF-8) and name that in experiment.csv",
+        "gzip": "decompress it (gunzip) and name the result",
+        "text": f"name it in experiment.csv (as {path.stem}.csv) if it is a CSV",
+    }.get(kind, "name the recording itself (a .csv, .tdms or .mat file)")
+    return RecordingError(f"{path}: {words}, not {expected}; {fix}")
+
+
+def _check_tdms_segments(path: Path) -> None:
+    """Refuses a TDMS file cut short: each segment's 28-byte lead-in says how long the
+    segment is; one that runs past the file's end is truncated (a segment whose length is
+    unknown, 0xFFFFFFFFFFFFFFFF, was being written when LabVIEW stopped: npTDMS reads it to
+    the end of the file)."""
+    size = path.stat().st_size
+    pos = 0
+    with path.open("rb") as fh:
+        while pos < size:
+            fh.seek(pos)
+            lead = fh.read(28)
+            if len(lead) < 28:
+                raise RecordingError(
+                    f"{path}: a TDMS file truncated: it ends {len(lead)} bytes into the "
+                    f"28-byte lead-in of the segment at byte {pos} ({size} bytes read); copy "
+                    "the recording again from the acquisition computer")
+            if lead[:4] != b"TDSm":
+                raise RecordingError(
+                    f"{path}: a damaged TDMS file: no segment starts at byte {pos} (found "
+                    f"{lead[:4]!r}, not b'TDSm'; {size} bytes); copy the recording again")
+            toc = struct.unpack("<I", lead[4:8])[0]
+            e = ">" if toc & (1 << 6) else "<"
+            nxt = struct.unpack(e + "Q", lead[12:20])[0]
+            if nxt == 0xFFFFFFFFFFFFFFFF:
+                return  # the last segment, of unknown length
+            end = pos + 28 + nxt
+            if end > size:
+                raise RecordingError(
+                    f"{path}: a TDMS file truncated: it has {size} of the {end} bytes its "
+                    f"segment at byte {pos} declares; copy the recording again from the "
+                    "acquisition computer")
+            pos = end
+
+
+def _check_mat5_elements(path: Path) -> None:
+    """Refuses a MAT v5 file cut short: the 128-byte header, then data elements of which
+    each tag says how many bytes follow."""
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        head = fh.read(128)
+        if len(head) < 128:
+            raise RecordingError(
+                f"{path}: a MAT file truncated: {size} bytes, less than its 128-byte header; "
+                "copy the recording again from the computer that saved it")
+        order = head[126:128]
+        if order not in (b"IM", b"MI"):
+            raise RecordingError(f"{path}: a damaged MAT file: its header has no byte-order "
+                                 f"mark (bytes 126-127 are {order!r}); save it again")
+        e = "<" if order == b"IM" else ">"
+        pos = 128
+        while pos < size:
+            fh.seek(pos)
+            tag = fh.read(8)
+            if len(tag) < 8:
+                raise RecordingError(
+                    f"{path}: a MAT file truncated: it ends {len(tag)} bytes into the tag "
+                    f"of the data element at byte {pos} ({size} bytes read); copy the "
+                    "recording again")
+            mdtype, nbytes = struct.unpack(e + "II", tag)
+            if mdtype >> 16:  # a small data element: its 4 bytes in the tag
+                pos += 8
+                continue
+            end = pos + 8 + nbytes
+            if end > size:
+                raise RecordingError(
+                    f"{path}: a MAT file truncated: it has {size} of the {end} bytes its "
+                    f"data element at byte {pos} declares; copy the recording again from the "
+                    "computer that saved it")
+            pos = end
+
+
 def read_tdms(path: Path, columns: dict[str, tuple[str, str | None]], time_from: str | None
               ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """The mapped channels of a TDMS file by column name (``columns``: name -> (channel,
@@ -33,11 +199,20 @@ def read_tdms(path: Path, columns: dict[str, tuple[str, str | None]], time_from:
     channel's waveform properties under :data:`TIME_FROM_WAVEFORM`."""
     from nptdms import TdmsFile
 
+    kind, words = identify(path)
+    if kind != "tdms":
+        raise _refuse_other(path, kind, words, "a TDMS file")
+    _check_tdms_segments(path)
     try:
         f = TdmsFile.read(path)
     except Exception as exc:  # npTDMS raises ValueError, KeyError, struct.error, ...
-        raise RecordingError(f"{path}: not a readable TDMS file ({exc})") from None
+        raise RecordingError(f"{path}: a damaged TDMS file ({_one_line(exc)}); copy the "
+                             "recording again from the acquisition computer") from None
     groups = {g.name: g for g in f.groups()}
+    if not any(g.channels() for g in groups.values()):
+        raise RecordingError(f"{path}: the TDMS file holds no channels "
+                             f"({path.stat().st_size} bytes, groups {sorted(groups)}); it was "
+                             "saved before any data was acquired, or is not the recording")
     out: dict[str, np.ndarray] = {}
     channels = {}
     for name, (channel, group) in columns.items():
@@ -83,6 +258,10 @@ def read_mat(path: Path, names: list[str]) -> tuple[dict[str, np.ndarray], dict[
     """The named vectors of a MAT file (v4-v7 by scipy, v7.3 by h5py) and its scalar or
     text variables as metadata."""
     variables = _mat_variables(path)
+    if not variables:
+        raise RecordingError(f"{path}: the MAT file holds no variables "
+                             f"({path.stat().st_size} bytes); it was saved empty, or cut "
+                             "after its header: save it again")
     out = {}
     for name in names:
         if name not in variables:
@@ -108,11 +287,31 @@ def read_mat(path: Path, names: list[str]) -> tuple[dict[str, np.ndarray], dict[
     return out, meta
 
 
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
 def _mat_variables(path: Path) -> dict[str, np.ndarray]:
     import h5py
     import scipy.io
 
-    if h5py.is_hdf5(path):  # v7.3
+    kind, words = identify(path)
+    if kind == "hdf5":
+        raise RecordingError(
+            f"{path}: an HDF5 file that is not a MAT file (no 'MATLAB 7.3 MAT-file' header "
+            "before its HDF5 signature); save the variables from MATLAB (save -v7.3 or -v7) "
+            "or export them as CSV")
+    if kind == "mat73" and not h5py.is_hdf5(path):
+        size = path.stat().st_size
+        raise RecordingError(
+            f"{path}: a MAT v7.3 file truncated or damaged: the MATLAB header is there but "
+            f"not the HDF5 data after it ({size} bytes); copy the recording again")
+    if kind not in ("mat5", "mat73", "text", "binary"):  # (v4 files have no signature)
+        raise _refuse_other(path, kind, words, "a MAT file")
+    if kind == "mat5":
+        _check_mat5_elements(path)
+    if kind == "mat73":
         try:
             with h5py.File(path, "r") as f:
                 out = {}
@@ -124,11 +323,25 @@ def _mat_variables(path: Path) -> dict[str, np.ndarray]:
                         out[k] = a
                 return out
         except OSError as exc:
-            raise RecordingError(f"{path}: not a readable MAT v7.3 (HDF5) file ({exc})") from None
+            cut = re.search(r"eof = (\d+), sblock->base_addr = (\d+), stored_eof = (\d+)",
+                            str(exc))
+            if cut:  # (eof counts from the superblock, after MATLAB's 512-byte header)
+                have, want = path.stat().st_size, int(cut[3])
+                raise RecordingError(
+                    f"{path}: a MAT v7.3 file truncated: it has {have} of the {want} bytes "
+                    "its HDF5 superblock declares; copy the recording again") from None
+            raise RecordingError(f"{path}: a damaged MAT v7.3 (HDF5) file ({_one_line(exc)}); "
+                                 "copy the recording again") from None
     try:
         doc = scipy.io.loadmat(path, squeeze_me=False)
-    except (ValueError, TypeError, NotImplementedError, OSError) as exc:
-        raise RecordingError(f"{path}: not a readable MAT file ({exc})") from None
+    except Exception as exc:  # scipy raises MatReadError, ValueError, IndexError, ...
+        if kind != "mat5":
+            raise RecordingError(
+                f"{path}: {words} that is not a MAT file (no 'MATLAB 5.0 MAT-file' header, "
+                f"not HDF5, not MAT v4: {_one_line(exc)}); name a CSV in experiment.csv, or "
+                "save the variables from MATLAB") from None
+        raise RecordingError(f"{path}: a damaged MAT file ({_one_line(exc)}); save it again "
+                             "from MATLAB or copy it again") from None
     return {k: v for k, v in doc.items() if not k.startswith("__")}
 
 
