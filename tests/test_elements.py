@@ -34,11 +34,20 @@ def test_thesis_mechanical_analogue_of_pipe_b():
 
 
 def test_air_dominates_bulk_modulus():
-    """Sec. 3.4: 1 % air at 100 psi brings 220000 psi oil to about 1/14 of its stiffness."""
-    Bf, Bg = 220000.0, 140.0
+    """Sec. 3.4, eq. 3.42: 1 % air at 100 psi (B_g = 1.4 x 100 psi, app. D) in 220000 psi oil
+    leaves B_f / B_e = (1 - x) + x B_f / B_g = 0.99 + 2200/140 = 16.704: the oil keeps about
+    1/17 of its stiffness (13170.27 psi); a wall adds its compliance C_pv to 1/B_e."""
+    psi = 6894.757
+    Bf = 220000.0 * psi
+    Bg = fl.air_bulk_modulus(100 * psi)
+    assert Bg == pytest.approx(140 * psi, rel=1e-12)
     B1 = fl.effective_bulk_modulus(0.01, Bf, Bg)
-    assert B1 == pytest.approx(1 / (0.99 / Bf + 0.01 / Bg), rel=1e-12)
-    assert 13000 < B1 < 14100
+    assert Bf / B1 == pytest.approx(0.99 + 0.01 * 220000 / 140, rel=1e-12)
+    assert B1 / psi == pytest.approx(13170.27, abs=0.01)
+    C_pv = fl.thin_wall_compliance(1.7526e-3, 0.7112e-3, 190e9)  # D/(t E), eq. 3.39
+    assert C_pv == pytest.approx(1.7526e-3 / (0.7112e-3 * 190e9), rel=1e-12)
+    B2 = fl.effective_bulk_modulus(0.01, Bf, Bg, C_pv)
+    assert 1 / B2 - 1 / B1 == pytest.approx(C_pv, rel=1e-9)
 
 
 def test_polytropic_law_matches_linear_at_fill_pressure_and_stiffens_with_pressure():
