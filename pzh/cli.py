@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from pzh.identify.spec import DRIVES
-from pzh.rig import DEFAULT_RIG, RigError, builtin_rigs, load_rig, parse_set
+from pzh.rig import DEFAULT_RIG, Rig, RigError, builtin_rigs, load_rig, parse_set
 from pzh.units import UnitError, parse_quantity
 
 
@@ -53,8 +53,9 @@ class _Renamed(argparse.Action):
 
 
 def _add_rig_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rig", default=DEFAULT_RIG,
-                   help=f"built-in rig name or TOML file (default {DEFAULT_RIG})")
+    p.add_argument("--rig", default=None,
+                   help=f"built-in rig name or TOML file (default {DEFAULT_RIG}, or the rig "
+                        "of the result given to --params)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a rig value, e.g. --set fluid.viscosity='0.03 Pa*s'")
 
@@ -72,7 +73,7 @@ def cmd_rig_show(args: argparse.Namespace) -> int:
 
     from pzh.network import build_network, lump_table
 
-    rig = load_rig(args.rig_name or args.rig, parse_set(args.overrides))
+    rig = load_rig(args.rig_name or args.rig or DEFAULT_RIG, parse_set(args.overrides))
     net = build_network(rig)
     print(f"rig {rig.name}: {rig.description}")
     if rig.reference:
@@ -139,42 +140,98 @@ def _param_values(args: argparse.Namespace) -> dict[str, float]:
     """The parameters of ``--params FILE`` and ``--param NAME=VALUE`` (the latter last), by
     the names of fit specs: model parameters and valve timing. Unknown names are refused
     where the values are used (the model lists its names)."""
+    from pzh.parameters import check_parameter
+
     values = _params_file(args.params) if args.params else {}
     for item in args.param:
         if "=" not in item:
             raise RigError(f"--param {item!r}: write NAME=VALUE, e.g. --param air.pipe_A=0.02")
-        k, v = item.split("=", 1)
+        k, v = (part.strip() for part in item.split("=", 1))
         try:
-            values[k.strip()] = float(v)
+            number: float | str = float(v)
         except ValueError:
-            raise RigError(f"--param {item!r}: the value must be a number in SI units") from None
+            number = v  # a quantity with its unit, or refused by the check
+        values[k] = check_parameter(k, number, "--param")
     return values
 
 
 def _params_file(path: str) -> dict[str, float]:
-    """A ``result.json`` of pzh fit (estimates and fixed values) or a TOML file of numbers."""
+    """A ``result.json`` of pzh fit (estimates and fixed values) or a TOML file of numbers,
+    each value checked as a rig value would be."""
+    from pzh.parameters import check_parameters
     from pzh.predict import params_from_result
 
     if Path(path).is_dir() or not Path(path).exists():
         raise RigError(f"--params {path}: no such file; give the result.json written by "
                        "pzh fit or a TOML file of NAME = VALUE")
     if Path(path).suffix.lower() == ".toml":
-        import tomllib
+        from pzh.tomlfile import read_toml
 
-        try:
-            doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise RigError(f"--params {path}: not valid TOML ({exc})") from None
-        bad = [k for k, v in doc.items() if isinstance(v, bool) or not isinstance(v, int | float)]
-        if bad:
-            raise RigError(f"--params {path}: {bad[0]} is not a number; write NAME = VALUE in "
-                           "SI units, e.g. \"air.pipe_A\" = 0.02")
-        return {k: float(v) for k, v in doc.items()}
+        doc = read_toml(path, RigError, "parameter file (TOML)")
+        nested = [k for k, v in doc.items() if isinstance(v, dict)]
+        if nested:
+            raise RigError(f"--params {path}: [{nested[0]}] is a table; write each parameter "
+                           "as one line, \"air.pipe_A\" = 0.02, in SI units")
+        return check_parameters(doc, f"--params {path}")
     try:
-        return params_from_result(path)
-    except (ValueError, KeyError, TypeError) as exc:
-        raise RigError(f"--params {path}: not a result.json of pzh fit ({exc}); give the "
-                       "file pzh fit wrote, or a TOML file of NAME = VALUE") from None
+        values = params_from_result(path)
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise RigError(f"--params {path}: not a result.json of pzh fit ({exc!s:.80}); give "
+                       "the file pzh fit wrote, or a TOML file of NAME = VALUE") from None
+    return check_parameters(values, f"--params {path}")
+
+
+def _rig(args: argparse.Namespace) -> Rig:
+    """The rig a command runs on (:func:`_rig_source`), ``--set`` overrides applied."""
+    return load_rig(_rig_source(args), parse_set(getattr(args, "overrides", [])))
+
+
+def _rig_source(args: argparse.Namespace) -> str:
+    """``--rig``, else the rig of the fit whose result is given to ``--params`` (result.json's
+    ``rig``, a path relative to its folder, checked against its ``rig_identity``), else the
+    default rig. A ``--rig`` other than the result's warns."""
+    from pzh.rig import rig_identity
+
+    result = _result_rig(args.params) if getattr(args, "params", None) else None
+    if args.rig is None:
+        return DEFAULT_RIG if result is None else result[0]
+    if result is not None and rig_identity(load_rig(args.rig)) != result[1]:
+        warnings.warn(f"--rig {args.rig} is not the rig the fit in --params {args.params} used "
+                      f"({result[0]}); its parameters are applied to a different rig",
+                      stacklevel=2)
+    return args.rig
+
+
+def _result_rig(path: str) -> tuple[str, str] | None:
+    """The rig of a result.json (its reference and identity), None for a TOML parameter file
+    or a result that does not record one. A rig file that is missing or has changed since
+    the fit is refused, with ``--rig`` as the fix."""
+    import json
+
+    from pzh.rig import rig_identity
+
+    p = Path(path)
+    if p.suffix.lower() == ".toml" or not p.is_file():
+        return None
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+        ref, identity = doc["rig"], doc["rig_identity"]["sha256"]
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+        return None  # not a result; _params_file says so
+    if not isinstance(ref, str) or not isinstance(identity, str):
+        return None
+    looks_like_path = ref.endswith(".toml") or "/" in ref or "\\" in ref
+    if looks_like_path and not Path(ref).is_absolute():
+        ref = str((p.resolve().parent / ref).resolve())
+    try:
+        rig = load_rig(ref)
+    except RigError:
+        raise RigError(f"--params {path}: the fit's rig {ref} cannot be read; give the rig "
+                       "with --rig FILE") from None
+    if rig_identity(rig) != identity:
+        raise RigError(f"--params {path}: the fit's rig {ref} has changed since the fit "
+                       "(its rig_identity differs); give the rig the fit used with --rig FILE")
+    return ref, identity
 
 
 def _model_params(args: argparse.Namespace) -> tuple[dict[str, float], float | None]:
@@ -198,7 +255,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from pzh.twostage import simulate_two_stage
     from pzh.valves import make_schedule
 
-    rig = load_rig(args.rig, parse_set(args.overrides))
+    rig = _rig(args)
     drive = _drive_from_args(args)
     t_tr = None
     if args.transition_time is not None:
@@ -289,7 +346,7 @@ def cmd_bode(args: argparse.Namespace) -> int:
     from pzh.files import write_csv
     from pzh.linear import bode_summary, linear_model
 
-    rig = load_rig(args.rig, parse_set(args.overrides))
+    rig = _rig(args)
     freqs = _range(args.freqs, log=True)
     lm = linear_model(rig, args.valves, args.input, params=_model_params(args)[0] or None)
     H = lm.freqresp(freqs)
@@ -319,7 +376,7 @@ def cmd_bode(args: argparse.Namespace) -> int:
 def cmd_poles(args: argparse.Namespace) -> int:
     from pzh.linear import linear_model
 
-    rig = load_rig(args.rig, parse_set(args.overrides))
+    rig = _rig(args)
     lm = linear_model(rig, args.valves, "charge", params=_model_params(args)[0] or None)
     print(f"{lm.label}: slowest {args.count} poles of {lm.n} states")
     print(f"  {'f_n [Hz]':>12s} {'zeta':>8s} {'real [1/s]':>12s} {'imag [rad/s]':>13s}")
@@ -347,7 +404,7 @@ def cmd_convergence(args: argparse.Namespace) -> int:
         n1 = first_converged(rows)
         print(f"  first lump count with a change under 1 %: {n1}")
     else:
-        rig = load_rig(args.rig, parse_set(args.overrides))
+        rig = _rig(args)
         rows = rig_convergence(rig, factors=tuple(range(1, args.max_factor + 1)),
                                valves=args.valves, band_hz=args.band)
         print(f"{rig.name}, valves {args.valves}: every segment's lumps multiplied")
@@ -405,7 +462,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
         mains_amplitude=mains_a,
     )
     t_tr = q(args.transition_time, "time", "--transition-time") if args.transition_time else None
-    paths = synthesize(args.out, args.name, rig=args.rig, pattern=args.pattern, freq=args.freq,
+    paths = synthesize(args.out, args.name, rig=_rig_source(args), pattern=args.pattern,
+                       freq=args.freq,
                        cycles=args.cycles, amplitude=q(args.amplitude, "charge", "--amplitude"),
                        transition_time=t_tr, rig_overrides=parse_set(args.overrides),
                        params=params, settings=settings,
@@ -472,6 +530,14 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         from pzh.identify.experiments import predict_test
 
         rig = load_rig(e.rig, parse_set(args.overrides))
+        result = _result_rig(args.params) if args.params else None
+        if result is not None:
+            from pzh.rig import rig_identity
+
+            if rig_identity(load_rig(e.rig)) != result[1]:
+                warnings.warn(f"--params {args.params}: the fit used rig {result[0]}, this "
+                              f"recording is on {e.rig}; its parameters are applied to the "
+                              "recording's rig", stacklevel=2)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             pred = predict_test(e, rig, _param_values(args), drive=args.drive)
@@ -588,7 +654,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         plot_performance,
     )
 
-    rig = load_rig(args.rig, parse_set(args.overrides))
+    rig = _rig(args)
     freqs = _range(args.freqs)
     patterns = args.pattern or ["offset25", "onset50"]
     cols = ["pattern", "freq_hz", "speed_mm_s", "dx_per_cycle_um", "return_um", "overlap",
@@ -619,7 +685,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 def cmd_timing(args: argparse.Namespace) -> int:
     from pzh.predict import optimise_timing
 
-    rig = load_rig(args.rig, parse_set(args.overrides))
+    rig = _rig(args)
     t_tr = parse_quantity(args.transition_time, "time", "--transition-time") \
         if args.transition_time else None
     params = _param_values(args) or None
@@ -635,7 +701,7 @@ def cmd_force(args: argparse.Namespace) -> int:
     from pzh.files import write_csv
     from pzh.predict import blocked_force, force_curve
 
-    rig = load_rig(args.rig, parse_set(args.overrides))
+    rig = _rig(args)
     params = _param_values(args) or None
     lim = blocked_force(rig, args.pattern, args.freq, params, cycles=args.cycles)
     print(f"largest load at {args.freq:g} Hz, {args.pattern}: {lim.force:.1f} N "
@@ -753,7 +819,9 @@ def build_parser() -> argparse.ArgumentParser:
     conv.set_defaults(func=cmd_convergence)
 
     syn = sub.add_parser("synth", help="write a synthetic lab file (CSV + description + truth)")
-    syn.add_argument("--rig", default=DEFAULT_RIG)
+    syn.add_argument("--rig", default=None,
+                     help=f"built-in rig name or TOML file (default {DEFAULT_RIG}, or the rig "
+                          "of the result given to --params)")
     syn.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override a rig value (see pzh simulate)")
     _add_param_args(syn)

@@ -51,7 +51,6 @@ from __future__ import annotations
 import hashlib
 import io as _io
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +64,7 @@ from pzh.errors import InputError
 from pzh.recordings import TIME_FROM_WAVEFORM, RecordingError, read_mat, read_tdms
 from pzh.rig import DEFAULT_RIG, RigError, rig_reference
 from pzh.schema import ExperimentFile, check
+from pzh.tomlfile import read_toml
 from pzh.units import UnitError, parse_quantity
 from pzh.valves import Pattern, PatternError, parse_pattern, schedule_from_commands
 
@@ -353,15 +353,8 @@ def load_experiment(path: str | Path) -> Experiment:
     Fails before anything is simulated, naming the key, line or column at fault.
     """
     src = Path(path)
-    if not src.exists():
-        raise ExperimentError(f"{src}: no such experiment description")
-    if src.is_dir():
-        raise ExperimentError(f"{src}: is a folder; give the experiment description (TOML)")
-    try:
-        spec = tomllib.loads(src.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ExperimentError(f"{src}: not valid TOML ({exc})") from None
-    check(ExperimentFile, spec, str(src), ExperimentError, only_unknown=True)
+    spec = read_toml(src, ExperimentError, "experiment description (TOML)")
+    check(ExperimentFile, spec, str(src), ExperimentError)
     csv_keys = spec.get("csv", {})
     if not isinstance(csv_keys, dict):
         raise ExperimentError(f"{src}: [csv] takes encoding, delimiter and decimal, e.g. "

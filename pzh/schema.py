@@ -13,12 +13,22 @@ from __future__ import annotations
 
 import types
 import typing
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-Value = str | float | int
-"""A quantity as text with its unit (``"3 Hz"``) or a number in SI."""
+Number = Annotated[float, Field(strict=False, allow_inf_nan=False)]
+"""A finite number (TOML's ``nan`` and ``inf`` are refused here)."""
+Value = str | Number | Annotated[int, Field(strict=True)]
+"""A quantity as text with its unit (``"3 Hz"``) or a finite number in SI."""
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+Count = Annotated[int, Field(strict=True, ge=1)]
+"""A whole number >= 1 (``2.0`` and ``true`` are refused: TOML has integers)."""
+CountNN = Annotated[int, Field(strict=True, ge=0)]
+GridPoints = Annotated[int, Field(strict=True, ge=4, multiple_of=2)]
+"""Points per drive cycle: even (the drive's corners are grid points), at least 4."""
+GainSD = Annotated[float, Field(ge=0.0, lt=0.2, allow_inf_nan=False)]
+"""A drive level's relative standard deviation, in [0, 0.2)."""
 
 
 class _Table(BaseModel):
@@ -97,30 +107,31 @@ class FitTable(_Table):
 
 class ExperimentEntry(_Table):
     file: str
-    weight: float | None = None
-    window: list[Value] | None = None
-    points_per_cycle: int | None = None
-    drive: str | None = None
-    drive_gain_sd: float | None = None
+    weight: Positive | None = None
+    window: Annotated[list[Value], Field(min_length=2, max_length=2)] | None = None
+    points_per_cycle: Annotated[int, Field(strict=True, ge=4)] | None = None
+    drive: Literal["auto", "recorded", "voltage", "current-fit", "commanded",
+                   "square-current"] | None = None
+    drive_gain_sd: GainSD | None = None
 
 
 class FreeEntry(_Table):
-    guess: float
-    min: float
-    max: float
+    guess: Number
+    min: Number
+    max: Number
     transform: Literal["log", "linear"] | None = None
 
 
 class PriorEntry(_Table):
-    mean: float
-    sd: float
+    mean: Number
+    sd: Positive
 
 
 class SolverTable(_Table):
-    max_nfev: int | None = None
-    multistart: int | None = None
-    seed: int | None = None
-    profile: int | None = None
+    max_nfev: Count | None = None
+    multistart: CountNN | None = None
+    seed: CountNN | None = None
+    profile: CountNN | None = None
     time_budget: Value | None = None
 
 
@@ -134,9 +145,9 @@ class SummaryEntry(_Table):
     pattern: str
     frequency: Value
     charge: Value | None = None
-    cycles: int | None = None
-    points_per_cycle: int | None = None
-    drive_gain_sd: float | None = None
+    cycles: Count | None = None
+    points_per_cycle: GridPoints | None = None
+    drive_gain_sd: GainSD | None = None
     targets: dict[str, TargetEntry]
 
 
@@ -146,7 +157,7 @@ class FitFile(_Table):
     summaries: list[SummaryEntry] | None = None
     validation: list[ExperimentEntry] | None = None
     parameters: dict[str, FreeEntry] | None = None
-    fixed: dict[str, float] | None = None
+    fixed: dict[str, Value] | None = None
     priors: dict[str, PriorEntry] | None = None
     solver: SolverTable | None = None
 
@@ -156,18 +167,18 @@ class FitFile(_Table):
 
 class OperatingTable(_Table):
     pattern: str | list[str] | None = None
-    freq_hz: float | list[float] | None = None
+    freq_hz: Positive | list[Positive] | None = None
 
 
 class SweepFile(_Table):
     rig: str | None = None
     method: str | None = None
-    samples: int | None = None
+    samples: Count | None = None
     outputs: list[str] | None = None
-    cycles: int | None = None
+    cycles: Count | None = None
     amplitude: Value | None = None
-    seed: int | None = None
-    levels: int | None = None
+    seed: CountNN | None = None
+    levels: Annotated[int, Field(strict=True, ge=2)] | None = None
     operating: OperatingTable | None = None
     parameters: dict[str, list[Value]] | None = None
     log: dict[str, bool] | None = None
@@ -203,7 +214,16 @@ def describe(model: type[BaseModel], err: dict) -> str:
     if err["type"] == "missing":
         return f"{key}: required"
     msg = err["msg"].removeprefix("Value error, ")
-    return f"{key}: {msg} (got {err.get('input')!r})"
+    got = err.get("input")
+    if err["type"] == "list_type" and isinstance(got, dict):
+        name = key.rsplit(".", 1)[-1]
+        return (f"{key}: written as one table; write each entry as [[{name}]] (an array of "
+                "tables)")
+    if err["type"] in ("dict_type", "model_type") and not isinstance(got, dict):
+        return f"{key}: must be a table, e.g. [{key}] with its keys below it (got {got!r})"
+    if err["type"] == "finite_number":
+        return f"{key}: must be a finite number (got {got!r})"
+    return f"{key}: {msg} (got {got!r})"
 
 
 def _dotted(loc: tuple) -> str:

@@ -50,7 +50,6 @@ import json
 import math
 import os
 import time
-import tomllib
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -63,6 +62,7 @@ import pandas as pd
 
 from pzh.errors import InputError
 from pzh.files import write_atomic
+from pzh.tomlfile import read_toml
 from pzh.units import registry
 
 Backend = Literal["serial", "local", "dask"]
@@ -225,13 +225,7 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep spec file."""
     p = Path(path)
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise SweepError(f"{p}: no such sweep spec") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{p}: not valid TOML: {exc}") from None
-    return spec_from_dict(raw, p)
+    return spec_from_dict(read_toml(p, SweepError, "sweep spec (TOML)"), p)
 
 
 # ------------------------------------------------------------------------------ sampling

@@ -8,7 +8,6 @@ anything is simulated, and every error names the file, the key and the fix.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -27,8 +26,10 @@ from pzh.errors import InputError
 from pzh.identify.summaries import SummaryTest, Target, check_metric
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.model import build_model
+from pzh.parameters import ParameterError, check_parameter
 from pzh.rig import DEFAULT_RIG, RigError, load_rig, rig_identity, rig_reference
 from pzh.schema import FitFile, check
+from pzh.tomlfile import read_toml
 from pzh.valves import TIMING_PARAMS, PatternError
 
 
@@ -218,16 +219,19 @@ def _summary_entry(e: dict, where: str, src: Path) -> SummaryTest:
                        targets=tuple(targets), drive_gain_sd=gain_sd)
 
 
+def _value(name: str, value: object, source: str) -> float:
+    """A parameter value of a fit spec, checked as every parameter value is."""
+    try:
+        return check_parameter(name, value, source)
+    except ParameterError as exc:
+        raise SpecError(str(exc)) from None
+
+
 def load_spec(path: str | Path) -> FitSpec:
     """Read and check a fit specification (TOML) before anything is simulated."""
     src = Path(path)
-    if not src.exists():
-        raise SpecError(f"{src}: no such fit specification")
-    try:
-        raw = tomllib.loads(src.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"{src}: not valid TOML ({exc})") from None
-    check(FitFile, raw, str(src), SpecError, only_unknown=True)
+    raw = read_toml(src, SpecError, "fit specification (TOML)")
+    check(FitFile, raw, str(src), SpecError)
     fit = raw.get("fit", {})
     try:
         rig = rig_reference(fit.get("rig", DEFAULT_RIG), src)
@@ -253,11 +257,11 @@ def load_spec(path: str | Path) -> FitSpec:
         if name not in allowed:
             raise SpecError(f"{src}: parameters.{name}: unknown parameter; parameters are "
                             f"{', '.join(sorted(allowed))}")
-        try:
-            g, lo, hi = float(p["guess"]), float(p["min"]), float(p["max"])
-        except (KeyError, TypeError, ValueError):
+        if not isinstance(p, dict):
             raise SpecError(f"{src}: parameters.{name}: write {{ guess = ..., min = ..., "
-                            "max = ... } in SI units") from None
+                            "max = ... } in SI units")
+        g, lo, hi = (_value(name, p[k], f"{src}: parameters.{name}.{k}")
+                     for k in ("guess", "min", "max"))
         if not lo < g < hi:
             raise SpecError(f"{src}: parameters.{name}: the guess {g:g} must lie strictly "
                             f"between min {lo:g} and max {hi:g}")
@@ -266,8 +270,6 @@ def load_spec(path: str | Path) -> FitSpec:
             raise SpecError(f"{src}: parameters.{name}.transform must be 'log' or 'linear'")
         if tr == "log" and lo <= 0:
             raise SpecError(f"{src}: parameters.{name}: a log transform needs min > 0")
-        if name.startswith("air.") and not (0 <= lo and hi < 1):
-            raise SpecError(f"{src}: parameters.{name}: air fractions lie in [0, 1)")
         free.append(FreeParameter(name, g, lo, hi, tr))
     fixed = {}
     for name, v in raw.get("fixed", {}).items():
@@ -275,7 +277,7 @@ def load_spec(path: str | Path) -> FitSpec:
             raise SpecError(f"{src}: fixed.{name}: unknown parameter")
         if name in params:
             raise SpecError(f"{src}: {name} is both free and fixed")
-        fixed[name] = float(v)
+        fixed[name] = _value(name, v, f"{src}: fixed")
     priors = {}
     for name, p in raw.get("priors", {}).items():
         if name not in params:
@@ -284,6 +286,9 @@ def load_spec(path: str | Path) -> FitSpec:
     sol = raw.get("solver", {})
     budget = _q(sol["time_budget"], "time", "solver.time_budget", src) \
         if "time_budget" in sol else 600.0
+    if not (math.isfinite(budget) and budget > 0):
+        raise SpecError(f"{src}: solver.time_budget = {sol['time_budget']!r}: give a time > 0, "
+                        "e.g. \"10 min\"")
     spec = FitSpec(name=fit.get("name", src.stem), source=src, rig=rig, experiments=especs,
                    summaries=summaries,
                    free=free, validation=vspecs, fixed=fixed, priors=priors,
@@ -291,7 +296,6 @@ def load_spec(path: str | Path) -> FitSpec:
                    multistart=int(sol.get("multistart", 0)), seed=int(sol.get("seed", 0)),
                    profile=int(sol.get("profile", 0)),
                    time_budget=budget, raw=raw)
-    check(FitFile, raw, str(src), SpecError)
     # every experiment must load and be on this rig
     loaded: dict[int, Experiment] = {}
     for table, entries in (("experiments", spec.experiments), ("validation", spec.validation)):
@@ -306,6 +310,14 @@ def load_spec(path: str | Path) -> FitSpec:
             if ex.freq is None:
                 raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) has no "
                                 "experiment.frequency")
+            if e.window is not None:
+                a, b = max(e.window[0], float(ex.t[0])), min(e.window[1], float(ex.t[-1]))
+                if not b - a >= 1.0 / ex.freq:
+                    raise SpecError(
+                        f"{src}: {table}[{i}].window = [{e.window[0]:g} s, {e.window[1]:g} s] "
+                        f"holds less than one drive period of {e.path.name}, recorded "
+                        f"{float(ex.t[0]):g}-{float(ex.t[-1]):g} s; give a window inside the "
+                        "record, at least one period long")
             entries[i] = resolve_drive(e, ex, f"{src}: {table}[{i}]")
             loaded[i if table == "experiments" else len(spec.experiments) + i] = ex
     spec.notes = pool_lag(spec, loaded)

@@ -1,0 +1,148 @@
+"""The one check every named parameter value passes where it enters pzh.
+
+A parameter (``fluid.viscosity``, ``air.pipe_A``, ``valves.transition_time``, ...) can come
+from a rig file, ``--param NAME=VALUE``, ``--params FILE`` (a result.json or a TOML file), a
+fit spec's ``[fixed]`` table or its guesses and bounds, a sweep's values, or a result used for
+prediction. Wherever it comes from, it is checked here against the rig schema's own type for
+that quantity (:mod:`pzh.rig`: a volume fraction in [0, 1), a viscosity > 0 with the dimension
+of Pa s, ...), so that a value the rig file would refuse is refused on every road, with the
+flag or file it came from in the message.
+
+Values are numbers in SI units, or strings with a unit (``"30 mPa*s"``) where the input
+allows units (sweeps, fit specs); a string of the wrong dimension is refused, never read as
+SI.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+from typing import Annotated, Any
+
+from pydantic import Field, TypeAdapter, ValidationError
+
+from pzh.errors import InputError
+from pzh.units import SI_UNIT, UnitError, parse_quantity
+
+
+class ParameterError(InputError):
+    """A parameter value outside its physical range, of the wrong dimension, or not a number."""
+
+
+_Multiplier = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+_Gain = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+
+
+def _kind(name: str) -> tuple[TypeAdapter, str | None, str]:
+    """The rig schema's type of parameter ``name``, its dimension (None: a pure number) and
+    what it is, for messages. Unknown names raise KeyError (the model lists its names)."""
+    from pzh import rig
+    from pzh.model import SCALAR_PARAMETERS
+    from pzh.valves import TIMING_PARAMS
+
+    section, _, field = name.partition(".")
+    if section == "air" and field:
+        return TypeAdapter(rig.Fraction), None, "a volume fraction in [0, 1)"
+    if section == "loss" and field:
+        return TypeAdapter(_Multiplier), None, "a loss multiplier > 0"
+    if name in TIMING_PARAMS:
+        return TypeAdapter(rig.TimeNN), "time", "a transition time >= 0 s"
+    if name == "stack.x_o":
+        return (TypeAdapter(rig._quantity("length_per_voltage", positive=True)),
+                "length_per_voltage", "a free displacement per volt > 0 m/V")
+    if section == "drive":
+        if field.startswith("gain"):
+            return TypeAdapter(_Gain), None, "a drive gain > 0"
+        if field.startswith("delay"):
+            return TypeAdapter(rig._quantity("time")), "time", "a drive delay in s"
+        if field == "lag":
+            return TypeAdapter(rig.TimeNN), "time", "an amplifier time constant >= 0 s"
+    model = {"fluid": rig.Fluid, "stack": rig.Stack, "mechanics": rig.Mechanics,
+             "load": rig.Load, "friction": rig.Friction, "valves": rig.Valves}.get(section)
+    fields = ({"viscosity", "density", "bulk_modulus"} if section == "fluid"
+              else set(SCALAR_PARAMETERS.get(section, ())))
+    if model is None or field not in fields:
+        raise KeyError(name)
+    info = model.model_fields[field]
+    typ = Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
+    dim = _DIMENSION.get(name)
+    what = (f"a {dim.replace('_', ' ')} in {SI_UNIT[dim]}" if dim
+            else "a leakage fraction in [0, 1)" if name == "valves.leakage" else "a number")
+    return TypeAdapter(typ), dim, what
+
+
+_DIMENSION = {
+    "fluid.viscosity": "viscosity", "fluid.density": "density",
+    "fluid.bulk_modulus": "pressure", "stack.stiffness": "stiffness",
+    "stack.capacitance": "capacitance", "mechanics.rod_mass": "mass",
+    "mechanics.rod_stiffness": "stiffness", "mechanics.pump_piston_mass": "mass",
+    "mechanics.output_piston_mass": "mass", "load.stiffness": "stiffness",
+    "load.damping": "damping", "load.force": "force", "friction.coulomb": "force",
+    "friction.viscous": "damping",
+}
+
+
+def known(name: str) -> bool:
+    """Whether ``name`` is a parameter pzh knows the type of (air and loss groups of any rig)."""
+    try:
+        _kind(name)
+    except KeyError:
+        return False
+    return True
+
+
+def check_parameter(name: str, value: Any, source: str) -> float:
+    """``value`` of parameter ``name`` in SI units, checked against the rig schema's type;
+    ``source`` names where it came from (``--param``, a file and key) for the message.
+    A name pzh does not know is passed through (the model refuses it with its list)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise ParameterError(f"{source}: {name} = {value!r} is not a number; give "
+                             f"{_what(name)} in SI units")
+    try:
+        adapter, dim, what = _kind(name)
+    except KeyError:
+        if isinstance(value, str):
+            raise ParameterError(f"{source}: {name} = {value!r}: give a number in SI units") \
+                from None
+        return _finite(name, float(value), source, "a finite number")
+    if isinstance(value, str):
+        if dim is None:
+            try:
+                number = float(value)
+            except ValueError:
+                raise ParameterError(f"{source}: {name} = {value!r} is not a number; give "
+                                     f"{what}") from None
+        else:
+            try:
+                number = parse_quantity(value, dim, key=f"{source}: {name}")
+            except UnitError as exc:
+                raise ParameterError(str(exc)) from None
+    else:
+        number = float(value)
+    _finite(name, number, source, what)
+    try:
+        checked = adapter.validate_python(
+            number if dim is None or number == 0 else f"{number!r} {SI_UNIT[dim]}")
+    except ValidationError as exc:
+        reason = re.sub(r",? *\(?got .*$", "", exc.errors()[0]["msg"].removeprefix("Value error, "))
+        raise ParameterError(f"{source}: {name} = {value!r}: {reason}; give {what}") from None
+    return float(checked)
+
+
+def check_parameters(values: Mapping[str, Any], source: str) -> dict[str, float]:
+    """Every value of ``values`` through :func:`check_parameter`."""
+    return {k: check_parameter(k, v, source) for k, v in values.items()}
+
+
+def _finite(name: str, number: float, source: str, what: str) -> float:
+    if not math.isfinite(number):
+        raise ParameterError(f"{source}: {name} = {number!r} is not finite; give {what}")
+    return number
+
+
+def _what(name: str) -> str:
+    try:
+        return _kind(name)[2]
+    except KeyError:
+        return "a number"
