@@ -120,11 +120,34 @@ def test_current_and_charge_inputs_agree(rig):
 
 
 def test_voltage_input_dc_gain_against_charge(rig):
-    """Static: Q = C_pzt V - x_o F, so the two DC gains differ by the loaded capacitance."""
-    f = np.array([0.1])
-    Hv = abs(linear_model(rig, "B-open", "voltage").freqresp(f)[0])
-    Hq = abs(linear_model(rig, "B-open", "charge").freqresp(f)[0])
-    assert 0.5 * 39e-3 * Hq < Hv < 39e-3 * Hq * 2  # um/V vs um/mC * mC/V (C_pzt = 39 uF)
+    """Static, eq. 2.24-2.37: against a load of stiffness k_L the stack strokes
+    x = k_a x_o V / (k_a + k_L) under voltage and x = F1 Q / (F2 + k_L) under charge, so the
+    DC gains differ by (k_a C_pzt + C_blkd k_L) / (k_a + k_L): C_pzt for a free stack,
+    C_blkd for a blocked one. With B open and A closed the piston balances the two sides'
+    pressures, so the pump sees all the unit's fluid: k_L is the rod in series with
+    A_p^2 / sum(V / B_e) over every segment (eq. 3.42), which gives 0.960 C_pzt."""
+    f, s = rig.fluid, rig.stack
+    B_g = f.gamma * f.fill_pressure
+    C_fluid, A_p = 0.0, None
+    for path in rig.paths:
+        for comp in path.components:
+            for seg in comp.segments:
+                x = seg.air_fraction if seg.air_fraction is not None else f.air_fraction
+                C_pv = seg.D / (seg.wall.thickness * seg.wall.modulus) if seg.wall else 0.0
+                C_fluid += seg.area * seg.L * ((1 - x) / f.bulk_modulus + x / B_g + C_pv)
+                A_p = seg.area if A_p is None else A_p  # the pumping chamber's face
+    assert A_p == pytest.approx(math.pi * 15.875e-3**2 / 4)
+    k_L = 1 / (1 / rig.mechanics.rod_stiffness + C_fluid / A_p**2)
+    k_a, C_pzt = s.stiffness, s.capacitance
+    x_o = s.free_stroke / s.rated_voltage
+    C_blkd = C_pzt - k_a * x_o**2
+    ratio = (k_a * C_pzt + C_blkd * k_L) / (k_a + k_L)  # [F]
+    assert ratio / C_pzt == pytest.approx(0.960, abs=1e-3)
+    f_hz = np.array([0.01])
+    Hv = linear_model(rig, "B-open", "voltage").freqresp(f_hz)[0]  # um/V
+    Hq = linear_model(rig, "B-open", "charge").freqresp(f_hz)[0]  # um/mC
+    assert abs(Hv / Hq) == pytest.approx(ratio * 1e3, rel=1e-6)  # mC/V
+    assert abs(np.angle(Hv / Hq)) < 1e-4  # 0.01 Hz is static: both gains in phase
 
 
 def test_control_export(rig):
