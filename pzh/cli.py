@@ -499,7 +499,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print(f"  warning: {w}")
     x = e.xc_um
     print("  metrics:")
-    if e.freq:
+    if e.freq and (e.t[-1] - e.t[0]) * e.freq < 1.0:
+        print(f"    {e.source}: the record ({e.t[-1] - e.t[0]:.4g} s) is shorter than one "
+              f"period at {e.freq:g} Hz: no metrics per cycle")
+    elif e.freq:
         h = harmonics(e.t, x, e.freq, orders=(1, 2, 3, 5))
         print("    harmonics [um]: " + ", ".join(f"{k}f {v:.3f}" for k, v in h.items()))
         n = int(round(e.rate / e.freq))
@@ -642,7 +645,22 @@ def cmd_report(args: argparse.Namespace) -> int:
     path = Path(args.dir) / "result.json"
     if not path.exists():
         raise RigError(f"{path}: no result.json in {args.dir}; run pzh fit --out {args.dir}")
-    print(f"wrote {write_report(path)}")
+    import json
+
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise RigError(f"{path}: not a readable result.json ({exc!s:.60}); run pzh fit "
+                       f"--out {args.dir} again") from None
+    if not isinstance(doc, dict) or "parameters" not in doc:
+        raise RigError(f"{path}: not a result.json of pzh fit (no parameters); run pzh fit "
+                       f"--out {args.dir} again")
+    try:
+        written = write_report(path)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise RigError(f"{path}: incomplete result.json ({type(exc).__name__}: {exc!s:.60}); "
+                       f"run pzh fit --out {args.dir} again") from None
+    print(f"wrote {written}")
     return 0
 
 
@@ -958,7 +976,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except (InputError, SimulationError) as exc:  # any other exception is pzh's fault
-        print(f"pzh: error: {exc}", file=sys.stderr)
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        print(f"pzh: error: {'; '.join(lines)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"pzh: interrupted; {_interrupted_note(args)}", file=sys.stderr)

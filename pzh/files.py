@@ -24,8 +24,10 @@ def write_atomic(path: str | os.PathLike, write: Callable[[Path], None]) -> Path
     """Call ``write(tmp)`` on a temporary path beside ``path``, then rename it onto ``path``
     (its folder created if missing)."""
     path = Path(path)
+    if path.is_symlink():  # write through the link to its file; the link stays
+        path = Path(os.path.realpath(path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:64]}.", dir=path.parent)
     os.close(fd)
     try:
         write(Path(tmp))
@@ -97,6 +99,19 @@ def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "-
                           f"{path / ('result' + (path.suffix or '.csv'))}")
     if folder and path.exists() and not path.is_dir():
         raise OutputError(f"{flag} {path}: is a file; give a folder")
+    long = [part for part in path.parts if len(os.fsencode(part)) > 255]
+    if long:
+        raise OutputError(f"{flag} {path}: the name {long[0][:40]}... is longer than 255 "
+                          "bytes, the limit of most file systems; give a shorter name")
+    if not folder and flag == "--plot":
+        import matplotlib.figure
+
+        formats = matplotlib.figure.Figure().canvas.get_supported_filetypes()
+        suffix = path.suffix.lstrip(".").lower()
+        if suffix and suffix not in formats:
+            raise OutputError(f"{flag} {path}: .{suffix} is not an image format matplotlib "
+                              f"writes; use one of .png, .pdf, .svg (all: "
+                              f"{', '.join(sorted(formats))})")
     try:
         where.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".pzh-write-test.", dir=where)

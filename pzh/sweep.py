@@ -63,7 +63,7 @@ import pandas as pd
 from pzh.errors import InputError
 from pzh.files import write_atomic
 from pzh.tomlfile import read_toml
-from pzh.units import registry
+from pzh.units import UnitError, parse_quantity, registry
 
 Backend = Literal["serial", "local", "dask"]
 METHODS = ("grid", "sobol", "morris")
@@ -113,6 +113,39 @@ def _si(value: Any, where: str) -> float:
     except Exception:
         raise SweepError(f"{where}: cannot read {value!r} as a number with units "
                          "(e.g. 0.02, \"50 ms\", \"0.38 Pa*s\")") from None
+
+
+def _checked(name: str, value: Any, src: str, rig: str) -> float:
+    """A swept value in SI units, checked as it would be where it enters: a model parameter
+    or the transition time by :func:`pzh.parameters.check_parameter`, the drive's amplitude
+    as a charge > 0, a rig key by loading the rig with it (a value with a unit must have the
+    key's dimension; a bare number is SI)."""
+    from pzh.parameters import ParameterError, check_parameter, known
+
+    where = f"{src}: amplitude" if name == "amplitude" else f"{src}: parameters.{name}"
+    if name == "amplitude":
+        if isinstance(value, bool) or not isinstance(value, int | float | str):
+            raise SweepError(f"{where}: {value!r}: give a charge, e.g. \"6.5 mC\"")
+        try:
+            q = float(value) if not isinstance(value, str) else \
+                parse_quantity(value, "charge", key=where)
+        except UnitError as exc:
+            raise SweepError(str(exc)) from None
+        if not (math.isfinite(q) and q > 0):
+            raise SweepError(f"{where}: {value!r}: the charge must be > 0, e.g. \"6.5 mC\"")
+        return q
+    if known(name):
+        try:
+            return check_parameter(name, value, f"{src}: parameters")
+        except ParameterError as exc:
+            raise SweepError(str(exc)) from None
+    from pzh.rig import RigError, load_rig
+
+    try:
+        load_rig(rig, {name: value})
+    except RigError as exc:
+        raise SweepError(f"{where}: {value!r}: {exc}") from None
+    return _si(value, where)
 
 
 def _rig_keys(rig_name: str) -> set[str]:
@@ -170,7 +203,7 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
                                 "valves.transition_time, amplitude or a --set key"))
         if not isinstance(vals, list) or not vals:
             raise SweepError(f"{where}: give a list (grid: values; sobol/morris: [low, high])")
-        v = [_si(x, where) for x in vals]
+        v = [_checked(name, x, src, rig) for x in vals]
         strs = [x for x in vals if isinstance(x, str)]
         if strs:
             units[name] = str(registry().Quantity(strs[0]).to_base_units().units)
@@ -178,7 +211,11 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
             raise SweepError(f"{where}: for method = {method!r} give [low, high] with "
                              f"low < high (got {vals!r})")
         params[name] = v
-    log = {k: bool(v) for k, v in raw.get("log", {}).items()}
+    log_raw = raw.get("log", {})
+    if not isinstance(log_raw, dict) or any(not isinstance(v, bool) for v in log_raw.values()):
+        raise SweepError(f"{src}: log: write a table of swept parameters, e.g. [log] "
+                         "\"fluid.viscosity\" = true")
+    log = dict(log_raw)
     for k, on in log.items():
         if k not in params:
             raise SweepError(f"{src}: log.{k}: not a swept parameter")
@@ -215,7 +252,7 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
         rig=rig, method=method, parameters=params, log=log,
         operating=[{"pattern": p, "freq_hz": float(f)} for p in pats for f in freqs],
         outputs=outputs, samples=samples, cycles=int(raw.get("cycles", 3)),
-        amplitude=_si(raw.get("amplitude", 6.5e-3), f"{src}: amplitude"),
+        amplitude=_checked("amplitude", raw.get("amplitude", 6.5e-3), src, rig),
         seed=int(raw.get("seed", 1)), levels=int(raw.get("levels", 4)), units=units,
         source=source,
         raw=raw,
