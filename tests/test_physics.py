@@ -196,10 +196,35 @@ def test_default_solver_agrees_with_tight_reference(model):
 
 
 def test_inertia_cutoff_keeps_the_response_and_conserves_volume(rig, model):
-    """Dropping the inertance of lumps resonating above 20 kHz changes x_c by < 1 % at 50 Hz."""
+    """Dropping the inertance of lumps resonating above 20 kHz changes x_c by < 1 % at 50 Hz,
+    and the fluid the now algebraic branches carry is conserved: the unit's mass by hand,
+    sum rho_i (rho/rho_i)(p) V over every lump (eq. 3.42's linear law; the chamber lumps'
+    V moves with their piston faces), holds to 1e-10 of itself under tight IDAS while
+    0.05 % of it moves in and out of the cylinder's side B."""
+    from pzh import fluid as fl
+
     cut = build_model(rig, ModelOptions(inertia_cutoff=20e3))
     assert cut.z.numel() > model.z.numel() + 5  # some branches really became algebraic
     d = triangular_charge(50.0, 6.5e-3, cycles=2)
     full = simulate(model, d, solver=TIGHT).xc_um
-    red = simulate(cut, d, solver=TIGHT).xc_um
-    assert np.abs(full - red).max() < 0.01 * np.ptp(full)
+    r = simulate(cut, d, solver=TIGHT)
+    assert np.abs(full - r.xc_um).max() < 0.01 * np.ptp(full)
+
+    f, net = rig.fluid, cut.network
+    assert cut.air_law == "linear"
+    p = r.node_pressures()
+    x_c, x_p = r.state("x_c"), r.state("x_p")
+    face = {"pump": -x_p, "cylinder.A": -x_c, "cylinder.B": x_c}
+    total, side_b = np.zeros_like(r.t), np.zeros_like(r.t)
+    for node in net.nodes:
+        for k, li in enumerate(node.lumps):
+            lp = net.lumps[li]
+            V = lp.volume + (lp.A * face[node.piston] if node.piston and k == 0 else 0.0)
+            B_e = fl.effective_bulk_modulus(lp.air_fraction, f.bulk_modulus,
+                                            f.gamma * f.fill_pressure, lp.C_pv)
+            m = f.density * fl.density_ratio_linear(p[node.name] - f.fill_pressure, B_e) * V
+            total += m
+            if node.name.startswith("B/SCB"):
+                side_b += m
+    assert np.ptp(total) / total[0] < 1e-10
+    assert np.ptp(side_b) / total[0] > 5e-4
