@@ -110,15 +110,30 @@ def test_load_work_balances_the_pressure_work_and_the_blocked_force():
 
 def test_timing_optimiser_beats_the_thesis_patterns():
     """The optimiser searches a family containing offset25 (phase 0.2, duty 0.25) and onset50
-    (phase 0, duty 0.5): its optimum is at least as fast as both."""
+    (phase 0, duty 0.5). onset50 is a point of its 4 x 4 grid, so the optimum beating it
+    says nothing; what is checked is the optimum against timings it never evaluated,
+    simulated here: offset25 (off the grid), two near onset50 and two near the optimum.
+    None is faster (1 % allowed: the speed over 3 cycles is jagged at that scale in the
+    phase)."""
     from pzh.predict import duty_pattern, optimise_timing, pumping_point
 
     rig = load_rig()
     opt = optimise_timing(rig, 5.0, 0.05, grid=4, cycles=3)
-    base = [pumping_point(rig, p, 5.0, cycles=3)["speed_mm_s"] for p in
-            ("offset25-BA", "onset50-BA", duty_pattern(0.2, 0.25))]
-    assert base[0] == pytest.approx(base[2], rel=1e-6)  # the family really holds offset25
-    assert opt.speed_mm_s >= max(base) - 1e-9
+    seen = {(round(a, 4), round(b, 4)) for a, b in zip(opt.table.phase, opt.table.duty,
+                                                        strict=True)}
+    assert (0.0, 0.5) in seen  # onset50 is on the grid
+    probes = [(0.2, 0.25), (0.04, 0.46), (0.96, 0.46), (0.15, 0.1), (0.23, 0.07)]
+    assert not seen & set(probes)
+    speed = {pq: pumping_point(rig, duty_pattern(*pq), 5.0, cycles=3)["speed_mm_s"]
+             for pq in probes}
+    offset25 = pumping_point(rig, "offset25-BA", 5.0, cycles=3)["speed_mm_s"]
+    assert offset25 == pytest.approx(speed[(0.2, 0.25)], rel=1e-6)  # the family holds it
+    onset50 = pumping_point(rig, "onset50-BA", 5.0, cycles=3)["speed_mm_s"]
+    on_grid = opt.table[(opt.table.phase == 0.0) & (opt.table.duty == 0.5)].speed_mm_s
+    assert on_grid.iloc[0] == pytest.approx(onset50, rel=1e-6)  # and onset50
+    assert all(v > 0 for v in speed.values())  # all pump towards side A
+    assert max(speed.values()) <= 1.01 * opt.speed_mm_s, (speed, opt.speed_mm_s)
+    assert opt.speed_mm_s > 2 * offset25 and opt.speed_mm_s > 1.5 * onset50
     again = pumping_point(rig, opt.pattern, 5.0, cycles=3)["speed_mm_s"]
     assert again == pytest.approx(opt.speed_mm_s, rel=1e-3)
 
