@@ -5,6 +5,9 @@ line refused by its number.
 
 What is found is said in :attr:`CsvFormat.describe` (an experiment's conditioning report
 carries it), so that a file read as latin-1 or with decimal commas is never a silent guess.
+A file that is not text (a spreadsheet, a TDMS or MAT recording, an HDF5 file) is refused as
+what its first bytes say it is (:func:`pzh.recordings.identify`), and a file whose last line
+stops without a line end and short of the header's fields as truncated.
 """
 
 from __future__ import annotations
@@ -17,10 +20,17 @@ import numpy as np
 import pandas as pd
 
 from pzh.errors import InputError
+from pzh.recordings import identify
 
 DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab"}
 ENCODINGS = ("utf-8", "utf-8-sig", "utf-16", "latin-1")
+"""The encodings csv.encoding states (UTF-16 without a byte-order mark is found, not stated)."""
 NA_VALUES = ["", "nan", "NaN", "NA"]
+SAMPLE = 1 << 16
+"""Bytes read first to find the format; more, doubling, until the header and 50 data lines
+are in (a header of thousands of columns is longer than this)."""
+MAX_SAMPLE = 1 << 26
+"""Bytes within which the header line must end (64 MiB)."""
 
 
 class CsvError(InputError):
@@ -58,13 +68,17 @@ def _readable(path: Path) -> Path:
 
 
 def _encoding(raw: bytes) -> str:
-    """The encoding of a file that starts with ``raw``: its byte-order mark, else UTF-8 where
-    the bytes decode as UTF-8, else latin-1 (every byte is a character there: a header
-    with ``x_µm`` from a Windows export)."""
+    """The encoding of a file that starts with ``raw``: its byte-order mark; UTF-16 without
+    one where every second byte is NUL (ASCII text in UTF-16); else UTF-8 where the bytes
+    decode as UTF-8, else latin-1 (every byte is a character there: a header with ``x_µm``
+    from a Windows export)."""
     if raw.startswith(codecs.BOM_UTF8):
         return "utf-8-sig"
     if raw.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
         return "utf-16"
+    bom_less = _utf16_without_bom(raw)
+    if bom_less:
+        return bom_less
     try:
         raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -73,42 +87,91 @@ def _encoding(raw: bytes) -> str:
     return "utf-8"
 
 
+def _utf16_without_bom(raw: bytes) -> str | None:
+    """``"utf-16-le"`` or ``"utf-16-be"`` where the NUL bytes of the first 4 kB are the odd
+    (even) ones of mostly-ASCII UTF-16 text, else None."""
+    a = np.frombuffer(raw[:4096 - 4096 % 2][:len(raw) - len(raw) % 2], dtype=np.uint8)
+    if a.size < 8:
+        return None
+    even, odd = (a[0::2] == 0).mean(), (a[1::2] == 0).mean()
+    for enc, zeros, other in (("utf-16-le", odd, even), ("utf-16-be", even, odd)):
+        if zeros > 0.9 and other < 0.05:
+            try:
+                raw[:a.size].decode(enc)
+            except UnicodeDecodeError:
+                continue
+            return enc
+    return None
+
+
+def _not_text(path: Path, raw: bytes) -> None:
+    """Refuses a file whose first bytes say it is not text, naming what it is."""
+    if raw.startswith((codecs.BOM_UTF8, codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)) or \
+            _utf16_without_bom(raw):
+        return
+    kind, words = identify(path, raw)
+    fix = {
+        "tdms": f"rename it to {path.stem}.tdms and name that in experiment.file",
+        "tdms_index": f"name the .tdms file beside it ({path.stem}.tdms) in experiment.file",
+        "mat5": f"rename it to {path.stem}.mat and name that in experiment.file",
+        "mat73": f"rename it to {path.stem}.mat and name that in experiment.file",
+        "hdf5": "it is not a MAT file either (no MATLAB header): export the signals as CSV",
+        "xlsx": "export the sheet as CSV (Save As, CSV UTF-8) and name that file",
+        "ods": "export the sheet as CSV and name that file",
+        "xls": "export the sheet as CSV (Save As, CSV UTF-8) and name that file",
+        "zip": "unpack it and name the CSV inside",
+        "gzip": "decompress it (gunzip) and name the result",
+    }.get(kind, "name the recording's CSV export (text, one line per sample)")
+    if kind in ("text", "empty"):
+        return
+    if kind == "binary":
+        n = min(len(raw), 4096)
+        words = f"a binary file (NUL or control bytes in its first {n} bytes)"
+    raise CsvError(f"{path}: {words}, not a CSV; {fix}")
+
+
 def sniff(path: str | Path, encoding: str | None = None, delimiter: str | None = None,
           decimal: str | None = None) -> CsvFormat:
     """The format of the CSV at ``path``; what is given is taken as stated."""
     path = _readable(Path(path))
     given = {"encoding": encoding, "delimiter": delimiter, "decimal": decimal}
+    size = path.stat().st_size
     with path.open("rb") as fh:
-        raw = fh.read(1 << 16)
-    enc = encoding or _encoding(raw)
-    try:
-        text = raw.decode(enc, errors="strict" if encoding else "replace")
-    except (UnicodeDecodeError, LookupError) as exc:
-        raise CsvError(f"{path}: cannot be read as {enc} ({exc}); set csv.encoding to the "
-                       f"file's encoding (one of {', '.join(ENCODINGS)})") from None
-    lines = text.splitlines()
-    if len(raw) == 1 << 16 and lines:
-        lines = lines[:-1]  # the last line of the sample may be cut
+        raw = fh.read(SAMPLE)
+        _not_text(path, raw)
+        while True:  # the header line and 50 data lines, or the whole file
+            eof = len(raw) >= size
+            enc, lines = _sample_lines(path, raw, encoding, eof)
+            skip = _metadata_lines(lines)
+            if eof or (skip < len(lines) and len(lines) > skip + 50):
+                break
+            if len(raw) >= MAX_SAMPLE:
+                raise CsvError(
+                    f"{path}: no header line within the first {MAX_SAMPLE >> 20} MiB (line "
+                    f"{len(lines) + 1} has no line end there); a CSV is text with a line of "
+                    "column names, then one line per sample")
+            raw += fh.read(len(raw))
     meta: dict[str, str] = {}
-    skip = 0
-    for line in lines:
+    for line in lines[:skip]:
         if line.startswith("#"):
-            skip += 1
             body = line[1:].strip()
             for sep in (":", "="):
                 if sep in body:
                     k, v = body.split(sep, 1)
                     meta[k.strip()] = v.strip()
                     break
-            continue
-        if not line.strip():
-            skip += 1
-            continue
-        break
-    else:
-        raise CsvError(f"{path}: the file has no header line and no data; a CSV needs a "
-                       "first line of column names, e.g. time_s,current_mA,x_um")
+    if skip >= len(lines):
+        what = f"only {skip} '#' metadata or blank line(s)" if skip else "no line"
+        if not raw.endswith((b"\n", b"\r", b"\n\x00", b"\x00\n")):
+            what += ", the last without a line end: truncated?"
+        raise CsvError(f"{path}: the file has no header line and no data ({what}, "
+                       f"{path.stat().st_size} bytes); a CSV needs a line of column names, "
+                       "e.g. time_s,current_mA,x_um, then the data")
     head = lines[skip]
+    if "\x00" in head:
+        raise CsvError(f"{path}, line {skip + 1}: NUL characters in the header read as {enc}: "
+                       "the file is UTF-16; set csv.encoding = \"utf-16\" (or drop it: "
+                       "UTF-16 is found)")
     data = [ln for ln in lines[skip + 1:skip + 50] if ln.strip()]
     if delimiter is None:
         counts = {d: head.count(d) for d in DELIMITERS}
@@ -133,6 +196,48 @@ def sniff(path: str | Path, encoding: str | None = None, delimiter: str | None =
                      header=header, metadata=meta, stated=stated)
 
 
+def _sample_lines(path: Path, raw: bytes, encoding: str | None, eof: bool
+                  ) -> tuple[str, list[str]]:
+    """The encoding (stated, or found from ``raw``) and the whole lines of ``raw``."""
+    enc = encoding or _encoding(raw)
+    if encoding and encoding.replace("_", "-").lower() in ("utf-8", "utf8") and \
+            raw.startswith(codecs.BOM_UTF8):
+        enc = "utf-8-sig"  # UTF-8 with its byte-order mark: the same encoding
+    found = _encoding(raw)
+    if encoding and found.startswith("utf-16") != enc.startswith("utf-16"):
+        is_ = "is UTF-16" if found.startswith("utf-16") else "is not UTF-16 (no byte-order " \
+            "mark, no NUL bytes)"
+        raise CsvError(f"{path}: csv.encoding = {encoding!r} but the file {is_}; drop "
+                       "csv.encoding (the encoding is found) or state the right one")
+    if enc.startswith("utf-16") and not eof:
+        raw = raw[:len(raw) - len(raw) % 2]
+    try:
+        text = raw.decode(enc, errors="strict" if encoding else "replace")
+    except UnicodeDecodeError as exc:
+        if not eof and exc.start >= len(raw) - 4:  # a character cut at the sample's end
+            text = raw[:exc.start].decode(enc)
+        else:
+            line = raw[:exc.start].count(b"\n") + 1
+            raise CsvError(f"{path}, line {line}: byte {exc.start} is not {enc} "
+                           f"({exc.reason}); set csv.encoding to the file's encoding (one of "
+                           f"{', '.join(ENCODINGS)}), or drop it to have it found") from None
+    except LookupError:
+        raise CsvError(f"{path}: csv.encoding = {enc!r} is not an encoding; use one of "
+                       f"{', '.join(ENCODINGS)}") from None
+    lines = text.splitlines()
+    if not eof and lines:
+        lines = lines[:-1]  # the last line of the sample may be cut
+    return enc, lines
+
+
+def _metadata_lines(lines: list[str]) -> int:
+    """How many lines before the header: ``#`` metadata and blank lines."""
+    for i, line in enumerate(lines):
+        if not (line.startswith("#") or not line.strip()):
+            return i
+    return len(lines)
+
+
 def read_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = None
                  ) -> tuple[dict[str, np.ndarray], CsvFormat]:
     """The named columns of a CSV as float64, refusing anything doubtful: a missing or
@@ -149,9 +254,19 @@ def read_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = N
                        "every column is unique")
     missing = [c for c in columns if c not in header]
     if missing:
+        hint = "fix [columns] in the experiment description, or state csv.delimiter"
+        if fmt.encoding == "latin-1":
+            try:
+                utf8 = [c.encode("latin-1").decode("utf-8") for c in header]
+            except (UnicodeEncodeError, UnicodeDecodeError):
+                utf8 = header
+            if utf8 != header:  # "x_Âµm": UTF-8 bytes read as latin-1
+                hint = ("the header reads as UTF-8 (" + ", ".join(
+                    repr(c) for c, h in zip(utf8, header, strict=True) if c != h)
+                    + "): set csv.encoding = \"utf-8\" or drop it")
         raise CsvError(f"{path}, line {line0}: column(s) {missing} not found; the file has "
-                       f"{header} ({fmt.describe()}); fix [columns] in the experiment "
-                       "description, or state csv.delimiter")
+                       f"{header} ({fmt.describe()}); {hint}")
+    _cut_last_line(path, fmt)
     opts = dict(skiprows=fmt.skip + 1, header=None, names=header, sep=fmt.delimiter,
                 decimal=fmt.decimal, encoding=fmt.encoding, engine="c",
                 na_values=NA_VALUES, keep_default_na=False, skip_blank_lines=True,
@@ -196,6 +311,33 @@ def read_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = N
     return out, fmt
 
 
+def _cut_last_line(path: Path, fmt: CsvFormat) -> None:
+    """Refuses a file cut short: one whose last line has no line end and fewer fields than
+    the header (a copy or a sync that stopped), by that line's number."""
+    if fmt.encoding.startswith("utf-16"):
+        return
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        fh.seek(max(0, size - (1 << 16)))
+        tail = fh.read()
+    if tail.endswith((b"\n", b"\r")):
+        return
+    last = tail.rsplit(b"\n", 1)[-1]
+    k = last.count(fmt.delimiter.encode()) + 1
+    n = len(fmt.header)
+    if k >= n or b"\n" not in tail and size > len(tail):
+        return
+    lines = 1
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 24), b""):
+            lines += block.count(b"\n")
+    if lines <= fmt.skip + 1:
+        return  # the header itself (a file without data is said by the reader)
+    raise CsvError(f"{path}, line {lines}: the file ends inside this line, with {k} of the "
+                   f"header's {n} fields and no line end ({size} bytes): it is truncated; "
+                   "copy it again from the acquisition computer, or delete the cut line")
+
+
 def _not_encoded(path: Path, fmt: CsvFormat, exc: UnicodeDecodeError) -> CsvError:
     """Bytes past the part the encoding was found from that are not in it, by line."""
     dec = codecs.getincrementaldecoder(fmt.encoding)()
@@ -232,7 +374,7 @@ def _check_fields(path: Path, fmt: CsvFormat, chunk: int = 1 << 22) -> None:
     file's size); a UTF-16 file line by line."""
     n = len(fmt.header)
     first = fmt.skip + 2  # the first data line's number
-    if fmt.encoding == "utf-16":
+    if fmt.encoding.startswith("utf-16"):
         with path.open("r", encoding=fmt.encoding, newline="") as fh:
             for i, line in enumerate(fh, start=1):
                 k = line.count(fmt.delimiter) + 1
@@ -284,7 +426,7 @@ def time_quantum(path: str | Path, column: str, fmt: CsvFormat, rows: int = 2000
     last digit of the largest of the last ``rows`` stamps at the most significant digits any
     of them shows (``%.10g`` of 123.4567891 is 1e-7, ``%.6f`` 1e-6). A uniform grid printed
     so varies its steps by up to twice this from their median."""
-    if fmt.encoding == "utf-16":
+    if fmt.encoding.startswith("utf-16"):
         return 0.0  # (a seek into UTF-16 may split a character; its exports print %.6f)
     i = list(fmt.header).index(column)
     path = Path(path)

@@ -54,8 +54,9 @@ def identify(path: Path, head: bytes | None = None) -> tuple[str, str]:
     """What the file at ``path`` is by its first bytes: ``(kind, words)``, ``kind`` one of
     ``"empty"``, ``"tdms"``, ``"tdms_index"``, ``"mat5"``, ``"mat73"``, ``"hdf5"``,
     ``"xlsx"``, ``"ods"``, ``"zip"``, ``"xls"``, ``"gzip"``, ``"other-binary"`` (a format
-    named in ``words``), ``"binary"`` (NUL or control bytes, no known format) or ``"text"``
-    (maybe a MAT v4 file, which has no signature)."""
+    named in ``words``), ``"binary"`` (NUL bytes, or over 1 % control bytes, in the first
+    4 kB: no known format, or UTF-16 text without a byte-order mark) or ``"text"`` (a
+    MAT v4 file, which has no signature, is one of the last two)."""
     if head is None:
         with path.open("rb") as fh:
             head = fh.read(1 << 16)
@@ -96,8 +97,8 @@ def identify(path: Path, head: bytes | None = None) -> tuple[str, str]:
         if head.startswith(magic):
             return "other-binary", words
     sample = head[:4096]
-    control = sum(b < 32 and b not in (9, 10, 13) for b in sample)
-    if control:
+    control = sum(b < 32 and b not in (9, 10, 12, 13, 26) for b in sample)
+    if b"\x00" in sample or control > 0.01 * len(sample):  # (a DOS end-of-file ^Z is text)
         return "binary", "a binary file"
     return "text", "a text file"
 
