@@ -12,7 +12,8 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+import pytest
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from pzh.io import ExperimentError, load_experiment
@@ -106,19 +107,19 @@ key = st.one_of(st.sampled_from(["name", "csv", "file", "rig", "kind", "pattern"
                 st.text(alphabet=string.ascii_lowercase + "_", min_size=1, max_size=8))
 edit = st.tuples(st.sampled_from(["experiment", "columns", "conditioning", "csv", "drive",
                                   "colour"]),
-                 st.sampled_from(["set", "drop", "nest"]), key, scalar)
+                 st.sampled_from(["set", "drop", "nest"]), key, scalar, st.integers(0, 99))
 
 
 @settings(max_examples=250, **SETTINGS)
 @given(edits=st.lists(edit, min_size=1, max_size=4))
 def test_mutated_experiment_descriptions(tmp_path, edits):
     d = copy.deepcopy(DESCRIPTION)
-    for table, how, k, v in edits:
+    for table, how, k, v, pick in edits:  # pick: the existing key to drop or nest into
         body = d.setdefault(table, {})
         if how == "drop" and body:
-            body.pop(sorted(body)[hash(k) % len(body)], None)
+            body.pop(sorted(body)[pick % len(body)], None)
         elif how == "nest" and table == "columns" and body:
-            role = sorted(body)[hash(k) % len(body)]
+            role = sorted(body)[pick % len(body)]
             if isinstance(body[role], dict):
                 body[role][k] = v
         else:
@@ -174,15 +175,30 @@ def test_generated_tdms_files(tmp_path, names, n, increment, group, ragged):
     st.one_of(st.sampled_from(["0.03 Pa*s", "-1", "0", "nan", "1e-12", "2 mm", "double-ended",
                                "1 uF", "0.5", "1e30"]), st.floats(allow_nan=True)),
     min_size=1, max_size=3))
+@example(overrides={"stack.capacitance": "1 uF"})  # a blocked capacitance below zero
+@example(overrides={"fluid.viscosity": "0.03 Pa*s", "cylinder.kind": "double-ended"})
+@pytest.mark.filterwarnings(r"ignore:--set fluid\.air_fraction=.* is the air of every segment")
 def test_generated_rig_overrides(overrides):
+    """An override is refused with the rig's name and the field at fault, or applied as
+    written: a quantity in its SI value, a fraction as the number, a name as the name."""
     from pzh.rig import RigError, load_rig
 
+    given_ = {k: str(v) for k, v in overrides.items()}
     try:
-        rig = load_rig("nasser2000-double-ended", {k: str(v) for k, v in overrides.items()})
+        rig = load_rig("nasser2000-double-ended", given_)
     except RigError as exc:
         assert "nasser2000-double-ended" in str(exc) or "--set" in str(exc)
+        assert any(k.split(".")[1] in str(exc) for k in given_), str(exc)
         return
-    assert rig.fluid.viscosity > 0 and rig.stack.capacitance > 0
+    si = {"0.03 Pa*s": 0.03, "1 uF": 1e-6, "double-ended": "double-ended"}
+    for k, v in given_.items():
+        table, name = k.split(".")
+        got = getattr(getattr(rig, table), name)
+        expected = si.get(v, v)
+        if isinstance(got, str):
+            assert got == expected, (k, v, got)
+        else:
+            assert got == pytest.approx(float(expected), rel=1e-12), (k, v, got)
 
 
 # -------------------------------------------------------------------- fit specs
