@@ -2,7 +2,9 @@
 
 Thesis sec. 5.4.1 and fig. 5.5-5.6: the shunt current is noisy, and integrating it as it is
 gives a charge that drifts; that drift must never reach the model. Fig. 5.30: the laser
-vibrometer wraps when the piston leaves its range.
+vibrometer wraps when the piston leaves its range. The valve commands are thresholded
+between declared levels (:func:`check_command_levels` refuses commands that never reach
+them).
 """
 
 from __future__ import annotations
@@ -11,6 +13,11 @@ import numpy as np
 from scipy import signal
 
 from pzh.errors import InputError
+
+
+class ConditioningError(InputError):
+    """A recorded signal that the declared conditioning cannot treat; the message names the
+    signal, what it is, what was declared and the key to set."""
 
 
 def _cycle_slices(t: np.ndarray, freq: float | None) -> list[slice]:
@@ -146,3 +153,62 @@ def square_current_charge(t: np.ndarray, charge: np.ndarray, freq: float):
     sse, (A, B) = solve(t0)
     fitted = A * triangle(freq * (t - t0)) + B
     return fitted, (float(A), t0, float(B), float(np.sqrt(sse / q.size)))
+
+
+def check_command_levels(command: np.ndarray, open_level: float, closed_level: float,
+                         where: str) -> tuple[float, float]:
+    """Refuses a valve command that the declared levels cannot decide, before it is
+    thresholded (:func:`pzh.valves.schedule_from_commands` calls a sample open above 2/3 of
+    the way from ``closed_level`` to ``open_level`` and closed below 1/3, and keeps the last
+    state in between). The command's levels are its 0.5th and 99.5th percentiles (a spike
+    or an edge does not count); each must lie on one side of the band between the two
+    thresholds. Logic commands (0 and 1 V) against the default 6 V / -1.5 V never open:
+    their 1 V lies in the band. ``where`` names the signal (file and column). Returns the
+    observed ``(low, high)`` levels [V].
+
+    >>> check_command_levels(np.r_[np.full(50, -1.5), np.full(50, 6.0)], 6.0, -1.5, "A")
+    (-1.5, 6.0)
+    >>> check_command_levels(np.r_[np.zeros(50), np.ones(50)], 6.0, -1.5, "f.csv, column 'B'")
+    Traceback (most recent call last):
+    ...
+    pzh.conditioning.ConditioningError: f.csv, column 'B': the valve command switches between \
+0 V and 1 V, but conditioning.closed_level = -1.5 V and open_level = 6 V call it open only \
+above 3.5 V and closed below 1 V: its high level of 1 V is neither, so the valve never \
+opens; set conditioning.open_level = "1 V" and closed_level = "0 V" (the command's levels)
+    """
+    if not open_level > closed_level:
+        raise ConditioningError(f"{where}: conditioning.open_level = {open_level:g} V is not "
+                                f"above closed_level = {closed_level:g} V; give the command "
+                                "voltage that opens a valve as open_level")
+    c = np.asarray(command, dtype=float)
+    c = c[np.isfinite(c)]
+    if c.size == 0:
+        return float("nan"), float("nan")
+    low, high = (float(v) for v in np.percentile(c, [0.5, 99.5]))
+    span = open_level - closed_level
+    lo_thr, hi_thr = closed_level + span / 3.0, closed_level + 2.0 * span / 3.0
+    declared = (f"conditioning.closed_level = {closed_level:g} V and open_level = "
+                f"{open_level:g} V call it open only above {hi_thr:.3g} V and closed below "
+                f"{lo_thr:.3g} V")
+
+    def undecided(v: float) -> bool:
+        return lo_thr <= v <= hi_thr
+
+    if high - low < 0.05 * span:  # one level: a valve held open or closed
+        if undecided(0.5 * (low + high)):
+            level = 0.5 * (low + high)
+            raise ConditioningError(
+                f"{where}: the valve command stays at {level:.3g} V, but {declared}: neither, "
+                "so the valve is taken as closed throughout; set conditioning.open_level and "
+                "closed_level to the levels the commands switch between (for logic "
+                "commands: open_level = \"1 V\", closed_level = \"0 V\")")
+        return low, high
+    if undecided(high) or undecided(low):
+        bad, which = (high, "high") if undecided(high) else (low, "low")
+        then = "never opens" if which == "high" else "never closes once open"
+        raise ConditioningError(
+            f"{where}: the valve command switches between {low:.3g} V and {high:.3g} V, but "
+            f"{declared}: its {which} level of {bad:.3g} V is neither, so the valve {then}; "
+            f"set conditioning.open_level = \"{high:.3g} V\" and closed_level = "
+            f"\"{low:.3g} V\" (the command's levels)")
+    return low, high
