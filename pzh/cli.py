@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import typing
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -50,6 +51,13 @@ class _Renamed(argparse.Action):
         print(f"pzh: {option_string} is now {self.new}; the old name goes in the next release",
               file=sys.stderr)
         setattr(namespace, self.dest, values)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, its usage errors one line (the usage is a --help away)."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}; see {self.prog} --help\n")
 
 
 def _add_rig_args(p: argparse.ArgumentParser) -> None:
@@ -764,7 +772,7 @@ _FOLDER_OUTPUT = (cmd_fit, cmd_sweep, cmd_synth)
 def build_parser() -> argparse.ArgumentParser:
     from pzh import __version__
 
-    parser = argparse.ArgumentParser(prog="pzh", description=__doc__)
+    parser = _Parser(prog="pzh", description=__doc__)
     parser.add_argument("--version", action="version", version=f"pzh {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 

@@ -93,16 +93,16 @@ def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "-
     """Fail before the work, not after it: ``path`` (a file, or with ``folder`` a folder
     to write into) can be made and written. The folders it needs are created."""
     path = Path(path)
+    long = [part for part in path.parts if len(os.fsencode(part)) > 255]
+    if long:
+        raise OutputError(f"{flag} {str(path)[:60]}...: the name {long[0][:20]}... is longer "
+                          "than 255 bytes, the limit of most file systems; give a shorter name")
     where = path if folder else path.parent
     if not folder and path.is_dir():
         raise OutputError(f"{flag} {path}: is a folder; give a file name, e.g. "
                           f"{path / ('result' + (path.suffix or '.csv'))}")
     if folder and path.exists() and not path.is_dir():
         raise OutputError(f"{flag} {path}: is a file; give a folder")
-    long = [part for part in path.parts if len(os.fsencode(part)) > 255]
-    if long:
-        raise OutputError(f"{flag} {path}: the name {long[0][:40]}... is longer than 255 "
-                          "bytes, the limit of most file systems; give a shorter name")
     if not folder and flag == "--plot":
         import matplotlib.figure
 

@@ -116,8 +116,9 @@ def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDriv
         raise ExperimentError(f"{src}: [drive] must be a table, e.g. [drive] waveform = "
                               "\"square-current\", charge = \"6.5 mC\", tolerance = \"2 %\"")
     if table.get("waveform", "square-current") != "square-current":
-        raise ExperimentError(f"{src}: drive.waveform = {table['waveform']!r}; pzh knows "
-                              "\"square-current\" (a current amplifier with a square command)")
+        raise ExperimentError(f"{src}: drive.waveform = {table['waveform']!r}; use "
+                              "\"square-current\" (a current amplifier with a square command), "
+                              "the one waveform pzh knows")
     if "charge" in table and "level" in table:
         raise ExperimentError(f"{src}: [drive] gives both charge and level; give one "
                               "(charge peak-to-peak, e.g. \"6.5 mC\", or level, the current's "
@@ -422,8 +423,8 @@ def load_experiment(path: str | Path) -> Experiment:
     key = "file" if "file" in exp else "csv"
     if not csv.is_file():
         what = "is a folder" if csv.is_dir() else "no such file"
-        raise ExperimentError(f"{src}: experiment.{key}: {csv}: {what}; the path is "
-                              "relative to this description's folder")
+        raise ExperimentError(f"{src}: experiment.{key}: {csv}: {what}; give the "
+                              "recording's file name, relative to this description's folder")
     fmt = None
     if source_kind == "csv":
         try:

@@ -17,17 +17,17 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-Number = Annotated[float, Field(strict=False, allow_inf_nan=False)]
+Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A finite number (TOML's ``nan`` and ``inf`` are refused here)."""
 Value = str | Number | Annotated[int, Field(strict=True)]
 """A quantity as text with its unit (``"3 Hz"``) or a finite number in SI."""
-Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+Positive = Annotated[float, Field(strict=True, gt=0.0, allow_inf_nan=False)]
 Count = Annotated[int, Field(strict=True, ge=1)]
 """A whole number >= 1 (``2.0`` and ``true`` are refused: TOML has integers)."""
 CountNN = Annotated[int, Field(strict=True, ge=0)]
 GridPoints = Annotated[int, Field(strict=True, ge=4, multiple_of=2)]
 """Points per drive cycle: even (the drive's corners are grid points), at least 4."""
-GainSD = Annotated[float, Field(ge=0.0, lt=0.2, allow_inf_nan=False)]
+GainSD = Annotated[float, Field(strict=True, ge=0.0, lt=0.2, allow_inf_nan=False)]
 """A drive level's relative standard deviation, in [0, 0.2)."""
 
 
@@ -167,7 +167,7 @@ class FitFile(_Table):
 
 class OperatingTable(_Table):
     pattern: str | list[str] | None = None
-    freq_hz: Positive | list[Positive] | None = None
+    freq_hz: Positive | Annotated[list[Positive], Field(min_length=1)] | None = None
 
 
 class SweepFile(_Table):

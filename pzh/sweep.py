@@ -168,6 +168,10 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
     src = str(source) if source else "sweep spec"
     from pzh.schema import SweepFile, check
 
+    if not raw:
+        raise SweepError(f"{src}: the file is empty; give at least [operating] or "
+                         "[parameters] (see pzh.sweep)")
+    check(SweepFile, raw, src, SweepError)
     known = {"rig", "method", "samples", "outputs", "cycles", "amplitude", "seed", "levels",
              "operating", "parameters", "log"}
     for k in raw:
@@ -247,7 +251,6 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
     if method == "sobol" and (samples < 2 or samples & (samples - 1)):
         raise SweepError(f"{src}: samples = {samples}: Sobol' sampling needs a power of 2 "
                          "(e.g. 16, 64, 256)")
-    check(SweepFile, raw, src, SweepError)
     return SweepSpec(
         rig=rig, method=method, parameters=params, log=log,
         operating=[{"pattern": p, "freq_hz": float(f)} for p in pats for f in freqs],

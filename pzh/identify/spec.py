@@ -276,7 +276,8 @@ def load_spec(path: str | Path) -> FitSpec:
         if name not in allowed:
             raise SpecError(f"{src}: fixed.{name}: unknown parameter")
         if name in params:
-            raise SpecError(f"{src}: {name} is both free and fixed")
+            raise SpecError(f"{src}: {name} is both free and fixed; give it in one of "
+                            "[parameters] and [fixed]")
         fixed[name] = _value(name, v, f"{src}: fixed")
     priors = {}
     for name, p in raw.get("priors", {}).items():

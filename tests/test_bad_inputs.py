@@ -1,0 +1,577 @@
+"""Generated bad inputs on every entry point: each is refused in one line, exit code 2.
+
+Every case is input a user could write and pzh must refuse: a wrong type, a value out of its
+physical range or of the wrong dimension, NaN or infinity, a truncated or foreign file, a
+wrong encoding, a bad path. For each, ``pzh.cli.main`` must return 2 and print exactly one
+line on stderr, ``pzh...: error: ...``, with no traceback, naming where the problem is (the
+flag, or the file) and saying what to do. The cases are made from good files (the bundled
+CSV, TDMS and MAT recordings, a built-in rig, small specs) by changing one thing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from pzh.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+FORMATS = ROOT / "measurements" / "formats"
+FIX = re.compile(r"\b(give|use|write|set|save|export|remove|check|run|choose|declare|"
+                 r"must|should|need|needs|expected|only|e\.g\.|see|add|rename|map|make|"
+                 r"cannot|is not|not a|no such|unknown|required|allowed|shorter|longer|"
+                 r"got|between|inside|lie|at least|at most|in \[|fix|copy|empty|truncated)", re.I)
+
+
+@dataclass(frozen=True)
+class Case:
+    entry: str  # the entry point, for the count per entry point
+    argv: tuple[str, ...]
+    names: tuple[str, ...]  # the message must name one of these (a flag, a file, a key)
+
+
+# ---------------------------------------------------------------------------- values
+
+BAD_NUMBERS = ["nan", "inf", "-inf", "abc", "", "1e400", "0x10", "--1"]
+RANGES = {  # parameter -> values outside its physical range (SI)
+    "air.pipe_A": ["1.5", "-0.01", "1", "2"], "air.pump": ["1.0", "-1e-9", "7"],
+    "air.cylinder": ["-0.5", "1.01"], "fluid.viscosity": ["0", "-0.03", "-1e-9"],
+    "fluid.density": ["0", "-870"], "fluid.bulk_modulus": ["0", "-1.5e9"],
+    "loss.pipe_A": ["0", "-1"], "valves.transition_time": ["-0.05", "-1e-9"],
+    "load.stiffness": ["-1"], "load.damping": ["-2"], "friction.coulomb": ["-1"],
+    "friction.viscous": ["-0.5"], "mechanics.rod_mass": ["0", "-0.1"],
+    "stack.capacitance": ["0", "-3.9e-5"], "valves.leakage": ["1.5", "-0.1"],
+}
+WRONG_DIMENSION = {"fluid.viscosity": ["30 ms", "0.03 Pa", "5 kg"],
+                   "valves.transition_time": ["50 Hz", "5 mm"],
+                   "fluid.density": ["870 kg", "1 m"], "air.pipe_A": ["1 %x", "0.02 m"]}
+
+
+def _param_cases() -> list[Case]:
+    out = []
+    for name in RANGES:
+        for v in BAD_NUMBERS + RANGES[name] + ["1e-400x", "0.1.2", "[0.1]", "true", "None"]:
+            for cmd in ("simulate", "bode", "poles"):
+                out.append(Case("--param", (cmd, "--param", f"{name}={v}")
+                                + (("--cycles", "1") if cmd == "simulate" else ()),
+                                ("--param",)))
+    for name, vals in WRONG_DIMENSION.items():
+        for v in vals:
+            out.append(Case("--param", ("simulate", "--param", f"{name}={v}"), ("--param",)))
+    for item in ("air.pipe_A", "=0.02", "air.pipe_Z=0.01", "air.pipe_A=0.01=2", "fluid=3"):
+        out.append(Case("--param", ("simulate", "--param", item), ("--param", "pipe_Z",
+                                                                     "fluid")))
+    return out
+
+
+def _params_toml_cases(tmp: Path) -> list[Case]:
+    out = []
+    k = 0
+
+    def add(text: str | bytes, names: tuple[str, ...] = ()) -> None:
+        nonlocal k
+        f = tmp / f"params{k}.toml"
+        k += 1
+        f.write_bytes(text if isinstance(text, bytes) else text.encode())
+        out.append(Case("--params TOML", ("simulate", "--params", str(f)), (f.name,) + names))
+
+    for name in RANGES:
+        for v in RANGES[name]:
+            add(f'"{name}" = {v}\n')
+        for v in ("nan", "inf", "-inf", '"abc"', "true", "[0.1]", '""'):
+            add(f'"{name}" = {v}\n')
+    for name, vals in WRONG_DIMENSION.items():
+        for v in vals:
+            add(f'"{name}" = "{v}"\n')
+    good = b'"air.pipe_A" = 0.02\n"fluid.viscosity" = 0.05\n'
+    for cut in (1, 5, 12, 20, 27):
+        add(good[:cut])
+    add(b"\xff\xfe" + '"air.pipe_A" = 0.02\n'.encode("utf-16-le"))
+    add(b'"air.pipe_A" = 0.02\n# caf\xe9\n')
+    add(b"\x00\x01\x02PK\x03\x04 binary")
+    add('[air]\npipe_A = 0.02\n')
+    add('"air.pipe_A" = 0.02\n"air.pipe_A" = 0.03\n')
+    out.append(Case("--params TOML", ("simulate", "--params", str(tmp / "missing.toml")),
+                    ("missing.toml",)))
+    out.append(Case("--params TOML", ("simulate", "--params", str(tmp)), (tmp.name,)))
+    return out
+
+
+def _params_json_cases(tmp: Path) -> list[Case]:
+    good = json.loads((ROOT / "identification" / "results" / "lab" / "result.json")
+                      .read_text())
+    out = []
+    k = 0
+
+    def add(doc: object | bytes, names: tuple[str, ...] = ()) -> None:
+        nonlocal k
+        f = tmp / f"result{k}.json"
+        k += 1
+        f.write_bytes(doc if isinstance(doc, bytes) else json.dumps(doc).encode())
+        out.append(Case("--params result.json", ("simulate", "--params", str(f), "--cycles",
+                                                  "1"), (f.name,) + names))
+
+    for doc in ([1, 2], "text", 3.5, None, {}, {"parameters": []}, {"parameters": "x"},
+                {"parameters": {"air.pipe_A": 0.02}}, {"parameters": {"air.pipe_A": {}}}):
+        add(doc)
+    for name in ("air.pipe_A", "fluid.viscosity", "air.cylinder", "valves.transition_time"):
+        for v in (math.nan, math.inf, -1.0, 1.5 if name.startswith("air") else -0.5, "0.02",
+                  None, [0.1], True):
+            bad = json.loads(json.dumps(good))
+            bad.pop("rig", None)
+            bad["parameters"][name] = {**bad["parameters"].get(name, {}), "estimate": v}
+            add(json.loads(json.dumps(bad)) if not isinstance(v, float) or math.isfinite(v)
+                else json.dumps(bad).encode())
+        bad = json.loads(json.dumps(good))
+        bad.pop("rig", None)
+        bad["fixed"] = {name: -3.0}
+        add(bad)
+    text = json.dumps(good).encode()
+    for frac in (0.0001, 0.01, 0.1, 0.3, 0.5, 0.7, 0.9, 0.99):
+        add(text[: int(len(text) * frac)])
+    moved = json.loads(json.dumps(good))
+    moved["rig"] = "../no-such-rig.toml"
+    add(moved, ("no-such-rig",))
+    changed = json.loads(json.dumps(good))
+    changed["rig_identity"]["sha256"] = "0" * 64
+    add(changed, ("changed",))
+    return out
+
+
+def _experiment_cases(tmp: Path) -> list[Case]:
+    src = FORMATS / "csv"
+    shutil.copy(src / "osc-B-50Hz.csv", tmp / "osc-B-50Hz.csv")
+    base = (src / "osc-B-50Hz.toml").read_text()
+    out = []
+    k = 0
+
+    def add(text: str | bytes, names: tuple[str, ...] = ()) -> None:
+        nonlocal k
+        f = tmp / f"exp{k}.toml"
+        k += 1
+        f.write_bytes(text if isinstance(text, bytes) else text.encode())
+        out.append(Case("experiment file", ("inspect", str(f)), (f.name,) + names))
+
+    freq = 'frequency = "50 Hz"'
+    for v in ('"abc Hz"', '"-5 Hz"', '"0 Hz"', '"5 m"', "true", "[50]", '"nan Hz"', '"inf Hz"',
+              "nan", "{ a = 1 }"):
+        add(base.replace(freq, f"frequency = {v}"))
+    for v in ('"oscilation"', "3", "true"):
+        add(base.replace('kind = "oscillation"', f"kind = {v}"))
+    for v in ('"one-sided-C"', '"duty:B=0.9-0.1"', "5", '""'):
+        add(base.replace('pattern = "one-sided-B"', f"pattern = {v}"))
+    for v in ('"no-such-rig"', '"missing.toml"', "3"):
+        add(base.replace('rig = "nasser2000-double-ended"', f"rig = {v}"))
+    for v in ('"missing.csv"', "3", '""', '"."'):
+        add(base.replace('csv = "osc-B-50Hz.csv"', f"csv = {v}"))
+    unit = 'displacement = { column = "x_um", unit = "um" }'
+    for v in ('"kg"', '"V"', '"abc"', "3", '"s"', '"mA"', '""'):
+        add(base.replace(unit, f'displacement = {{ column = "x_um", unit = {v} }}'))
+    for v in ('"x_mm"', "3", '""'):
+        add(base.replace(unit, f'displacement = {{ column = {v}, unit = "um" }}'),
+            ("osc-B-50Hz.csv",))
+    add(base.replace(unit, 'displacement = { column = "x_um", unit = "um", scale = 2 }'))
+    add(base.replace('time = { column = "time_s", unit = "s" }',
+                     'time = { column = "time_s", unit = "Hz" }'))
+    add(base.replace('current = { column = "current_mA", unit = "mA" }',
+                     'current = { column = "current_mA", unit = "mV" }'))
+    half = 'vibrometer_half_range = "2500 um"'
+    for v in ('"-1 um"', '"0 um"', '"2500 s"', "nan", "true", '"abc"', "[1]"):
+        add(base.replace(half, f"vibrometer_half_range = {v}"))
+    for key, vals in {"lowpass": ('"-5 Hz"', '"5 s"', '"abc"', "true"),
+                      "resample": ('"-1 kHz"', '"1 m"', "true"),
+                      "gaps": ('"fill"', "3"), "remove_offset": ('"yes"', "2"),
+                      "open_level": ('"3 A"', '"abc"', "true"),
+                      "debounce": ('"-1 ms"', '"5 V"', "true")}.items():
+        for v in vals:
+            add(base.replace(half, f"{half}\n{key} = {v}"))
+    for key, vals in {"charge": ('"-6 mC"', '"6 mA"', '"abc"', "true", '"nan mC"'),
+                      "waveform": ('"sine"', "3"), "phase": ('"valve"', "1"),
+                      "time_constant": ('"-1 ms"', '"1 Hz"', '"1 s"', "true"),
+                      "bandwidth": ('"-5 kHz"', '"5 ms"'), "mains": ('"55 Hz"', "true",
+                                                                      '"5 ms"'),
+                      "tolerance": ('"abc"', "true")}.items():
+        for v in vals:
+            add(base + f"\n[drive]\n{key} = {v}\n")
+    for v in ('"utf-32"', '"ascii"', "3"):
+        add(base + f"\n[csv]\nencoding = {v}\n")
+    add(base + '\n[csv]\ndelimiter = "|"\n')
+    add(base.replace("[experiment]", "[[experiment]]"))
+    add(base.replace("[columns]", "[[columns]]"))
+    add(base + "\nunknown_key = 3\n")
+    raw = base.encode()
+    for frac in (0.0, 0.05, 0.2, 0.35, 0.5, 0.8):
+        add(raw[: int(len(raw) * frac)])
+    add(b"\xff\xfe" + base.encode("utf-16-le"))
+    add(base.encode().replace(b"Synthetic", b"Synth\xe9tic"))
+    add(b"\x89PNG\r\n\x1a\n\x00\x00binary")
+    out.append(Case("experiment file", ("inspect", str(tmp / "none.toml")), ("none.toml",)))
+    out.append(Case("experiment file", ("inspect", str(tmp)), (tmp.name,)))
+    return out
+
+
+def _csv_cases(tmp: Path) -> list[Case]:
+    base_toml = (FORMATS / "csv" / "osc-B-50Hz.toml").read_text()
+    lines = (FORMATS / "csv" / "osc-B-50Hz.csv").read_text().splitlines()
+    header = next(i for i, line in enumerate(lines) if line.startswith("time_s"))
+    out = []
+    k = 0
+
+    def add(data: str | bytes, names: tuple[str, ...] = ()) -> None:
+        nonlocal k
+        c = tmp / f"rec{k}.csv"
+        f = tmp / f"rec{k}.toml"
+        k += 1
+        c.write_bytes(data if isinstance(data, bytes) else data.encode())
+        f.write_text(base_toml.replace('csv = "osc-B-50Hz.csv"', f'csv = "{c.name}"'))
+        out.append(Case("CSV recording", ("inspect", str(f)), (c.name, f.name) + names))
+
+    body = lines[header + 1:]
+    for row in (0, 3, 50, 333, len(body) // 2, len(body) - 40, len(body) - 2):
+        for cell in ("abc", "", "nan", "inf", "1,5,7", "-inf", "1e400"):
+            b = list(body)
+            cols = b[row].split(",")
+            cols[4 if len(cols) > 4 else -1] = cell
+            b[row] = ",".join(cols)
+            add("\n".join(lines[:header + 1] + b) + "\n")
+    for row in (1, 10, 100):
+        b = list(body)
+        b[row] = b[row - 1]  # a repeated time
+        add("\n".join(lines[:header + 1] + b) + "\n")
+        b = list(body)
+        b[row], b[row + 1] = b[row + 1], b[row]  # time going back
+        add("\n".join(lines[:header + 1] + b) + "\n")
+    add("")
+    add("\n".join(lines[:header + 1]) + "\n")
+    add("\n".join(lines[:header + 1] + body[:2]) + "\n")
+    add("\n".join([lines[header].replace("x_um", "x_nm")] + body) + "\n")
+    add(b"PK\x03\x04" + bytes(200))
+    add(b"\x89HDF\r\n\x1a\n" + bytes(200))
+    add(b"\x00" * 300)
+    add(b"\xff\xfe\x00\x00" + b"x" * 50)
+    return out
+
+
+def _binary_cases(tmp: Path) -> list[Case]:
+    out = []
+    for kind, suffix in (("tdms", ".tdms"), ("mat", ".mat")):
+        toml = (FORMATS / kind / "osc-B-50Hz.toml").read_text()
+        data = (FORMATS / kind / f"osc-B-50Hz{suffix}").read_bytes()
+        fracs = [0.0, 0.0002, 0.0005, 0.001, 0.002, 0.003, 0.005, 0.01, 0.02, 0.03, 0.05]
+        fracs += [j / 50 for j in range(3, 50)]
+        payloads = [data[: int(len(data) * f)] for f in fracs]
+        payloads += [b"PK\x03\x04" + bytes(100), b"time_s,x_um\n0,1\n", b"\x89HDF\r\n\x1a\n"
+                     + bytes(64), bytes(100), b"TDSm" + bytes(3), b"MATLAB 5.0 MAT-file" +
+                     bytes(10)]
+        for i, payload in enumerate(payloads):
+            d = tmp / f"{kind}{i}"
+            d.mkdir()
+            (d / f"osc-B-50Hz{suffix}").write_bytes(payload)
+            (d / "osc-B-50Hz.toml").write_text(toml)
+            out.append(Case(f"{kind.upper()} recording", ("inspect", str(d / "osc-B-50Hz.toml")),
+                            (f"osc-B-50Hz{suffix}",)))
+    return out
+
+
+SPEC = """[fit]
+name = "bad"
+rig = "nasser2000-double-ended"
+
+[[experiments]]
+file = "{exp}"
+{entry}
+[parameters]
+"air.pipe_B" = {{ guess = 0.005, min = 0.0005, max = 0.05 }}
+{params}
+{tail}
+"""
+
+
+def _spec_cases(tmp: Path) -> list[Case]:
+    exp = str(FORMATS / "csv" / "osc-B-50Hz.toml")
+    out = []
+    k = 0
+
+    def add(entry: str = "", params: str = "", tail: str = "", text: bytes | None = None,
+            names: tuple[str, ...] = ()) -> None:
+        nonlocal k
+        f = tmp / f"spec{k}.toml"
+        k += 1
+        f.write_bytes(text if text is not None else
+                      SPEC.format(exp=exp, entry=entry, params=params, tail=tail).encode())
+        out.append(Case("fit spec", ("fit", str(f), "--out", str(tmp / f"fitout{k}")),
+                        (f.name,) + names))
+
+    for key, vals in {"weight": ("0", "-1", '"a"', "nan", "inf", "true"),
+                      "points_per_cycle": ("0", "3", "2.5", '"x"', "true", "-40"),
+                      "drive_gain_sd": ("0.5", "-0.1", "nan", '"1 %"'),
+                      "window": ('["1 s"]', '["1 s", "2 s", "3 s"]', '["2 s", "1 s"]',
+                                 '["1 Hz", "2 Hz"]', '["50 s", "60 s"]', "3", '"0 s"'),
+                      "drive": ('"estimated"', "3"), "file": ('"missing.toml"', "3")}.items():
+        for v in vals:
+            add(entry=f"{key} = {v}")
+    for name, vals in {"air.pipe_A": ("{ guess = 0.5, min = 0.001, max = 1.5 }",
+                                      "{ guess = -0.01, min = -0.1, max = 0.1 }",
+                                      "{ guess = nan, min = 0.001, max = 0.1 }",
+                                      "{ guess = 0.01, min = 0.001 }",
+                                      "{ guess = 0.01, min = 0.02, max = 0.1 }",
+                                      "{ guess = \"a\", min = 0.001, max = 0.1 }",
+                                      "{ guess = 0.01, min = 0.001, max = 0.1, transform = "
+                                      "\"exp\" }", "0.01", "{ guess = 0.01, min = 0, max = "
+                                      "0.1, transform = \"log\" }"),
+                       "fluid.viscosity": ("{ guess = 0.05, min = -0.01, max = 0.1 }",
+                                           "{ guess = 0.05, min = 0.01, max = inf }"),
+                       "air.pipe_Z": ("{ guess = 0.01, min = 0.001, max = 0.1 }",)}.items():
+        for v in vals:
+            add(params=f'"{name}" = {v}')
+    for name, vals in {"air.pipe_A": ("1.5", "-0.01", "nan", '"abc"', "true"),
+                       "fluid.viscosity": ("0", "-1", '"30 ms"', "inf"),
+                       "valves.transition_time": ("-0.05", '"50 Hz"'),
+                       "air.pipe_B": ("0.01",), "air.pipe_Q": ("0.01",)}.items():
+        for v in vals:
+            add(tail=f'[fixed]\n"{name}" = {v}')
+    for v in ("{ mean = 0.005 }", "{ mean = 0.005, sd = 0 }", "{ mean = 0.005, sd = -1 }",
+              "{ mean = 0.005, sd = nan }", "{ sd = 0.001 }", "0.005"):
+        add(tail=f'[priors]\n"air.pipe_B" = {v}')
+    add(tail='[priors]\n"air.pump" = { mean = 0.005, sd = 0.001 }')
+    for key, vals in {"max_nfev": ("0", "-1", "2.5", '"a"', "true"),
+                      "time_budget": ('"0 s"', '"-1 s"', '"5 m"', '"abc"', "true"),
+                      "multistart": ("-1", "0.5"), "profile": ("-2",), "seed": ("-1",)}.items():
+        for v in vals:
+            add(tail=f"[solver]\n{key} = {v}")
+    good = SPEC.format(exp=exp, entry="", params="", tail="")
+    add(text=good.replace("[[experiments]]", "[experiments]").encode())
+    add(text=good.replace("[parameters]", "[[parameters]]").encode())
+    add(text=(good + "\n[solver]\nmax_nfv = 3\n").encode())
+    add(text=good.replace('"air.pipe_B" = { guess = 0.005, min = 0.0005, max = 0.05 }', "")
+        .encode())
+    raw = good.encode()
+    for frac in (0.0, 0.1, 0.25, 0.5, 0.62, 0.9):
+        add(text=raw[: int(len(raw) * frac)])
+    add(text=b"\xff\xfe" + good.encode("utf-16-le"))
+    add(text=good.encode().replace(b"bad", b"b\xe4d"))
+    return out
+
+
+SWEEP = """method = "{method}"
+cycles = 1
+{extra}
+[operating]
+pattern = "offset25-BA"
+freq_hz = 5.0
+
+[parameters]
+{params}
+"""
+
+
+def _sweep_cases(tmp: Path) -> list[Case]:
+    out = []
+    k = 0
+
+    def add(params: str = '"air.pipe_A" = [0.01, 0.02]', method: str = "grid", extra: str = "",
+            text: bytes | None = None) -> None:
+        nonlocal k
+        f = tmp / f"sweep{k}.toml"
+        k += 1
+        f.write_bytes(text if text is not None else
+                      SWEEP.format(method=method, extra=extra, params=params).encode())
+        out.append(Case("sweep spec", ("sweep", str(f), "--jobs", "1", "--quiet", "--out",
+                                       str(tmp / f"sweepout{k}")), (f.name,)))
+
+    for name in ("air.pipe_A", "fluid.viscosity", "valves.transition_time", "loss.pipe_B",
+                 "fluid.density"):
+        for v in RANGES.get(name, ["-1"]) + ["nan", "inf", '"abc"', "true"]:
+            add(params=f'"{name}" = [{v}]')
+        for v in WRONG_DIMENSION.get(name, ['"5 V"']):
+            add(params=f'"{name}" = ["{v}"]')
+    for v in ('"6.5 mA"', '"-6.5 mC"', "0", '"abc"', "true", "nan"):
+        add(params=f"amplitude = [{v}]")
+        add(extra=f"amplitude = {v}")
+    for v in ('"-1 mm"', '"30 s"', '"abc"'):
+        add(params=f'"stack.free_stroke" = [{v}]')
+    add(params='"air.pipe_Z" = [0.01]')
+    add(params='"air.pipe_A" = 0.01')
+    add(params='"air.pipe_A" = []')
+    add(method="sobol", params='"air.pipe_A" = [0.02, 0.01]')
+    add(method="sobol", params='"air.pipe_A" = [0.01]')
+    add(method="sobol", extra="samples = 10")
+    add(method="montecarlo")
+    for extra in ("samples = 0", "samples = -4", "samples = 2.5", "cycles = 0", "levels = 1",
+                  "seed = -1", "log = true", 'log = { "air.pipe_A" = "yes" }',
+                  'outputs = ["speed"]', 'outputs = "speed_mm_s"', "unknown = 1"):
+        add(extra=extra)
+    base = SWEEP.format(method="grid", extra="", params='"air.pipe_A" = [0.01]')
+    for v in ("0", "-5", "nan", '"5 Hz"', "true", "[]"):
+        add(text=base.replace("freq_hz = 5.0", f"freq_hz = {v}").encode())
+    for v in ('"offset99"', "3"):
+        add(text=base.replace('pattern = "offset25-BA"', f"pattern = {v}").encode())
+    raw = base.encode()
+    for frac in (0.0, 0.1, 0.3, 0.55):
+        add(text=raw[: int(len(raw) * frac)])
+    add(text=b"\xff\xfe" + base.encode("utf-16-le"))
+    return out
+
+
+def _rig_cases(tmp: Path) -> list[Case]:
+    out = []
+    k = 0
+
+    def add(text: str | bytes) -> None:
+        nonlocal k
+        f = tmp / f"rig{k}.toml"
+        k += 1
+        f.write_bytes(text if isinstance(text, bytes) else text.encode())
+        out.append(Case("rig file", ("rig", "show", str(f)), (f.name,)))
+
+    head = 'base = "nasser2000-double-ended"\nname = "child"\n'
+    for section, key, vals in (
+            ("fluid", "viscosity", ('"-1 Pa*s"', '"0 Pa*s"', '"30 ms"', "0.03", "nan",
+                                    '"abc"', "true")),
+            ("fluid", "air_fraction", ("1.5", "-0.1", '"1 %"', "nan")),
+            ("fluid", "bulk_modulus", ('"-1 GPa"', '"1 m"')),
+            ("fluid", "gamma", ("0.5", "3", "nan")),
+            ("stack", "stiffness", ('"-37 N/um"', '"37 N"', "37")),
+            ("stack", "capacitance", ('"-39 uF"', '"39 V"')),
+            ("stack", "max_voltage", ('"-150 V"', '"150 A"')),
+            ("valves", "transition_time", ('"-50 ms"', '"50 Hz"')),
+            ("valves", "leakage", ("1.5", "-1")),
+            ("valves", "law", ('"turbulent"',)),
+            ("load", "stiffness", ('"-1 N/m"',)),
+            ("mechanics", "rod_mass", ('"0 kg"', '"-1 g"', '"1 m"')),
+            ("cylinder", "kind", ('"triple"',)),
+            ("friction", "coulomb", ('"-1 N"', '"1 m"', "nan", "true")),
+            ("friction", "viscous", ('"-1 N*s/m"', '"1 N"')),
+            ("load", "damping", ('"-1 N*s/m"', '"3 kg"')),
+            ("load", "force", ('"3 m"', "nan", "true")),
+            ("fluid", "density", ('"-870 kg/m^3"', '"870 kg"', "0")),
+            ("fluid", "fill_pressure", ('"-1 bar"', '"1 m"')),
+            ("stack", "free_stroke", ('"-30 um"', '"30 s"')),
+            ("stack", "rated_voltage", ('"0 V"', '"150 A"')),
+            ("mechanics", "rod_stiffness", ('"-1 N/m"', '"5 kg"'))):
+        for v in vals:
+            add(head + f"\n[{section}]\n{key} = {v}\n")
+    for base in ('"no-such-rig"', '"missing.toml"', "3", '"rig0.toml"'):
+        add(f"base = {base}\nname = \"child\"\n")
+    loop = tmp / "loop.toml"
+    loop.write_text('base = "loop.toml"\nname = "loop"\n')
+    out.append(Case("rig file", ("rig", "show", str(loop)), ("loop.toml",)))
+    add(head + "\nunknown = 3\n")
+    add(head + "\n[fluid]\nviscosity = \"0.05 Pa*s\"\nviscosity = \"0.06 Pa*s\"\n")
+    add(b"\xff\xfe" + head.encode("utf-16-le"))
+    add(head.encode() + b"# \xe9\n")
+    for frac in (0.1, 0.4, 0.7):
+        add(head.encode()[: int(len(head) * frac)])
+    add(b"\x00binary")
+    return out
+
+
+def _output_cases(tmp: Path) -> list[Case]:
+    out = []
+    folder = tmp / "afolder"
+    folder.mkdir()
+    afile = tmp / "afile.txt"
+    afile.write_text("x")
+    for flag, values in (("--out", [str(folder), str(tmp / ("x" * 300 + ".csv")),
+                                    "/proc/no/such/place.csv", str(afile / "sub.csv")]),
+                         ("--plot", [str(tmp / "p.csv"), str(tmp / "p.xyz"),
+                                     str(tmp / ("p" * 300 + ".png")), str(folder),
+                                     "/proc/no/p.png"])):
+        for v in values:
+            for cmd in (("simulate", "--cycles", "1"), ("simulate", "--pattern", "one-sided-B",
+                                                        "--cycles", "1"),
+                        ("simulate", "--freq", "20", "--cycles", "1"),
+                        ("simulate", "--pattern", "onset50", "--cycles", "1"),
+                        ("simulate", "--solver", "idas", "--cycles", "1")):
+                out.append(Case("output path", (*cmd, flag, v), (flag,)))
+    for v in (str(afile), str(tmp / ("d" * 300))):
+        for cmd in (("fit",), ("sweep", str(FORMATS / "none.toml"))):
+            out.append(Case("output path", (*cmd, "--out", v), ("--out", "none.toml")))
+    for v in (str(afile / "x.csv"), str(tmp / ("y" * 260 + ".csv"))):
+        for cmd in (("predict", "--freqs", "1:5:3"), ("bode",), ("force",)):
+            out.append(Case("output path", (*cmd, "--out", v), ("--out",)))
+    return out
+
+
+def _flag_cases() -> list[Case]:
+    out = []
+    for flag, vals in (("--freq", ("0", "-1", "nan", "inf", "abc", "", "1e400")),
+                       ("--cycles", ("0", "-1", "nan", "inf", "abc", "1e12")),
+                       ("--duration", ("0", "-1", "nan", "abc")),
+                       ("--amplitude", ("6.5 mA", "-6.5 mC", "0 mC", "abc", "nan mC", "6.5")),
+                       ("--transition-time", ("-50 ms", "50 Hz", "abc", "nan s")),
+                       ("--points-per-cycle", ("0", "3", "-2", "abc")),
+                       ("--set", ("fluid.viscosity=-1", "fluid.viscosity=30 ms",
+                                  "fluid.viscosity", "nosuch.key=3", "fluid.air_fraction=1.5",
+                                  "stack.stiffness=abc", "=3")),
+                       ("--pattern", ("one-sided-C", "duty:B=0.9-0.1", "")),
+                       ("--solver", ("fast",)), ("--rig", ("no-such-rig", "missing.toml"))):
+        for v in vals:
+            out.append(Case("command-line flags", ("simulate", flag, v, "--cycles", "1")
+                            if flag not in ("--cycles", "--duration") else
+                            ("simulate", flag, v), (flag, "argument")))
+    for cmd in (("predict", "--freqs", "5:1:3"), ("predict", "--freqs", "1:5:0"),
+                ("predict", "--freqs", "abc"), ("bode", "--freqs", "0:10:3"),
+                ("bode", "--valves", "half"), ("bode", "--input", "flow:nowhere"),
+                ("timing", "--freq", "-3"), ("report", "/no/such/folder"),
+                ("synth", "--noise", "-1"), ("synth", "--rate", "0"), ("nosuch",),
+                ("simulate", "--cycles", "1", "--duration", "1")):
+        out.append(Case("command-line flags", cmd, cmd[1:] + ("argument", "invalid")))
+    return out
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory) -> list[Case]:
+    t = tmp_path_factory.mktemp("bad")
+    made = []
+    for name, make in (("params-toml", _params_toml_cases), ("params-json", _params_json_cases),
+                       ("exp", _experiment_cases), ("csv", _csv_cases),
+                       ("bin", _binary_cases), ("spec", _spec_cases), ("sweep", _sweep_cases),
+                       ("rig", _rig_cases), ("out", _output_cases)):
+        d = t / name
+        d.mkdir()
+        made += make(d)
+    return _param_cases() + _flag_cases() + made
+
+
+def _run(case: Case, capsys) -> tuple[int, str]:
+    try:
+        rc = main(list(case.argv))
+    except SystemExit as exc:  # argparse
+        rc = exc.code if isinstance(exc.code, int) else 1
+    return rc, capsys.readouterr().err
+
+
+def test_every_bad_input_is_refused_in_one_line(cases, capsys):
+    """All generated cases at once (at least 1 500, at least 50 per entry point): exit code 2,
+    one line on stderr naming the flag or file and the fix, no traceback, nothing run."""
+    per_entry: dict[str, int] = {}
+    bad = []
+    for case in cases:
+        per_entry[case.entry] = per_entry.get(case.entry, 0) + 1
+        rc, err = _run(case, capsys)
+        lines = [line for line in err.splitlines() if line.strip()
+                 and not line.startswith("pzh: warning:")]
+        problem = None
+        if rc != 2:
+            problem = f"exit code {rc}"
+        elif len(lines) != 1 or "Traceback" in err:
+            problem = f"{len(lines)} lines"
+        elif not re.match(r"pzh[\w -]*: error: ", lines[0]):
+            problem = "not a pzh error line"
+        elif not any(n in lines[0] for n in case.names):
+            problem = f"names none of {case.names}"
+        elif not FIX.search(lines[0].split("error:", 1)[1]):
+            problem = "says no fix"
+        if problem:
+            bad.append(f"{case.entry}: {' '.join(case.argv)[-150:]}: {problem}: "
+                       f"{(lines or [err])[0][:200] if lines or err else ''}")
+    assert len(cases) >= 1500, len(cases)
+    assert min(per_entry.values()) >= 50, per_entry
+    assert not bad, f"{len(bad)} of {len(cases)} bad:\n" + "\n".join(bad[:60])
