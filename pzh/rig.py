@@ -112,13 +112,22 @@ class Fluid(_Model):
 
 
 class Stack(_Model):
-    """Piezoelectric stack (sec. 2.3) and its amplifier's limits."""
+    """Piezoelectric stack (sec. 2.3) and the limits of its drive.
+
+    ``min_voltage`` to ``max_voltage`` is the stack's voltage range (fig. 2.13: -20 to
+    150 V); a rig without ``min_voltage`` has a unipolar drive, 0 V to ``max_voltage`` (the
+    amplifier's 0-150 V of app. A). ``max_current`` is the amplifier's (sec. 2.2: 1.55 A).
+    A drive whose level is free (a charge from a current) fits when its peak-to-peak voltage
+    is within the range; one whose level is known must stay inside it
+    (:func:`pzh.simulate.stack_voltage_check`).
+    """
 
     stiffness: Stiffness
     free_stroke: Length
     rated_voltage: Voltage
     capacitance: Capacitance
     control: Literal["charge", "current", "voltage"] = "charge"
+    min_voltage: _quantity("voltage") = 0.0
     max_voltage: Voltage = 150.0
     max_current: Current = 1.55
 
@@ -133,6 +142,16 @@ class Stack(_Model):
             raise ValueError(
                 "stack: capacitance - stiffness * (free_stroke/rated_voltage)^2 must be > 0 "
                 "(the blocked capacitance of eq. 2.36); check the three values"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _voltage_range(self) -> Stack:
+        if not self.min_voltage < self.max_voltage:
+            raise ValueError(
+                f"stack: min_voltage ({self.min_voltage:g} V) must be below max_voltage "
+                f"({self.max_voltage:g} V), e.g. min_voltage = \"-20 V\", max_voltage = "
+                "\"150 V\" (thesis fig. 2.13)"
             )
         return self
 
