@@ -136,6 +136,7 @@ def simulate(
     x0: np.ndarray | None = None,
     freq: float | None = None,
     transition_time: float | None = None,
+    level_known: bool | None = None,
 ) -> SimResult:
     """Simulate the unit through every valve mode, from rest (or ``x0``, scaled).
 
@@ -146,7 +147,9 @@ def simulate(
     of them (the inputs are constant between splits). At a fixed valve state the default
     solver is the modal integrator (:mod:`pzh.modal`, IDAS where it does not converge);
     ``result.solver`` says which ran. Pressures below the vapour pressure are reported in
-    ``result.warnings``.
+    ``result.warnings``, and a stack voltage or current beyond the stack's limits
+    (:func:`stack_voltage_check`): ``level_known`` says whether the drive's level is known
+    (None: a voltage drive's is, a charge's is not, as a charge from a current has none).
     """
     _check_drive(model, drive)
     freq = freq if freq is not None else drive.freq
@@ -197,7 +200,8 @@ def simulate(
                  for r in model.regions},
     )
     _pressure_warnings(model, result)
-    _amplifier_warnings(model, result)
+    _amplifier_warnings(model, result,
+                        drive.kind == "voltage" if level_known is None else level_known)
     return result
 
 
@@ -219,21 +223,77 @@ def _integrate_idas(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarr
     return np.hstack([np.asarray(x0, float).reshape(-1, 1), res["xf"]])
 
 
-def _amplifier_warnings(model: UnitModel, result: SimResult) -> None:
-    """The drive beyond the amplifier's limits (``stack.max_voltage``, ``max_current``): the
-    model follows any drive, the amplifier cannot (thesis sec. 5.2: 150 V, 1.55 A)."""
+def stack_voltage_check(stack, v: np.ndarray, level_known: bool) -> tuple[str | None, str]:
+    """The stack voltage ``v`` [V] against the stack's range ``stack.min_voltage`` to
+    ``stack.max_voltage`` (thesis fig. 2.13: -20 to 150 V): a warning (None when it fits)
+    and a line that says how it fits.
+
+    A drive whose level is known (a voltage drive, a charge declared with its level) must
+    stay inside the range. One whose level is free (a charge from a current: its
+    integration constant is arbitrary, thesis sec. 5.4.1, fig. 5.5-5.6) shifts the voltage
+    by a constant (``V = (Q + x_o F)/C``, eq. 2.24): it fits when its peak-to-peak is within
+    ``max - min``, at the bias that puts it inside (the one nearest to the level as given).
+
+    >>> from pzh.rig import load_rig
+    >>> stack = load_rig().stack
+    >>> v = np.array([0.0, 167.0, 0.0])
+    >>> warning, how = stack_voltage_check(stack, v, level_known=False)
+    >>> warning is None, how.split(": ")[1]
+    (True, 'needs a bias of -17 V to stay within -20..150 V (any from -20 to -17 V)')
+    >>> print(stack_voltage_check(stack, v, level_known=True)[0])  # doctest: +ELLIPSIS
+    the stack voltage reaches 0 to 167 V, beyond the stack's range -20..150 V ...
+    """
+    lo, hi = float(stack.min_voltage), float(stack.max_voltage)
+    vmin, vmax = float(np.min(v)), float(np.max(v))
+    span, room = vmax - vmin, hi - lo
+    tol = 1e-9 * room
+    within = f"{lo:g}..{hi:g} V"
+    keys = "stack.min_voltage..stack.max_voltage"
+    b_lo, b_hi = lo - vmin, hi - vmax  # the biases that keep it inside (b_lo <= b_hi if any)
+    if span <= room + tol:
+        bias = 0.0 if b_lo <= tol and b_hi >= -tol else (b_lo if b_lo > 0 else b_hi)
+        fit = (f"needs a bias of {bias:+.4g} V to stay within {within} (any from "
+               f"{b_lo:+.4g} to {b_hi:+.4g} V)" if bias else f"stays within {within}")
+    if level_known:
+        if vmin >= lo - tol and vmax <= hi + tol:
+            return None, f"the stack voltage, {vmin:.4g} to {vmax:.4g} V, stays within {within}"
+        shift = (f"its {span:.4g} V peak to peak would fit with a bias of {bias:+.4g} V"
+                 if span <= room + tol else
+                 f"its {span:.4g} V peak to peak exceeds the range's {room:g} V at any bias")
+        msg = (f"the stack voltage reaches {vmin:.4g} to {vmax:.4g} V, beyond the stack's "
+               f"range {within} ({keys}; the drive's level is known): {shift}; a real "
+               "amplifier would clip this drive")
+        return msg, msg
+    if span <= room + tol:
+        return None, (f"the stack voltage spans {span:.4g} V peak to peak, within the "
+                      f"{room:g} V of {within}: {fit}")
+    centre = 0.5 * (lo + hi) - 0.5 * (vmin + vmax)
+    msg = (f"the stack voltage spans {span:.4g} V peak to peak, more than the {room:g} V of "
+           f"the stack's range {within} ({keys}) at any bias (the drive's level is free, as "
+           f"a charge from a current): at the best bias, {centre:+.4g} V, it still passes "
+           f"each end by {0.5 * (span - room):.3g} V; a real amplifier would clip this drive")
+    return msg, msg
+
+
+def _amplifier_warnings(model: UnitModel, result: SimResult, level_known: bool) -> None:
+    """The drive beyond the stack's limits: its voltage against ``stack.min_voltage`` to
+    ``stack.max_voltage`` (:func:`stack_voltage_check`), its current against the
+    amplifier's ``stack.max_current`` (thesis sec. 2.2: 1.55 A). The model follows any
+    drive, the amplifier cannot."""
     stack = model.rig.stack
-    for name, limit, unit, key in (("voltage_V", stack.max_voltage, "V", "max_voltage"),
-                                   ("current_A", stack.max_current, "A", "max_current")):
-        if name not in result.output_names:
-            continue
-        peak = float(np.abs(result[name]).max())
-        if peak > limit * (1 + 1e-9):
-            msg = (f"the stack {name.split('_')[0]} reaches {peak:.4g} {unit}, beyond the "
-                   f"amplifier's {limit:g} {unit} (stack.{key}): a real amplifier would clip "
-                   "this drive")
-            result.warnings.append(msg)
-            warnings.warn(msg, stacklevel=3)
+    found = []
+    if "voltage_V" in result.output_names:
+        msg, _ = stack_voltage_check(stack, result["voltage_V"], level_known)
+        found += [msg] if msg else []
+    if "current_A" in result.output_names:
+        peak = float(np.abs(result["current_A"]).max())
+        if peak > stack.max_current * (1 + 1e-9):
+            found.append(f"the stack current reaches {peak:.4g} A, beyond the amplifier's "
+                         f"{stack.max_current:g} A (stack.max_current): a real amplifier "
+                         "would clip this drive")
+    for msg in found:
+        result.warnings.append(msg)
+        warnings.warn(msg, stacklevel=3)
 
 
 def _pressure_warnings(model: UnitModel, result: SimResult) -> None:

@@ -7,8 +7,12 @@ the amplifier clips, or that a nearly undamped resonance placed on a harmonic of
 frequency can fit a table for the wrong reason. Each test is simulated once at the estimate
 and the unit is linearised at rest (valve B open, the one-sided tests' state):
 
-- a node below the vapour pressure, and the stack voltage or current beyond the amplifier's
-  limits (the simulation's own warnings, per test);
+- a node below the vapour pressure, and the stack voltage beyond the stack's range
+  (``stack.min_voltage`` to ``stack.max_voltage``) or the current beyond the amplifier's
+  ``stack.max_current`` (the simulation's own warnings, per test): a drive whose level is
+  free (a charge, which pzh takes from a current or shifts to start at 0) by its
+  peak-to-peak voltage against the range's width, a recorded stack voltage by its own
+  extremes (:func:`pzh.simulate.stack_voltage_check`);
 - a mode up to the 9th harmonic of the fastest test with a damping ratio under 0.02 (a
   triangular charge's k-th harmonic is 1/k^2 of its fundamental: the 7th and 9th still
   move the trace where a resonance multiplies them by 25 or more):
@@ -60,7 +64,7 @@ def plausibility(exps: list[PreparedExperiment], models: dict[tuple[str, str], U
             warnings.simplefilter("ignore")
             try:
                 r = simulate(model, drive, valves=_schedule(model, pe, timing),
-                             params=p, solver=solver)
+                             params=p, solver=solver, level_known=drive.kind == "voltage")
             except RuntimeError as exc:
                 out.append(f"{pe.exp.name}: not simulated at the estimate ({exc})")
                 continue
