@@ -1,5 +1,3 @@
-import warnings
-
 import pytest
 
 from pzh.model import build_model
@@ -14,13 +12,6 @@ def rig():
 @pytest.fixture(scope="session")
 def model(rig):
     return build_model(rig)
-
-
-@pytest.fixture(autouse=True)
-def _quiet_pressure_warnings():
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*vapour pressure.*")
-        yield
 
 
 MINIMAL_RIG = """

@@ -1,6 +1,7 @@
 """Physics of the whole-unit DAE: conservation, equilibrium, analytic cases, thesis trends."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -164,6 +165,42 @@ segments = [{{ D = "{D} m", L = "{L} m", lumps = 5 }}]
     pressures = list(r.node_pressures().values())
     for k, p in enumerate(pressures, start=1):
         assert p[-1] - p_i == pytest.approx(dP * (1 - k / 5), rel=1e-6)
+
+
+VAPOUR = r"^\d+ node\(s\) fall below the vapour pressure "
+
+
+def test_a_node_below_the_vapour_pressure_is_warned_about(rig, model):
+    """6.5 mC at 50 Hz, one-sided B: the stack's return stroke pulls the pumping chamber far
+    below zero absolute, which the lumped liquid does not cavitate to stop (thesis sec.
+    6.1). The run warns, in Python and in ``result.warnings``, with the count and the lowest
+    node and pressure that the result's own traces give; a tenth of the charge stays above
+    the vapour pressure and is silent, until the vapour pressure is set 1 Pa above its
+    lowest node."""
+    p_v = rig.fluid.vapour_pressure
+    assert p_v == 1e3
+    with pytest.warns(UserWarning, match=VAPOUR) as caught:
+        r = simulate(model, triangular_charge(50.0, 6.5e-3, cycles=1))
+    low = {k: float(v.min()) for k, v in r.node_pressures().items() if v.min() < p_v}
+    worst = min(low, key=low.get)
+    assert worst == "pump/PCY.1" and low[worst] < 0  # the chamber, below zero absolute
+    said = [w for w in r.warnings if "vapour pressure" in w]
+    assert len(said) == 1
+    assert said[0].startswith(f"{len(low)} node(s) fall below the vapour pressure 1e+03 Pa "
+                              f"(lowest: {worst} at {low[worst]:.3g} Pa absolute)")
+    assert [str(w.message) for w in caught if "vapour" in str(w.message)] == said
+
+    small = triangular_charge(50.0, 0.65e-3, cycles=1)
+    with warnings.catch_warnings(record=True) as quiet:
+        warnings.simplefilter("always")
+        r = simulate(model, small)
+    lowest = min(r.node_pressures().items(), key=lambda kv: kv[1].min())
+    assert lowest[1].min() > p_v
+    assert not [w for w in quiet if "vapour" in str(w.message)]
+    assert not [w for w in r.warnings if "vapour" in w]
+    near = load_rig(overrides={"fluid.vapour_pressure": f"{lowest[1].min() + 1.0} Pa"})
+    with pytest.warns(UserWarning, match=VAPOUR + r"\S+ Pa \(lowest: " + lowest[0]):
+        simulate(build_model(near), small)
 
 
 def _harmonic(x, k):
