@@ -14,7 +14,7 @@ from pzh.model import ModelOptions, build_model
 from pzh.rig import load_rig
 from pzh.simulate import SolverOptions, simulate
 
-pytestmark = pytest.mark.filterwarnings("ignore:.*(vapour pressure|amplifier)")
+pytestmark = pytest.mark.filterwarnings("ignore:.*amplifier")
 RIG = "nasser2000-double-ended"
 
 
