@@ -147,7 +147,7 @@ def sniff(path: str | Path, encoding: str | None = None, delimiter: str | None =
                 break
             if len(raw) >= MAX_SAMPLE:
                 raise CsvError(
-                    f"{path}: no header line within the first {MAX_SAMPLE >> 20} MiB (line "
+                    f"{path}: no header line within the first {MAX_SAMPLE / 2**20:g} MiB (line "
                     f"{len(lines) + 1} has no line end there); a CSV is text with a line of "
                     "column names, then one line per sample")
             raw += fh.read(len(raw))

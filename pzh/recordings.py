@@ -193,6 +193,106 @@ def _check_mat5_elements(path: Path) -> None:
             pos = end
 
 
+UNIT_WORDS = {"volt": "V", "volts": "V", "amp": "A", "amps": "A", "ampere": "A",
+              "amperes": "A", "second": "s", "seconds": "s", "sec": "s", "meter": "m",
+              "meters": "m", "metre": "m", "metres": "m", "coulomb": "C", "coulombs": "C",
+              "pascal": "Pa", "pascals": "Pa", "hertz": "Hz"}
+"""Unit names as LabVIEW DAQmx writes them (``Volts``, ``Amps``) and their symbols."""
+
+_BRACKETED = re.compile(r"[\[(]\s*([^\[\]()]+?)\s*[\])]\s*$")
+
+
+def unit_in_name(name: str) -> str | None:
+    """The unit a column's name states in brackets at its end: ``"x [mm]"``, ``"I (mA)"``
+    (a suffix such as ``_um`` is part of a name, not a statement)."""
+    m = _BRACKETED.search(name)
+    return m[1] if m else None
+
+
+def stated_units(path: Path, kind: str, columns: dict[str, tuple[str, str | None]]
+                 ) -> dict[str, str]:
+    """The units the recording states for the mapped columns (``columns``: name ->
+    (channel or column, group)), by name; names it states none for are left out. A TDMS
+    channel's ``unit_string`` property (its metadata only is read); a MAT file's text
+    variable ``<name>_unit`` or ``<name>_units``; a CSV column's bracketed unit
+    (:func:`unit_in_name`). A file that cannot be read states nothing here (its reader
+    says why)."""
+    out: dict[str, str] = {}
+    try:
+        if kind == "tdms":
+            from nptdms import TdmsFile
+
+            if identify(path)[0] != "tdms":
+                return {}
+            _check_tdms_segments(path)
+            groups = {g.name: g for g in TdmsFile.read_metadata(path).groups()}
+            for name, (channel, group) in columns.items():
+                found = [g for n, g in groups.items() if group in (None, n) and channel in g]
+                if len(found) == 1:
+                    unit = str(found[0][channel].properties.get("unit_string", "")).strip()
+                    if unit:
+                        out[name] = unit
+        elif kind == "mat":
+            variables = _mat_variables(path, [f"{c}_{u}" for c, _ in columns.values()
+                                              for u in ("unit", "units")])
+            for name, (channel, _) in columns.items():
+                for k in (f"{channel}_unit", f"{channel}_units"):
+                    a = np.asarray(variables.get(k, ""))
+                    if a.dtype.kind in "US" and a.size and str(a.reshape(-1)[0]).strip():
+                        out[name] = str(a.reshape(-1)[0]).strip()
+                        break
+        else:
+            for name, (column, _) in columns.items():
+                unit = unit_in_name(column)
+                if unit:
+                    out[name] = unit
+    except (RecordingError, OSError):
+        return {}
+    return out
+
+
+def resolve_unit(path: Path, column: str, declared: str | None, stated: str | None,
+                 dimension: str, key: str) -> str | None:
+    """The unit to read ``column`` in: the declared one (the experiment file's ``key``), or
+    the file's ``stated`` one where none is declared. Where both are given they must be one
+    unit (``um`` and ``µm`` are); a different scale (``mm`` stated, ``um`` declared: a
+    factor 1000) or dimension is refused, naming both and the fix, because the numbers
+    were written in one of them and pzh cannot tell which is wrong. A stated unit of
+    another dimension than the role's is refused where none is declared."""
+    from pzh.units import UnitError, parse_quantity, registry
+
+    if stated is None or not stated.strip():
+        return declared
+    text = UNIT_WORDS.get(stated.strip().lower(), stated.strip())
+    try:
+        s_factor = parse_quantity(f"1 {text}", dimension, key)
+    except UnitError:
+        try:
+            registry().parse_units(text)
+        except Exception:  # pint raises UndefinedUnitError, DefinitionSyntaxError, ...
+            if declared is not None:
+                return declared  # a name pzh does not know ("Custom"): the declared unit
+            raise RecordingError(
+                f"{path}: column {column!r}: the file states its unit as {stated!r}, which "
+                f"pzh does not know; give it as {key}, e.g. \"um\" or \"mA\"") from None
+        raise RecordingError(
+            f"{path}: column {column!r}: the file states its unit as {stated!r}, not a "
+            f"{dimension}; map a {dimension} channel to this role (fix [columns])") from None
+    if declared is None:
+        return text
+    try:
+        d_factor = parse_quantity(f"1 {declared}", dimension, key)
+    except UnitError:
+        return declared  # (the experiment's own check says what is wrong with it)
+    if not np.isclose(d_factor, s_factor, rtol=1e-9, atol=0.0):
+        ratio = s_factor / d_factor
+        raise RecordingError(
+            f"{path}: column {column!r}: the file states its unit as {stated!r} but {key} = "
+            f"{declared!r} (a factor {ratio:.6g}); set {key} = \"{text}\" (the file's), "
+            "or drop it to use the file's, or correct the file's unit if it is the wrong one")
+    return declared
+
+
 def read_tdms(path: Path, columns: dict[str, tuple[str, str | None]], time_from: str | None
               ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """The mapped channels of a TDMS file by column name (``columns``: name -> (channel,
@@ -293,7 +393,9 @@ def _one_line(exc: BaseException) -> str:
     return text if len(text) <= 200 else text[:197] + "..."
 
 
-def _mat_variables(path: Path) -> dict[str, np.ndarray]:
+def _mat_variables(path: Path, only: list[str] | None = None) -> dict[str, np.ndarray]:
+    """The variables of a MAT file by name (``only``: those of these names, the rest not
+    read)."""
     import h5py
     import scipy.io
 
@@ -317,6 +419,8 @@ def _mat_variables(path: Path) -> dict[str, np.ndarray]:
             with h5py.File(path, "r") as f:
                 out = {}
                 for k, ds in f.items():
+                    if only is not None and k not in only:
+                        continue
                     if isinstance(ds, h5py.Dataset) and not k.startswith("#"):
                         a = ds[()]
                         if ds.attrs.get("MATLAB_class", b"") in (b"char", "char"):
@@ -334,7 +438,7 @@ def _mat_variables(path: Path) -> dict[str, np.ndarray]:
             raise RecordingError(f"{path}: a damaged MAT v7.3 (HDF5) file ({_one_line(exc)}); "
                                  "copy the recording again") from None
     try:
-        doc = scipy.io.loadmat(path, squeeze_me=False)
+        doc = scipy.io.loadmat(path, squeeze_me=False, variable_names=only)
     except Exception as exc:  # scipy raises MatReadError, ValueError, IndexError, ...
         if kind != "mat5":
             raise RecordingError(

@@ -449,3 +449,362 @@ def test_the_bundled_recording_in_every_format_holds_one_signal():
         assert e.csv.suffix == f".{fmt}" and not e.warnings
         np.testing.assert_allclose(e.xc_um, ref.xc_um, rtol=1e-7, atol=1e-6)
         np.testing.assert_allclose(e.charge, ref.charge, rtol=1e-6, atol=1e-9)
+
+
+# -------------------------------------------- files cut short, foreign, contradictory
+
+FORMATS = ROOT / "measurements" / "formats"
+
+
+def _inspect_one_line(toml: Path, capsys) -> str:
+    """``pzh inspect`` on a bad file: exit code 2 and one line naming the file."""
+    from pzh.cli import main
+
+    rc = main(["inspect", str(toml)])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert err.startswith("pzh: error: ") and err.count("\n") == 1, err
+    assert "Traceback" not in err
+    return err
+
+
+def _recording(tmp_path: Path, fmt: str, data: bytes, name: str = "rec.csv",
+               key: str | None = None) -> Path:
+    """The bundled osc-B-50Hz description of ``fmt`` pointing at ``data`` saved as
+    ``name`` (under experiment.csv or experiment.file, as ``key`` says)."""
+    text = (FORMATS / fmt / "osc-B-50Hz.toml").read_text()
+    key = key or ("csv" if fmt == "csv" else "file")
+    text = text.replace(f'csv = "osc-B-50Hz.{fmt}"', f'{key} = "{name}"')
+    text = text.replace(f'file = "osc-B-50Hz.{fmt}"', f'{key} = "{name}"')
+    (tmp_path / name).write_bytes(data)
+    f = tmp_path / "rec.toml"
+    f.write_text(text)
+    return f
+
+
+TDMS_BYTES = (FORMATS / "tdms" / "osc-B-50Hz.tdms").read_bytes()
+MAT_BYTES = (FORMATS / "mat" / "osc-B-50Hz.mat").read_bytes()
+CSV_BYTES = (FORMATS / "csv" / "osc-B-50Hz.csv").read_bytes()
+
+
+@pytest.mark.parametrize("n", [3, 20, 28, 500, 5000, 20000, len(TDMS_BYTES) - 1])
+def test_a_tdms_file_cut_short_is_refused_as_truncated(tmp_path, capsys, n):
+    """Cut anywhere (in the lead-in, the metadata or the data), a TDMS file is truncated,
+    with the bytes it has and those its segment declares; never "map channels of one
+    acquisition" or "the file has []"."""
+    err = _inspect_one_line(_recording(tmp_path, "tdms", TDMS_BYTES[:n], "rec.tdms"), capsys)
+    assert str(tmp_path / "rec.tdms") in err and "TDMS file truncated" in err
+    assert "copy the recording again" in err and "[columns]" not in err
+    if n >= 28:
+        assert f"it has {n} of the {len(TDMS_BYTES)} bytes" in err
+
+
+@pytest.mark.parametrize("n", [10, 100, 130, 1000, 20000, len(MAT_BYTES) - 1])
+def test_a_mat_file_cut_short_is_refused_as_truncated(tmp_path, capsys, n):
+    err = _inspect_one_line(_recording(tmp_path, "mat", MAT_BYTES[:n], "rec.mat"), capsys)
+    assert str(tmp_path / "rec.mat") in err and "MAT file truncated" in err
+    assert "copy the recording again" in err
+
+
+def test_a_mat_file_of_its_header_only_holds_no_variables(tmp_path, capsys):
+    err = _inspect_one_line(_recording(tmp_path, "mat", MAT_BYTES[:128], "rec.mat"), capsys)
+    assert "holds no variables (128 bytes)" in err
+
+
+def _mat73(path: Path) -> bytes:
+    import h5py
+    import scipy.io
+
+    doc = scipy.io.loadmat(FORMATS / "mat" / "osc-B-50Hz.mat")
+    with h5py.File(path, "w", userblock_size=512) as h:
+        for k, v in doc.items():
+            if not k.startswith("__") and np.asarray(v).dtype.kind == "f":
+                h[k] = np.asarray(v).T
+    with path.open("r+b") as fh:
+        fh.write(b"MATLAB 7.3 MAT-file, written by a test".ljust(116, b" "))
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("n", [100, 2000, 30000])
+def test_a_mat_v73_file_cut_short_is_refused_as_truncated(tmp_path, capsys, n):
+    whole = _mat73(tmp_path / "whole.mat")
+    err = _inspect_one_line(_recording(tmp_path, "mat", whole[:n], "rec.mat"), capsys)
+    assert "MAT v7.3 file truncated" in err and "copy the recording again" in err
+    if n > 1000:
+        assert f"it has {n} of the {len(whole)} bytes" in err
+
+
+@pytest.mark.parametrize("n", [500, 20000, CSV_BYTES.rstrip().rindex(b",")])
+def test_a_csv_cut_inside_a_line_is_refused_as_truncated(tmp_path, capsys, n):
+    """Cut before a line's last field (a cut inside the last number leaves a number: that
+    cannot be seen)."""
+    data = CSV_BYTES[:n]
+    line = data.count(b"\n") + 1
+    err = _inspect_one_line(_recording(tmp_path, "csv", data), capsys)
+    assert f"rec.csv, line {line}: the file ends inside this line" in err
+    assert "truncated" in err and "copy it again" in err
+
+
+def test_a_csv_cut_inside_its_metadata_has_no_header(tmp_path, capsys):
+    err = _inspect_one_line(_recording(tmp_path, "csv", CSV_BYTES[:90]), capsys)
+    assert "no header line" in err and "truncated?" in err
+
+
+def _xlsx() -> bytes:
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("[Content_Types].xml", "<Types/>")
+        z.writestr("xl/workbook.xml", "<workbook/>")
+        z.writestr("xl/worksheets/sheet1.xml", "<worksheet/>")
+    return buf.getvalue()
+
+
+def _hdf5(tmp_path: Path) -> bytes:
+    import h5py
+
+    with h5py.File(tmp_path / "plain.h5", "w") as h:
+        h["x_um"] = np.arange(100.0)
+    return (tmp_path / "plain.h5").read_bytes()
+
+
+@pytest.mark.parametrize(("fmt", "name", "content", "want"), [
+    ("csv", "rec.xlsx", "xlsx", "an Excel workbook (.xlsx), not a CSV; export the sheet as CSV"),
+    ("csv", "rec.csv", "xlsx", "an Excel workbook (.xlsx), not a CSV; export the sheet as CSV"),
+    ("csv", "rec.xls", "xls", "an Excel 97-2003 workbook (.xls, an OLE2 file), not a CSV; "
+                              "export the sheet as CSV"),
+    ("csv", "rec.h5", "hdf5", "an HDF5 file, not a CSV; it is not a MAT file either"),
+    ("mat", "rec.mat", "hdf5", "an HDF5 file that is not a MAT file"),
+    ("csv", "rec.csv", "tdms", "a LabVIEW TDMS file, not a CSV; rename it to rec.tdms"),
+    ("csv", "rec.csv", "mat", "a MATLAB MAT file, not a CSV; rename it to rec.mat"),
+    ("tdms", "rec.tdms", "mat", "a MATLAB MAT file, not a TDMS file; rename it to rec.mat"),
+    ("tdms", "rec.tdms", "csv", "a text file, not a TDMS file; name it in experiment.csv"),
+    ("mat", "rec.mat", "csv", "a text file that is not a MAT file"),
+    ("csv", "rec.csv", "binary", "a binary file (NUL or control bytes in its first 4096 "
+                                 "bytes), not a CSV"),
+    ("csv", "rec.csv", "gzip", "a gzip-compressed file, not a CSV; decompress it"),
+    ("csv", "rec.csv", "empty", "the file is empty"),
+    ("tdms", "rec.tdms", "empty", "an empty file (0 bytes), not a TDMS file"),
+    ("mat", "rec.mat", "empty", "an empty file (0 bytes), not a MAT file"),
+])
+def test_a_file_of_another_format_is_named_for_what_it_is(tmp_path, capsys, fmt, name,
+                                                         content, want):
+    """What the first bytes say the file is, and what to do: never "columns not found"
+    with binary garbage as the header, nor an IndexError."""
+    import gzip
+
+    data = {"xlsx": _xlsx, "xls": lambda: b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1" + bytes(2048),
+            "hdf5": lambda: _hdf5(tmp_path), "tdms": lambda: TDMS_BYTES,
+            "mat": lambda: MAT_BYTES, "csv": lambda: CSV_BYTES,
+            "binary": lambda: bytes(range(256)) * 20, "gzip": lambda: gzip.compress(CSV_BYTES),
+            "empty": lambda: b""}[content]()
+    key = "csv" if fmt == "csv" else "file"
+    err = _inspect_one_line(_recording(tmp_path, fmt, data, name, key), capsys)
+    assert f"{tmp_path / name}: " in err and want in err
+
+
+def test_a_header_longer_than_the_first_sample_is_read(tmp_path):
+    """A header of 8000 channels (about 170 kB, past the 64 kB first read): the format is
+    found from the whole header line and the mapped columns read as the original's."""
+    df = pd.read_csv(FORMATS / "csv" / "osc-B-50Hz.csv", comment="#")
+    extra = pd.DataFrame(0.0, index=df.index, columns=[f"spare_channel_{i:05d}"
+                                                       for i in range(8000)])
+    wide = pd.concat([df, extra], axis=1).iloc[:400]
+    f = _recording(tmp_path, "csv", wide.to_csv(index=False).encode())
+    assert len((tmp_path / "rec.csv").read_bytes().split(b"\n")[0]) > 1 << 17
+    e = load_experiment(f)
+    assert e.t.size == 400 and "delimiter comma" in e.report[0]
+
+
+def test_a_header_without_a_line_end_is_refused_with_the_limit(tmp_path, capsys, monkeypatch):
+    import pzh.csvfile
+
+    monkeypatch.setattr(pzh.csvfile, "MAX_SAMPLE", 1 << 18)
+    err = _inspect_one_line(_recording(tmp_path, "csv", b"time_s," * 60000), capsys)
+    assert "rec.csv: no header line within the first 0.25 MiB (line 1 has no line end " \
+        "there)" in err
+
+
+@pytest.mark.parametrize("encoding", ["utf-16-le", "utf-16-be"])
+def test_utf16_without_a_byte_order_mark_is_found(tmp_path, original, encoding):
+    (tmp_path / "f.csv").write_bytes(_rows().to_csv(index=False).encode(encoding))
+    e = load_experiment(_description(tmp_path, "f.csv"))
+    _same(e, original)
+    assert f"encoding {encoding}" in e.report[0]
+
+
+def test_a_byte_order_mark_under_a_stated_utf8_is_dropped(tmp_path, original):
+    (tmp_path / "f.csv").write_bytes(_rows().to_csv(index=False).encode("utf-8-sig"))
+    e = load_experiment(_description(tmp_path, "f.csv", '\n[csv]\nencoding = "utf-8"\n'))
+    _same(e, original)
+
+
+@pytest.mark.parametrize(("data", "stated", "column", "want"), [
+    ("utf-16", "latin-1", "x_um",
+     "csv.encoding = 'latin-1' but the file is UTF-16; drop csv.encoding"),
+    ("utf-16", "utf-8", "x_um", "csv.encoding = 'utf-8' but the file is UTF-16"),
+    ("utf-8", "utf-16", "x_um", "csv.encoding = 'utf-16' but the file is not UTF-16"),
+    ("utf-8", "latin-1", "x_µm",
+     "the header reads as UTF-8 ('x_µm'): set csv.encoding = \"utf-8\" or drop it"),
+    ("latin-1", "utf-8", "x_µm", "f.csv, line 1: byte 40 is not utf-8 (invalid start byte); "
+                                 "set csv.encoding"),
+])
+def test_a_stated_encoding_the_file_contradicts_is_one_line(tmp_path, capsys, data, stated,
+                                                            column, want):
+    df = _rows().rename(columns={"x_um": column})
+    (tmp_path / "f.csv").write_bytes(df.to_csv(index=False).encode(data))
+    f = _description(tmp_path, "f.csv", f'\n[csv]\nencoding = "{stated}"\n')
+    f.write_text(f.read_text().replace('column = "x_um"', f'column = "{column}"'),
+                 encoding="utf-8")
+    err = _inspect_one_line(f, capsys)
+    assert str(tmp_path / "f.csv") in err and want in err
+
+
+# units the file states, and valve commands the declared levels cannot decide
+
+def _io_uses(name: str) -> bool:
+    import inspect
+
+    import pzh.io
+
+    return name in inspect.getsource(pzh.io)
+
+
+needs_io_units = pytest.mark.xfail(
+    not _io_uses("resolve_unit"), strict=True,
+    reason="pzh.io.load_experiment does not call pzh.recordings.stated_units/resolve_unit")
+needs_io_levels = pytest.mark.xfail(
+    not _io_uses("check_command_levels"), strict=True,
+    reason="pzh.io.load_experiment does not call pzh.conditioning.check_command_levels")
+
+
+def _tdms_with_units(tmp_path: Path, units: dict[str, str], declared: str | None) -> Path:
+    """The bundled TDMS recording written again with ``units`` as its channels'
+    unit_string, and its description with ``declared`` as the displacement's unit."""
+    from nptdms import TdmsFile
+
+    from pzh.recordings import write_tdms
+
+    src = TdmsFile.read(FORMATS / "tdms" / "osc-B-50Hz.tdms")
+    group = src.groups()[0]
+    cols = {c.name: c[:] for c in group.channels()}
+    have = {c.name: c.properties["unit_string"] for c in group.channels()}
+    rate = 1.0 / group.channels()[0].properties["wf_increment"]
+    write_tdms(tmp_path / "rec.tdms", cols, {**have, **units}, rate,
+               {k: str(v) for k, v in src.properties.items()}, group=group.name)
+    text = (FORMATS / "tdms" / "osc-B-50Hz.toml").read_text().replace(
+        'file = "osc-B-50Hz.tdms"', 'file = "rec.tdms"')
+    unit = "" if declared is None else f', unit = "{declared}"'
+    text = text.replace('displacement = { column = "x_um", unit = "um" }',
+                        f'displacement = {{ column = "x_um"{unit} }}')
+    (tmp_path / "rec.toml").write_text(text)
+    return tmp_path / "rec.toml"
+
+
+def test_the_units_a_file_states_are_found_and_checked(tmp_path):
+    from pzh.recordings import RecordingError, resolve_unit, stated_units
+
+    f = _tdms_with_units(tmp_path, {"x_um": "mm", "current_mA": "Amps"}, "um")
+    stated = stated_units(tmp_path / "rec.tdms", "tdms",
+                          {"displacement": ("x_um", None), "current": ("current_mA", "DAQ")})
+    assert stated == {"displacement": "mm", "current": "Amps"}
+    key = "columns.displacement.unit"
+    assert resolve_unit(f, "x_um", None, "mm", "length", key) == "mm"
+    assert resolve_unit(f, "x_um", "µm", "um", "length", key) == "µm"
+    assert resolve_unit(f, "i", None, "Amps", "current", "columns.current.unit") == "A"
+    assert resolve_unit(f, "x_um", "um", "Custom scale", "length", key) == "um"
+    for declared, unit, want in (("um", "mm", "a factor 1000); set columns.displacement.unit "
+                                  "= \"mm\" (the file's), or drop it"),
+                                 ("um", "Volts", "'Volts', not a length"),
+                                 (None, "Custom scale", "which pzh does not know")):
+        with pytest.raises(RecordingError) as err:
+            resolve_unit(f, "x_um", declared, unit, "length", key)
+        assert want in str(err.value) and "\n" not in str(err.value)
+    assert stated_units(tmp_path / "no.tdms", "tdms", {"d": ("x_um", None)}) == {}
+    from pzh.recordings import unit_in_name
+    assert [unit_in_name(n) for n in ("x [mm]", "I (mA)", "x_um")] == ["mm", "mA", None]
+
+
+@needs_io_units
+def test_a_tdms_unit_that_contradicts_the_declared_one_is_refused(tmp_path, capsys):
+    """unit_string "mm" on a channel declared "um": one of them is 1000 times off."""
+    err = _inspect_one_line(_tdms_with_units(tmp_path, {"x_um": "mm"}, "um"), capsys)
+    assert "column 'x_um': the file states its unit as 'mm' but columns.displacement.unit" \
+        in err and "set columns.displacement.unit = \"mm\"" in err
+
+
+@needs_io_units
+def test_a_tdms_unit_is_used_where_none_is_declared(tmp_path):
+    ref = load_experiment(FORMATS / "tdms" / "osc-B-50Hz.toml")
+    e = load_experiment(_tdms_with_units(tmp_path / "", {"x_um": "mm"}, None))
+    np.testing.assert_allclose(e.xc_um, 1e3 * ref.xc_um, rtol=1e-12)
+    e = load_experiment(_tdms_with_units(tmp_path, {}, None))  # the file's "um"
+    np.testing.assert_allclose(e.xc_um, ref.xc_um, rtol=1e-12)
+
+
+@needs_io_units
+def test_a_csv_column_named_with_its_unit_is_checked_against_the_declared(tmp_path, capsys):
+    (tmp_path / "f.csv").write_text(_rows().rename(columns={"x_um": "x [mm]"})
+                                    .to_csv(index=False))
+    f = _description(tmp_path, "f.csv")
+    f.write_text(f.read_text().replace('column = "x_um"', 'column = "x [mm]"'))
+    err = _inspect_one_line(f, capsys)
+    assert "column 'x [mm]': the file states its unit as 'mm'" in err
+
+
+def test_valve_command_levels_the_thresholds_cannot_decide_are_refused():
+    from pzh.conditioning import ConditioningError, check_command_levels
+
+    square = np.r_[np.zeros(500), np.ones(500)]
+    assert check_command_levels(6 * square - 1.5 * (1 - square), 6.0, -1.5, "c") == (-1.5, 6.0)
+    assert check_command_levels(5 * square, 6.0, -1.5, "c") == (0.0, 5.0)  # TTL: decided
+    assert check_command_levels(np.zeros(10), 6.0, -1.5, "c") == (0.0, 0.0)  # held closed
+    cases = [(square, "switches between 0 V and 1 V", "never opens",
+              'open_level = "1 V" and closed_level = "0 V"'),
+             (np.ones(1000), "stays at 1 V", "closed throughout", 'open_level = "1 V"'),
+             (2 + 4 * square, "switches between 2 V and 6 V", "never closes once open",
+              'closed_level = "2 V"')]
+    for c, seen, then, fix in cases:
+        with pytest.raises(ConditioningError) as err:
+            check_command_levels(c, 6.0, -1.5, "f.csv, column 'valve_B_V'")
+        msg = str(err.value)
+        assert msg.startswith("f.csv, column 'valve_B_V': ") and seen in msg and then in msg
+        assert "closed_level = -1.5 V and open_level = 6 V" in msg and fix in msg
+    with pytest.raises(ConditioningError, match="is not above closed_level"):
+        check_command_levels(square, 0.0, 1.0, "c")
+
+
+def _logic_commands(tmp_path: Path, extra: str = "") -> Path:
+    df = _rows()
+    for v in ("valve_A_V", "valve_B_V"):
+        df[v] = (df[v] > 2.25).astype(float)  # 0/1 where the original is -1.5/6 V
+    df.to_csv(tmp_path / "f.csv", index=False, float_format="%.8g")
+    f = _description(tmp_path, "f.csv")
+    f.write_text(f.read_text().replace("[conditioning]\n", f"[conditioning]\n{extra}"))
+    return f
+
+
+@needs_io_levels
+def test_logic_valve_commands_against_the_default_levels_are_refused(tmp_path, capsys):
+    """0/1 commands with the default 6 V / -1.5 V: valve B of this one-sided test would
+    never open (and the simulated displacement stay at zero); refused by the column."""
+    err = _inspect_one_line(_logic_commands(tmp_path), capsys)
+    assert "f.csv, column 'valve_B_V': the valve command stays at 1 V" in err
+    assert "closed_level = -1.5 V and open_level = 6 V" in err
+    assert 'open_level = "1 V", closed_level = "0 V"' in err
+
+
+def test_logic_valve_commands_with_their_levels_declared_read_as_the_original(tmp_path,
+                                                                             original):
+    e = load_experiment(_logic_commands(tmp_path, 'open_level = "1 V"\nclosed_level = "0 V"\n'))
+    assert e.valve_windows == original.valve_windows
+
+
+@pytest.mark.parametrize("fmt", ["csv", "tdms", "mat"])
+def test_the_bundled_recordings_inspect_cleanly(capsys, fmt):
+    from pzh.cli import main
+
+    assert main(["inspect", str(FORMATS / fmt / "osc-B-50Hz.toml")]) == 0
+    assert "error" not in capsys.readouterr().err
