@@ -114,6 +114,10 @@ def cmd_rig_show(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_POINTS = 2e7
+"""The largest simulation grid a command accepts (about 5 GB of outputs for the unit)."""
+
+
 def _drive_from_args(args: argparse.Namespace):
     from pzh.drives import triangular_charge
 
@@ -130,6 +134,15 @@ def _drive_from_args(args: argparse.Namespace):
     cycles = None if args.duration is not None else args.cycles
     if cycles is not None and not (math.isfinite(cycles) and cycles > 0):
         raise RigError("--cycles must be > 0")
+    ppc = args.points_per_cycle
+    if ppc < 4 or ppc % 2:
+        raise RigError(f"--points-per-cycle {ppc}: give an even number >= 4 (the drive's "
+                       "corners are grid points)")
+    n = (cycles if cycles is not None else args.duration * args.freq) * ppc
+    if n > MAX_POINTS:
+        flag = "--cycles" if cycles is not None else "--duration"
+        raise RigError(f"{flag}: the run would hold {n:.3g} grid points, more than "
+                       f"{MAX_POINTS:.0e}; give fewer cycles or a lower --points-per-cycle")
     return triangular_charge(args.freq, amplitude, cycles=cycles, duration=args.duration,
                              points_per_cycle=args.points_per_cycle)
 
@@ -191,7 +204,23 @@ def _params_file(path: str) -> dict[str, float]:
 
 def _rig(args: argparse.Namespace) -> Rig:
     """The rig a command runs on (:func:`_rig_source`), ``--set`` overrides applied."""
-    return load_rig(_rig_source(args), parse_set(getattr(args, "overrides", [])))
+    overrides = parse_set(getattr(args, "overrides", []))
+    source = _rig_source(args)
+    try:
+        return load_rig(source, overrides)
+    except RigError as exc:
+        if not overrides or not _loads(source):
+            raise
+        raise RigError(f"--set: {exc}") from None
+
+
+def _loads(source: str) -> bool:
+    """Whether the rig ``source`` loads without overrides (to blame --set, or the rig)."""
+    try:
+        load_rig(source)
+    except RigError:
+        return False
+    return True
 
 
 def _rig_source(args: argparse.Namespace) -> str:
@@ -261,7 +290,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from pzh.model import ModelOptions, build_model
     from pzh.simulate import SolverOptions, simulate
     from pzh.twostage import simulate_two_stage
-    from pzh.valves import make_schedule
+    from pzh.valves import PatternError, make_schedule
 
     rig = _rig(args)
     drive = _drive_from_args(args)
@@ -275,7 +304,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise RigError("--transition-time must be >= 0 s")
     fitted, fitted_t_tr = _model_params(args)
     t_tr = t_tr if t_tr is not None else fitted_t_tr
-    schedule = make_schedule(args.pattern, rig, args.freq, float(drive.t[-1]), t_tr)
+    try:
+        schedule = make_schedule(args.pattern, rig, args.freq, float(drive.t[-1]), t_tr)
+    except PatternError as exc:
+        raise RigError(f"--pattern {args.pattern!r}: {exc}") from None
     air_law = None if args.air_law == "auto" else args.air_law
     model = build_model(rig, ModelOptions(air_law=air_law, pumping=schedule.is_pumping))
     with warnings.catch_warnings(record=True):
@@ -460,19 +492,35 @@ def cmd_synth(args: argparse.Namespace) -> int:
                        f"{args.freq:g} Hz period: give at most {100 / args.freq:.3g} ms")
     if args.mains != "50 Hz" and mains_a == 0:
         raise RigError("--mains sets the pickup's frequency; give --mains-amplitude too")
+    rate = q(args.rate, "frequency", "--rate")
+    noise = q(args.current_noise, "current", "--current-noise")
+    offset = q(args.current_offset, "current", "--current-offset")
+    half = q(args.vibrometer_range, "length", "--vibrometer-range")
+    amplitude = q(args.amplitude, "charge", "--amplitude")
+    for flag, v, ok, fix in (
+            ("--rate", rate, rate >= 8 * args.freq, f"at least 8 samples a period, "
+                                                    f"{8 * args.freq:g} Hz"),
+            ("--current-noise", noise, noise >= 0, "a current >= 0"),
+            ("--current-offset", offset, True, "a current"),
+            ("--displacement-noise", args.displacement_noise, args.displacement_noise >= 0,
+             "um >= 0"),
+            ("--vibrometer-range", half, half > 0, "a length > 0"),
+            ("--amplitude", amplitude, amplitude > 0, "a charge > 0"),
+            ("--cycles", args.cycles, 0 < args.cycles <= 1e4, "between 0 and 10 000")):
+        if not (np.isfinite(v) and ok):
+            raise RigError(f"{flag} {v:g}: give {fix}")
     settings = SynthSettings(
-        rate=q(args.rate, "frequency", "--rate"),
-        current_noise=q(args.current_noise, "current", "--current-noise"),
-        current_offset=q(args.current_offset, "current", "--current-offset"),
+        rate=rate,
+        current_noise=noise,
+        current_offset=offset,
         displacement_noise=args.displacement_noise,
-        vibrometer_half_range=q(args.vibrometer_range, "length", "--vibrometer-range"),
+        vibrometer_half_range=half,
         seed=args.seed, amplifier_time_constant=tau, mains_frequency=mains_f,
         mains_amplitude=mains_a,
     )
     t_tr = q(args.transition_time, "time", "--transition-time") if args.transition_time else None
     paths = synthesize(args.out, args.name, rig=_rig_source(args), pattern=args.pattern,
-                       freq=args.freq,
-                       cycles=args.cycles, amplitude=q(args.amplitude, "charge", "--amplitude"),
+                       freq=args.freq, cycles=args.cycles, amplitude=amplitude,
                        transition_time=t_tr, rig_overrides=parse_set(args.overrides),
                        params=params, settings=settings,
                        command="pzh " + " ".join(shlex.quote(a) for a in args.argv),

@@ -61,7 +61,14 @@ import pandas as pd
 from pzh import conditioning as cond
 from pzh.csvfile import CsvError, CsvFormat, read_columns, sniff, time_quantum
 from pzh.errors import InputError
-from pzh.recordings import TIME_FROM_WAVEFORM, RecordingError, read_mat, read_tdms
+from pzh.recordings import (
+    TIME_FROM_WAVEFORM,
+    RecordingError,
+    read_mat,
+    read_tdms,
+    resolve_unit,
+    stated_units,
+)
 from pzh.rig import DEFAULT_RIG, RigError, rig_reference
 from pzh.schema import ExperimentFile, check
 from pzh.tomlfile import read_toml
@@ -179,9 +186,9 @@ def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDriv
             mains = None
         elif text != "auto":
             mains = _q(str(raw), "frequency", "drive.mains", src)
-            if not (math.isfinite(mains) and 40.0 <= mains <= 70.0):
-                raise ExperimentError(f"{src}: drive.mains = {text!r}; write \"50 Hz\", "
-                                      "\"60 Hz\", \"auto\" or \"none\"")
+            if not (abs(mains - 50.0) <= 1.0 or abs(mains - 60.0) <= 1.2):  # 2 % off at most
+                raise ExperimentError(f"{src}: drive.mains = {text!r} is not a mains frequency; "
+                                      "write \"50 Hz\", \"60 Hz\", \"auto\" or \"none\"")
     return CommandedDrive(q, tolerance, phase, tau, mains)
 
 
@@ -381,6 +388,9 @@ def load_experiment(path: str | Path) -> Experiment:
     cols = spec.get("columns")
     if not isinstance(cols, dict):
         raise ExperimentError(f"{src}: missing [columns] table mapping roles to CSV columns")
+    mapped = {role: (str(m["column"]), m.get("group")) for role, m in cols.items()
+              if isinstance(m, dict) and "column" in m}
+    stated = stated_units(recording, source_kind, mapped) if recording.is_file() else {}
     roles: dict[str, tuple[str, float, str, float]] = {}
     for role, m in cols.items():
         if role.startswith(PRESSURE_PREFIX):
@@ -393,7 +403,12 @@ def load_experiment(path: str | Path) -> Experiment:
         if not isinstance(m, dict) or "column" not in m:
             raise ExperimentError(f"{src}: columns.{role}: write {{ column = \"name\", "
                                   "unit = \"...\" }")
-        factor = _unit_factor(m.get("unit"), dim, f"columns.{role}.unit", src)
+        try:  # the file's stated unit where none is declared; both: they must agree
+            unit = resolve_unit(recording, str(m["column"]), m.get("unit"), stated.get(role),
+                                dim, f"columns.{role}.unit")
+        except RecordingError as exc:
+            raise ExperimentError(str(exc)) from None
+        factor = _unit_factor(unit, dim, f"columns.{role}.unit", src)
         roles[role] = (str(m["column"]), factor, dim, bound)
     for role, (_, req, _) in ROLES.items():
         if req and role not in roles and not (role == "time" and source_kind == "tdms"):
@@ -565,7 +580,15 @@ def load_experiment(path: str | Path) -> Experiment:
         lo = _q(conf.get("closed_level", "-1.5 V"), "voltage", "conditioning.closed_level", src)
         hi = _q(conf.get("open_level", "6 V"), "voltage", "conditioning.open_level", src)
         deb = _q(conf.get("debounce", "2 ms"), "time", "conditioning.debounce", src)
+        if not (math.isfinite(deb) and deb >= 0):
+            raise ExperimentError(f"{src}: conditioning.debounce = {conf['debounce']!r}: give a "
+                                  "time >= 0, e.g. \"2 ms\"")
         for v in ("A", "B"):
+            try:
+                cond.check_command_levels(sig[f"valve_{v}"], hi, lo,
+                                          f"{csv}, column {roles[f'valve_{v}'][0]!r}")
+            except cond.ConditioningError as exc:
+                raise ExperimentError(str(exc)) from None
             windows[v] = schedule_from_commands(t, sig[f"valve_{v}"], hi, lo, deb)
             if kind == "oscillation":  # one-sided: a valve open at the start was open before
                 windows[v] = [(-np.inf if a <= t[0] else a, b) for a, b in windows[v]]

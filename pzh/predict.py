@@ -45,10 +45,17 @@ from pzh.valves import (
 def params_from_result(path: str | Path) -> dict[str, float]:
     """Estimates and fixed values of a ``result.json`` written by ``pzh fit``."""
     doc = json.loads(Path(path).read_text())
-    out = {k: float(v) for k, v in doc.get("fixed", {}).items()}
-    out.update({k: float(v["estimate"]) for k, v in doc["parameters"].items()
-                if not k.startswith("drive.")})  # drive gains belong to their experiments
-    return out
+    fixed = doc.get("fixed", {})
+    estimates = {k: v["estimate"] for k, v in doc["parameters"].items()
+                 if not k.startswith("drive.")}  # drive gains belong to their experiments
+    for table, values in (("fixed", fixed), ("parameters", estimates)):
+        for k, v in values.items():
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ValueError(f"{table}.{k} = {v!r} is not a number")
+    both = sorted(set(fixed) & set(estimates))
+    if both:
+        raise ValueError(f"{both[0]} is both fixed and estimated")
+    return {k: float(v) for k, v in {**fixed, **estimates}.items()}
 
 
 def _transform(doc: dict, name: str) -> str:

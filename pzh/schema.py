@@ -15,7 +15,7 @@ import types
 import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
 
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A finite number (TOML's ``nan`` and ``inf`` are refused here)."""
@@ -62,8 +62,8 @@ class ConditioningTable(_Table):
     lowpass: Value | None = None
     resample: Value | None = None
     gaps: Literal["error", "interpolate"] | None = None
-    remove_offset: bool | None = None
-    remove_drift: bool | None = None
+    remove_offset: StrictBool | None = None
+    remove_drift: StrictBool | None = None
     open_level: Value | None = None
     closed_level: Value | None = None
     debounce: Value | None = None
@@ -181,7 +181,7 @@ class SweepFile(_Table):
     levels: Annotated[int, Field(strict=True, ge=2)] | None = None
     operating: OperatingTable | None = None
     parameters: dict[str, list[Value]] | None = None
-    log: dict[str, bool] | None = None
+    log: dict[str, StrictBool] | None = None
 
 
 # --------------------------------------------------------------------------- checks

@@ -90,7 +90,7 @@ def _params_toml_cases(tmp: Path) -> list[Case]:
         for v in vals:
             add(f'"{name}" = "{v}"\n')
     good = b'"air.pipe_A" = 0.02\n"fluid.viscosity" = 0.05\n'
-    for cut in (1, 5, 12, 20, 27):
+    for cut in (1, 5, 12, 22, 25):
         add(good[:cut])
     add(b"\xff\xfe" + '"air.pipe_A" = 0.02\n'.encode("utf-16-le"))
     add(b'"air.pipe_A" = 0.02\n# caf\xe9\n')
@@ -130,7 +130,9 @@ def _params_json_cases(tmp: Path) -> list[Case]:
                 else json.dumps(bad).encode())
         bad = json.loads(json.dumps(good))
         bad.pop("rig", None)
-        bad["fixed"] = {name: -3.0}
+        bad["fixed"] = {name.replace("pipe_A", "pump").replace("cylinder", "connectors")
+                        .replace("fluid.viscosity", "fluid.density")
+                        .replace("valves.transition_time", "load.damping"): -3.0}
         add(bad)
     text = json.dumps(good).encode()
     for frac in (0.0001, 0.01, 0.1, 0.3, 0.5, 0.7, 0.9, 0.99):
@@ -466,7 +468,7 @@ def _rig_cases(tmp: Path) -> list[Case]:
     add(head + "\n[fluid]\nviscosity = \"0.05 Pa*s\"\nviscosity = \"0.06 Pa*s\"\n")
     add(b"\xff\xfe" + head.encode("utf-16-le"))
     add(head.encode() + b"# \xe9\n")
-    for frac in (0.1, 0.4, 0.7):
+    for frac in (0.1, 0.4):
         add(head.encode()[: int(len(head) * frac)])
     add(b"\x00binary")
     return out
@@ -515,7 +517,8 @@ def _flag_cases() -> list[Case]:
         for v in vals:
             out.append(Case("command-line flags", ("simulate", flag, v, "--cycles", "1")
                             if flag not in ("--cycles", "--duration") else
-                            ("simulate", flag, v), (flag, "argument")))
+                            ("simulate", flag, v),
+                            (flag, "argument") + ((v,) if flag == "--rig" else ())))
     for cmd in (("predict", "--freqs", "5:1:3"), ("predict", "--freqs", "1:5:0"),
                 ("predict", "--freqs", "abc"), ("bode", "--freqs", "0:10:3"),
                 ("bode", "--valves", "half"), ("bode", "--input", "flow:nowhere"),

@@ -90,7 +90,8 @@ def test_a_modal_simulation_writes_nothing_inside_the_package(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env.update(PZH_CACHE=str(tmp_path / "cache"), PYTHONDONTWRITEBYTECODE="1")
     code = ("from pzh.cli import main; raise SystemExit(main(['simulate', '--pattern', "
-            f"'one-sided-B', '--freq', '50', '--cycles', '2', '--solver', 'modal', '--out', {str(tmp_path / 'o.csv')!r}]))")
+            "'one-sided-B', '--freq', '50', '--cycles', '2', '--solver', 'modal', '--out', "
+            f"{str(tmp_path / 'o.csv')!r}]))")
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]

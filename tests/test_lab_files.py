@@ -664,20 +664,6 @@ def test_a_stated_encoding_the_file_contradicts_is_one_line(tmp_path, capsys, da
 
 # units the file states, and valve commands the declared levels cannot decide
 
-def _io_uses(name: str) -> bool:
-    import inspect
-
-    import pzh.io
-
-    return name in inspect.getsource(pzh.io)
-
-
-needs_io_units = pytest.mark.xfail(
-    not _io_uses("resolve_unit"), strict=True,
-    reason="pzh.io.load_experiment does not call pzh.recordings.stated_units/resolve_unit")
-needs_io_levels = pytest.mark.xfail(
-    not _io_uses("check_command_levels"), strict=True,
-    reason="pzh.io.load_experiment does not call pzh.conditioning.check_command_levels")
 
 
 def _tdms_with_units(tmp_path: Path, units: dict[str, str], declared: str | None) -> Path:
@@ -727,7 +713,6 @@ def test_the_units_a_file_states_are_found_and_checked(tmp_path):
     assert [unit_in_name(n) for n in ("x [mm]", "I (mA)", "x_um")] == ["mm", "mA", None]
 
 
-@needs_io_units
 def test_a_tdms_unit_that_contradicts_the_declared_one_is_refused(tmp_path, capsys):
     """unit_string "mm" on a channel declared "um": one of them is 1000 times off."""
     err = _inspect_one_line(_tdms_with_units(tmp_path, {"x_um": "mm"}, "um"), capsys)
@@ -735,7 +720,6 @@ def test_a_tdms_unit_that_contradicts_the_declared_one_is_refused(tmp_path, caps
         in err and "set columns.displacement.unit = \"mm\"" in err
 
 
-@needs_io_units
 def test_a_tdms_unit_is_used_where_none_is_declared(tmp_path):
     ref = load_experiment(FORMATS / "tdms" / "osc-B-50Hz.toml")
     e = load_experiment(_tdms_with_units(tmp_path / "", {"x_um": "mm"}, None))
@@ -744,7 +728,6 @@ def test_a_tdms_unit_is_used_where_none_is_declared(tmp_path):
     np.testing.assert_allclose(e.xc_um, ref.xc_um, rtol=1e-12)
 
 
-@needs_io_units
 def test_a_csv_column_named_with_its_unit_is_checked_against_the_declared(tmp_path, capsys):
     (tmp_path / "f.csv").write_text(_rows().rename(columns={"x_um": "x [mm]"})
                                     .to_csv(index=False))
@@ -786,7 +769,6 @@ def _logic_commands(tmp_path: Path, extra: str = "") -> Path:
     return f
 
 
-@needs_io_levels
 def test_logic_valve_commands_against_the_default_levels_are_refused(tmp_path, capsys):
     """0/1 commands with the default 6 V / -1.5 V: valve B of this one-sided test would
     never open (and the simulated displacement stay at zero); refused by the column."""

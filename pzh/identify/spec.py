@@ -73,6 +73,10 @@ test of a fit, its prior the tests' pooled estimate."""
 PHASE_AGREEMENT = 5.0
 """How many standard errors the valve commands' phase may differ from the current's before
 the current's is taken (the commands then do not follow the declared pattern's timing)."""
+STATED_AGREEMENT = 5.0
+"""A stated drive level and the current's estimate further apart than this many standard
+deviations (the statement's tolerance and the estimate's error together) contradict each
+other: the file is refused, not averaged (a current in A declared as mA reads 1000x off)."""
 
 
 @dataclass
@@ -433,6 +437,14 @@ def resolve_drive(e: ExperimentSpec, ex: Experiment, where: str,
             raise SpecError(f"{where}: drive = \"commanded\" needs a [drive] table with the "
                             f"setting in {e.path.name} (e.g. charge = \"6.5 mC\", tolerance "
                             "= \"2 %\")")
+        sd = math.hypot(c.tolerance * c.charge_pp, est.charge_pp_se)
+        if abs(c.charge_pp - est.charge_pp) > STATED_AGREEMENT * sd:
+            raise SpecError(
+                f"{where}: {e.path.name}: the stated drive, {c.charge_pp * 1e3:.4g} mC p-p "
+                f"(+-{c.tolerance * 100:g} %), and the shunt current's, "
+                f"{est.charge_pp * 1e3:.4g} +- {est.charge_pp_se * 1e3:.2g} mC, disagree by "
+                f"{abs(c.charge_pp - est.charge_pp) / sd:.0f} standard deviations; check "
+                "[drive] charge and the current column's unit")
         w_c, w_e = 1.0 / (c.tolerance * c.charge_pp) ** 2, 1.0 / est.charge_pp_se**2
         q = (w_c * c.charge_pp + w_e * est.charge_pp) / (w_c + w_e)
         est = replace(est, charge_pp=q, charge_pp_se=1.0 / math.sqrt(w_c + w_e))

@@ -1,0 +1,156 @@
+"""Where inputs enter: one check for every parameter value, results that keep their rig,
+TOML read one way, and the CLI's handling of errors that are not the user's."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pzh.cli import main
+from pzh.parameters import ParameterError, check_parameter
+from pzh.rig import RigError, load_rig
+
+ROOT = Path(__file__).resolve().parents[1]
+THESIS = ROOT / "identification" / "results" / "thesis-tables" / "result.json"
+
+
+@pytest.mark.parametrize("name, value", [
+    ("air.pipe_A", 1.5), ("air.pipe_A", -1e-6), ("fluid.viscosity", 0.0),
+    ("fluid.viscosity", float("nan")), ("fluid.density", float("inf")),
+    ("fluid.viscosity", "30 ms"), ("valves.transition_time", -0.01), ("load.stiffness", -1.0),
+    ("valves.leakage", 1.0), ("loss.pipe_B", 0.0), ("mechanics.rod_mass", 0.0)])
+def test_a_value_the_rig_file_refuses_is_refused_as_a_parameter(name, value):
+    """The same value written into a rig file (through ``--set``-style overrides of the
+    built-in rig) is refused by the rig's schema, and as a parameter by the one check, with
+    the source named."""
+    rig_key = {"air.pipe_A": "fluid.air_fraction", "loss.pipe_B": None}.get(name, name)
+    if rig_key is not None and isinstance(value, float) and value == value:
+        with pytest.raises(RigError):
+            load_rig("nasser2000-double-ended",
+                     {rig_key: value if rig_key.startswith(("fluid.air", "valves.leakage"))
+                      else f"{value} {_SI[name]}"})
+    with pytest.raises(ParameterError, match=r"^--param: " + name.replace(".", r"\.")):
+        check_parameter(name, value, "--param")
+
+
+_SI = {"fluid.viscosity": "Pa*s", "fluid.density": "kg/m^3", "valves.transition_time": "s",
+       "load.stiffness": "N/m", "mechanics.rod_mass": "kg", "air.pipe_A": "",
+       "valves.leakage": ""}
+
+
+def test_accepted_values_are_in_si_and_units_convert():
+    assert check_parameter("fluid.viscosity", "30 mPa*s", "x") == pytest.approx(0.03)
+    assert check_parameter("valves.transition_time", "55 ms", "x") == pytest.approx(0.055)
+    assert check_parameter("air.pipe_A", 0.0, "x") == 0.0  # no air is a volume fraction
+    assert check_parameter("load.force", -3.0, "x") == -3.0  # a force may pull
+
+
+def test_params_keeps_the_rig_of_its_fit(tmp_path, capsys):
+    """The thesis-tables fit ran on its own rig (frequency-dependent friction): simulating
+    with its result uses that rig unless --rig is given, and a different --rig warns. The
+    same simulation on the default rig differs in peak-to-peak."""
+    argv = ["simulate", "--params", str(THESIS), "--pattern", "one-sided-B", "--freq", "90",
+            "--cycles", "3", "--out", str(tmp_path / "a.csv")]
+    assert main(argv) == 0
+    own = capsys.readouterr()
+    doc = json.loads(THESIS.read_text())
+    assert doc["rig_identity"]["name"] in own.out
+    assert main(argv[:-1] + [str(tmp_path / "b.csv"), "--rig", "nasser2000-double-ended"]) == 0
+    other = capsys.readouterr()
+    assert "is not the rig the fit" in other.err
+    pp = [float(out.split("peak-to-peak ")[1].split()[0]) for out in (own.out, other.out)]
+    assert abs(pp[0] - pp[1]) > 1.0, pp  # um: the rigs differ (56.8 against 52.5 measured)
+
+
+def test_a_result_whose_rig_changed_or_went_missing_is_refused(tmp_path, capsys):
+    folder = tmp_path / "fit"
+    folder.mkdir()
+    doc = json.loads(THESIS.read_text())
+    rig = tmp_path / "rig.toml"
+    shutil.copy((THESIS.parent / doc["rig"]).resolve(), rig)
+    doc["rig"] = "../rig.toml"
+    (folder / "result.json").write_text(json.dumps(doc))
+    argv = ["simulate", "--params", str(folder / "result.json"), "--cycles", "1", "--out",
+            str(tmp_path / "o.csv")]
+    rig.write_text(rig.read_text().replace('name = "', 'name = "changed-', 1))
+    assert main(argv) == 2
+    assert "has changed since the fit" in capsys.readouterr().err
+    rig.unlink()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "cannot be read" in err and "--rig" in err
+
+
+def test_toml_files_with_a_byte_order_mark_are_read(tmp_path, capsys):
+    """A rig, an experiment description and a sweep spec saved by an editor that writes the
+    UTF-8 byte-order mark are read as without it."""
+    src = ROOT / "measurements" / "formats" / "csv"
+    for f in src.iterdir():
+        shutil.copy(f, tmp_path / f.name)
+    exp = tmp_path / "osc-B-50Hz.toml"
+    exp.write_bytes(b"\xef\xbb\xbf" + exp.read_bytes())
+    rig = tmp_path / "rig.toml"
+    rig.write_bytes(b"\xef\xbb\xbf" + b'base = "nasser2000-double-ended"\nname = "bom"\n')
+    assert main(["rig", "show", str(rig)]) == 0
+    from pzh.io import load_experiment
+    from pzh.sweep import load_sweep
+
+    assert load_experiment(exp).freq == 50.0
+    sweep = tmp_path / "s.toml"
+    sweep.write_bytes(b"\xef\xbb\xbf" + b'method = "grid"\n[parameters]\n"air.pipe_A" = [0.01]\n')
+    assert load_sweep(sweep).parameters == {"air.pipe_A": [0.01]}
+
+
+def test_a_stated_drive_that_contradicts_the_current_is_refused(tmp_path):
+    """A [drive] charge ten times what the shunt current carries (a current in A declared
+    as mA reads the same way): refused with both values, not averaged."""
+    from pzh.identify import SpecError, load_spec
+    from pzh.synth import SynthSettings, synthesize
+
+    p = synthesize(tmp_path, "p", pattern="one-sided-B", freq=30.0, cycles=3,
+                   settings=SynthSettings(rate=5e3, seed=2, current_noise=0.1,
+                                          commanded_tolerance=0.02))
+    text = p["toml"].read_text()
+    assert 'charge = "6.5 mC"' in text
+    p["toml"].write_text(text.replace('charge = "6.5 mC"', 'charge = "65 mC"'))
+    spec = tmp_path / "s.toml"
+    spec.write_text('[fit]\nrig = "nasser2000-double-ended"\n[[experiments]]\n'
+                    'file = "p.toml"\n[parameters]\n'
+                    '"air.cylinder" = { guess = 0.01, min = 1e-5, max = 0.2 }\n')
+    with pytest.raises(SpecError, match=r"p\.toml: the stated drive, 65 mC.*disagree"):
+        load_spec(spec)
+
+
+def _command(monkeypatch, func) -> None:
+    """Make ``pzh.cli.main`` run ``func`` as the command."""
+    import argparse
+
+    import pzh.cli as cli
+
+    class Parser:
+        def parse_args(self, argv):
+            return argparse.Namespace(func=func)
+
+    monkeypatch.setattr(cli, "build_parser", Parser)
+
+
+def test_ctrl_c_is_one_line_and_exit_130(monkeypatch, capsys):
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    _command(monkeypatch, interrupted)
+    assert main(["anything"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["pzh: interrupted; nothing written"]
+
+
+def test_a_fault_of_pzh_keeps_its_traceback(monkeypatch):
+    """An exception that is not an input error is not turned into "pzh: error:"."""
+    def broken(args):
+        return {}["no such key"]
+
+    _command(monkeypatch, broken)
+    with pytest.raises(KeyError):
+        main(["anything"])
