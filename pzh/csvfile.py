@@ -63,7 +63,7 @@ def _readable(path: Path) -> Path:
     if path.is_dir():
         raise CsvError(f"{path}: is a folder; give the CSV file")
     if path.stat().st_size == 0:
-        raise CsvError(f"{path}: the file is empty")
+        raise CsvError(f"{path}: the file is empty; export the recording again")
     return path
 
 
@@ -299,7 +299,8 @@ def read_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = N
                     "state csv.decimal")
         raise CsvError(f"{path}: could not read columns {columns} as numbers")
     if len(df) == 0:
-        raise CsvError(f"{path}: the file has a header but no data rows")
+        raise CsvError(f"{path}: the file has a header but no data rows; export the "
+                       "recording again, with its samples")
     _check_fields(path, fmt)
     out = {c: df[c].to_numpy(dtype=np.float64, copy=False) for c in columns}
     for c, v in out.items():
