@@ -501,6 +501,21 @@ def _output_cases(tmp: Path) -> list[Case]:
     return out
 
 
+def _report_cases(tmp: Path) -> list[Case]:
+    """``pzh report`` on folders whose result.json is cut short, not JSON or not a result."""
+    good = (ROOT / "identification" / "results" / "lab" / "result.json").read_bytes()
+    docs = [good[: int(len(good) * f)] for f in (0.0, 0.001, 0.05, 0.3, 0.6, 0.95)]
+    docs += [b"[1, 2]", b"{}", b'{"parameters": 3}', b"\xff\xfe{", b"null",
+             b'{"parameters": {"air.pipe_A": {"estimate": 0.01}}}']
+    out = []
+    for i, doc in enumerate(docs):
+        d = tmp / f"fit{i}"
+        d.mkdir()
+        (d / "result.json").write_bytes(doc)
+        out.append(Case("output path", ("report", str(d)), (f"fit{i}",)))
+    return out
+
+
 def _flag_cases() -> list[Case]:
     out = []
     for flag, vals in (("--freq", ("0", "-1", "nan", "inf", "abc", "", "1e400")),
@@ -536,7 +551,8 @@ def cases(tmp_path_factory) -> list[Case]:
     for name, make in (("params-toml", _params_toml_cases), ("params-json", _params_json_cases),
                        ("exp", _experiment_cases), ("csv", _csv_cases),
                        ("bin", _binary_cases), ("spec", _spec_cases), ("sweep", _sweep_cases),
-                       ("rig", _rig_cases), ("out", _output_cases)):
+                       ("rig", _rig_cases), ("out", _output_cases),
+                       ("report", _report_cases)):
         d = t / name
         d.mkdir()
         made += make(d)

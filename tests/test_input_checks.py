@@ -154,3 +154,15 @@ def test_a_fault_of_pzh_keeps_its_traceback(monkeypatch):
     _command(monkeypatch, broken)
     with pytest.raises(KeyError):
         main(["anything"])
+
+
+def test_an_output_on_a_symlink_is_written_through_it(tmp_path):
+    """``--out`` naming a symbolic link writes the file it points to; the link stays."""
+    from pzh.files import write_text
+
+    target = tmp_path / "real.csv"
+    target.write_text("old")
+    link = tmp_path / "link.csv"
+    link.symlink_to(target)
+    write_text(link, "new")
+    assert link.is_symlink() and target.read_text() == "new"
