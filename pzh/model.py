@@ -16,7 +16,8 @@ dV/dt [V/s]) and the valve openings as ``s_A = a_A + b_A t``, ``s_B = a_B + b_B 
 linear in time, so a piecewise-constant input carries it exactly; see :mod:`pzh.valves`).
 Parameters: a named vector (:attr:`UnitModel.p_names`), defaults from the rig.
 
-Equations (MODEL.md sec. 2-4; thesis eq. 2.35, 4.1-4.17, 3.74-3.76, 3.42):
+Equations (docs/model.md, Network, Valves, Stack and mechanics; thesis eq. 2.35, 4.1-4.17,
+3.74-3.76, 3.42):
 
 - branch:  ``I dq/dt = p_up - p_down - R q``, ``q`` the mass flow over the fill density
 - valve:   ``0 = q - (s G_open + G_leak)(p_up - p_down)``
@@ -354,7 +355,7 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     for k, b in enumerate(resistive, start=len(valves)):
         z_expl.append((p_rel(b.up) - p_rel(b.down)) / lump_R(b.lump) / z_scale[k])
 
-    # Mass balance of every node (MODEL.md sec. 2). A node's fluid mass is rho_i M with
+    # Mass balance of every node (docs/model.md, Mass balance). A node's fluid mass is rho_i M with
     # M = sum over its lumps of (rho/rho_i)(p) V; the branch flows q are mass flows over rho_i
     # (their R and I at the fill density, as the thesis's constants), so that
     #     dM/dt = C dp/dt + (rho/rho_i)(p) dV/dt = sum q_in - sum q_out,   C = dM/dp,

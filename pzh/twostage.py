@@ -6,7 +6,7 @@ began. The charge is held during the first ``t_tr`` of a stage (fig. 4.7: the in
 by the fluid while the valves move). The stages' displacements are added; while both valves
 are closed the piston does not move. Nothing carries over between stages but the piston
 position, which is why the method cannot show the return after each stroke nor the
-single-ended cylinder's drift (MODEL.md sec. 1).
+single-ended cylinder's drift (sec. 4.4, 5.6; docs/model.md, One model for every mode).
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """Active valves: command windows, timing patterns and the opening ``s(t)`` (thesis sec. 2.7, 4.3).
 
 A valve has a *command* (open or closed) and an *opening* ``s in [0, 1]`` that ramps linearly
-after each command edge (MODEL.md sec. 4). A window shorter than the opening time leaves the
-valve partly open when the close command comes (eq. 2.65: above ``1/(2 t_tr)`` a valve never
-opens fully). How it closes from there is the valve's ``motion``:
+after each command edge (fig. 2.26; docs/model.md, Valves). A window shorter than the
+opening time leaves the valve partly open when the close command comes (eq. 2.65: above
+``1/(2 t_tr)`` a valve never opens fully). How it closes from there is the valve's ``motion``:
 
 - ``"stroke"`` (default, the thesis's convention of fig. 5.59-5.61): every command edge starts
   a transition that lasts the full transition time, from wherever the valve is. A valve closed

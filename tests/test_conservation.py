@@ -1,8 +1,9 @@
 """Mass conservation: a closed, leak-free volume keeps its fluid, so a piston cannot creep.
 
-The node equations balance mass (MODEL.md sec. 2); these tests compute the trapped mass from
-the pressures and the piston position by hand, with the equation of state the air law states
-(fluid.density_ratio_*), and hold it constant to the integrator's tolerance.
+The node equations balance mass (docs/model.md, Mass balance); these tests compute the
+trapped mass from the pressures and the piston position by hand, with the equation of state
+the air law states (fluid.density_ratio_*), and hold it constant to the integrator's
+tolerance.
 """
 
 import casadi as ca

@@ -98,7 +98,7 @@ def test_volume_is_conserved_across_switches(rig):
 
 
 def test_leakage_does_not_change_the_result(pump_model):
-    """MODEL.md sec. 4: the default leakage 1e-6 G_open is a numerical device, not physics."""
+    """docs/model.md, Valves: the default leakage 1e-6 G_open is a numerical device, not physics."""
     d = triangular_charge(3.0, 6.5e-3, cycles=2)
     so = SolverOptions(rtol=1e-7, atol=1e-7)
     a = simulate(pump_model, d, valves="offset25", solver=so).xc_um
