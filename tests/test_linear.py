@@ -37,7 +37,10 @@ def test_thesis_chain_converges_after_11_lumps():
 
 @pytest.mark.parametrize("freq", [10.0, 50.0, 90.0])
 def test_linearisation_matches_small_amplitude_simulation(rig, freq):
-    """Within 1 % in amplitude and 1 degree in phase (fundamental by FFT over whole cycles)."""
+    """The fundamental by FFT over whole cycles, against the linearisation: to 0.05 % in
+    amplitude and 0.05 degree in phase. The drive is linear between its 64 samples a cycle,
+    which scales its fundamental by sinc^2(pi/64) (1 - 8e-4) against the sampled sine that
+    the FFT of the charge sees, in phase (a symmetric kernel)."""
     m = build_model(rig, ModelOptions(air_law="linear"))
     lm = linearize(m, "B-open", "charge")
     n, cycles = 64, 12
@@ -48,9 +51,9 @@ def test_linearisation_matches_small_amplitude_simulation(rig, freq):
     X = np.fft.rfft(r.xc_um[keep])[6]
     Q = np.fft.rfft(r["charge_mC"][keep])[6]
     H_sim = X / Q
-    H_lin = lm.freqresp(np.array([freq]))[0]
-    assert abs(H_sim) == pytest.approx(abs(H_lin), rel=0.01)
-    assert abs(np.degrees(np.angle(H_sim / H_lin))) < 1.0
+    H_lin = lm.freqresp(np.array([freq]))[0] * np.sinc(1 / n) ** 2  # np.sinc(x): sin(pi x)/(pi x)
+    assert abs(H_sim) == pytest.approx(abs(H_lin), rel=5e-4)
+    assert abs(np.degrees(np.angle(H_sim / H_lin))) < 0.05
 
 
 def test_flow_driven_line_is_the_lumped_formula_and_converges_to_telegraph():

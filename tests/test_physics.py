@@ -208,19 +208,26 @@ def _harmonic(x, k):
     return abs(X[k])
 
 
-def test_one_sided_response_goes_from_triangular_to_sinusoidal(model):
+def test_one_sided_response_goes_from_triangular_to_sinusoidal(rig, model):
     """Fig. 5.7-5.8: at 10 Hz the piston follows the triangular charge; by 90 Hz it is sinusoidal.
 
-    A triangle has |X3/X1| = 1/9; the ratio must fall with frequency as the unit's dynamics
-    filter the odd harmonics.
+    A triangle has |Q3/Q1| = 1/9; the piston's |X3/X1| is that times |H(3f)/H(f)| of the
+    unit's linearisation (an independent computation: Jacobians at rest, one solve per
+    frequency) to 0.5 %, and falls with frequency as the unit's dynamics filter the odd
+    harmonics.
     """
+    from pzh.linear import linear_model
+
+    lm = linear_model(rig, "B-open")
     ratios = []
     for f in (10, 30, 50, 70, 90):
         n = 200
         r = simulate(model, triangular_charge(f, 6.5e-3, cycles=4, points_per_cycle=n))
         x = r.xc_um[-2 * n - 1:-1]  # last two cycles
         ratios.append(_harmonic(x, 6) / _harmonic(x, 2))  # 3rd over 1st harmonic
-    assert ratios[0] == pytest.approx(1 / 9, rel=0.25)
+        H1, H3 = np.abs(np.ravel(lm.freqresp(np.array([f, 3.0 * f]))))
+        assert ratios[-1] == pytest.approx(H3 / H1 / 9, rel=5e-3), f
+    assert ratios[0] == pytest.approx(1 / 9, rel=0.05)
     assert all(a > b for a, b in zip(ratios, ratios[1:], strict=False))
     assert ratios[-1] < 0.5 * ratios[0]
 
