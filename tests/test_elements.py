@@ -82,9 +82,22 @@ def test_stack_charge_law_reproduces_voltage_law():
 
 
 def test_lump_table_natural_frequencies(rig):
+    """A quarter of pipe SPB (150 mm of 1.7526 mm bore, 0.7112 mm steel wall at 190 GPa,
+    0.001 % air, a quarter of its 45.625 diameters of bends) by hand in the mechanical
+    analogue of app. D: k = A B_e/L with eq. 3.42, m = rho A L, b = 8 pi mu (L + D ld),
+    f_n = sqrt(k/m)/(2 pi), zeta = b/(2 sqrt(k m))."""
+    psi = 6894.757293168
+    D, L, ld, mu, rho, x = 1.7526e-3, 0.150 / 4, 45.625 / 4, 0.38, 860.1, 1e-5
+    A = math.pi * D**2 / 4
+    B_e = 1 / ((1 - x) / (220000 * psi) + x / (1.4 * 100 * psi) + D / (0.7112e-3 * 190e9))
+    k, m, b = A * B_e / L, rho * A * L, 8 * math.pi * mu * (L + D * ld)
     df = lump_table(rig)
     row = df[df.lump == "B/SPB[1/4]"].iloc[0]
-    # hand: k/m of a quarter of SPB with wall compliance
-    assert row.fn_Hz == pytest.approx(
-        math.sqrt(row.k_N_um * 1e6 / (row.m_g * 1e-3)) / (2 * math.pi), rel=1e-9)
+    assert row.l_mm == pytest.approx(37.5, rel=1e-12) and row.ld == pytest.approx(ld)
+    assert row.Be_psi == pytest.approx(B_e / psi, rel=1e-9)
+    assert row.k_N_um == pytest.approx(k * 1e-6, rel=1e-9)
+    assert row.m_g == pytest.approx(m * 1e3, rel=1e-9)
+    assert row.b_kg_s == pytest.approx(b, rel=1e-9)
+    assert row.fn_Hz == pytest.approx(math.sqrt(k / m) / (2 * math.pi), rel=1e-9)
+    assert row.zeta == pytest.approx(b / (2 * math.sqrt(k * m)), rel=1e-9)
     assert set(df.role) == {"line", "valve A", "valve B", "with piston"}
