@@ -87,7 +87,7 @@ def test_load_work_balances_the_pressure_work_and_the_blocked_force():
     for F in (100.0, 200.0):
         r = pumping_point(rig, "offset25-BA", 3.0, cycles=3, load_force=F)
         assert r["hydraulic_work_mJ"] == pytest.approx(F * r["dx_per_cycle_um"] * 1e-3,
-                                                       rel=0.02)
+                                                       rel=5e-3)
         assert 0 < r["efficiency"] < 0.05  # the stack's reactive energy is not recovered
     lim = blocked_force(rig, "offset25-BA", 3.0, cycles=3)
     from pzh.network import build_network

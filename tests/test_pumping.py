@@ -24,8 +24,10 @@ def pump_model(rig):
 
 @pytest.mark.parametrize("freq", [1.0, 3.0])
 def test_dae_matches_two_stage_with_instant_valves(rig, freq):
-    """Instant valves, no overlap, linear air law, fixed volumes: every stage starts from an
-    equilibrium, so the thesis's zero initial conditions are exact and both methods agree."""
+    """Instant valves, no overlap, linear air law, fixed volumes: each stage starts near an
+    equilibrium, so the thesis's zero initial conditions nearly hold and both methods agree
+    to 1 % per cycle (0.2 % at 1 Hz, 0.6 % at 3 Hz: the faster the cycle, the less the
+    unit settles before a valve switches)."""
     m = build_model(rig, ModelOptions(air_law="linear", volumes="fixed"))
     d = triangular_charge(freq, 6.5e-3, cycles=3)
     dae = simulate(m, d, valves="onset50", transition_time=0.0)
@@ -33,7 +35,7 @@ def test_dae_matches_two_stage_with_instant_valves(rig, freq):
     dx = displacement_per_cycle(dae.t, dae.xc_um, freq)
     dxb = displacement_per_cycle(base.t, base.xc_um, freq)
     assert dxb[-1] > 50  # it really pumps, tens of micrometres per cycle
-    assert dx[-1] == pytest.approx(dxb[-1], rel=0.05)
+    assert dx[-1] == pytest.approx(dxb[-1], rel=0.01)
 
 
 def test_onset50_shows_a_return_that_the_baseline_cannot(pump_model):

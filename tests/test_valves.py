@@ -113,6 +113,10 @@ def test_schedule_from_noisy_commands_with_debounce():
     assert wins[0][0] == pytest.approx(0.0, abs=1e-3)
     assert wins[0][1] == pytest.approx(0.25, abs=1e-3)
     assert wins[1][0] == pytest.approx(0.5, abs=1e-3)
+    assert wins[1][1] == pytest.approx(0.75, abs=1e-3)
+    # without the debounce the glitch is a window of its own, 0.3 ms long
+    raw = schedule_from_commands(t, cmd)
+    assert len(raw) == 3 and raw[1][1] - raw[1][0] == pytest.approx(3e-4, abs=1e-4)
 
 
 def test_valve_open_at_the_first_sample():
