@@ -162,6 +162,16 @@ def test_control_export(rig):
 
 
 def test_rig_convergence_shows_decreasing_change(rig):
+    """Multiplying the lump count of every segment but the two valve seats (34 of the 36
+    lumps) adds a pressure and a flow state per new lump, 2 x 34 per factor step; the
+    response changes less with every step (more than halving from x1-x2 to x2-x3, where a
+    first-order convergence in 1/N gives a third) and the slowest pole settles likewise."""
     rows = rig_convergence(rig, factors=(1, 2, 3), band_hz=200.0)
-    assert rows[0]["response_change_pct"] > rows[1]["response_change_pct"]
-    assert rows[1]["states"] > rows[0]["states"]
+    lumps = [s.lumps for p in rig.paths for c in p.components for s in c.segments
+             if s.valve is None]
+    assert sum(lumps) == 34
+    assert [r["states"] - rows[0]["states"] for r in rows] == [0, 2 * 34, 4 * 34]
+    c12, c23 = rows[0]["response_change_pct"], rows[1]["response_change_pct"]
+    assert 0 < c23 < 0.5 * c12 and c12 < 0.1  # per cent of the DC gain, up to 200 Hz
+    f = [r["slowest_poles_hz"][0] for r in rows]
+    assert 0 < abs(f[2] - f[1]) < 0.5 * abs(f[1] - f[0]) < 0.5
