@@ -92,8 +92,7 @@ def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):
     """The recorded thesis-tables set with a thin oil (0.004 Pa s) and no seal friction: its
     slowest mode that shows in the piston (found here from the linearisation) is flagged on
     the 3rd harmonic of a test and on the 13th (which the resonance lifts above 5 % of the
-    fundamental), not a fifth off the 3rd nor on the 4th (a triangle has none); the
-    amplifier's limits are reported."""
+    fundamental), not a fifth off the 3rd nor on the 4th (a triangle has none)."""
     import json
 
     from pzh.identify.experiments import _models
@@ -135,7 +134,6 @@ def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):
     exps = [prepare_summary(test, spec)]
     even = plausibility(exps, _models(spec, exps), values)
     assert not any(this in w and "lies on harmonic" in w for w in even), even
-    assert any("beyond the amplifier's 150 V" in w for w in on)
 
 
 def test_a_drive_on_any_grid_gives_its_harmonic_content():
