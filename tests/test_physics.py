@@ -233,10 +233,14 @@ def test_one_sided_response_goes_from_triangular_to_sinusoidal(rig, model):
 
 
 def test_default_solver_agrees_with_tight_reference(model):
+    """The default solver (modal at a fixed valve state) holds x_c, scaled in um, to its
+    absolute tolerance against a tight IDAS run: 1e-3 um on a 40 um stroke."""
     d = triangular_charge(50.0, 6.5e-3, cycles=2)
     fast = simulate(model, d)
     ref = simulate(model, d, solver=SolverOptions(rtol=1e-9, atol=1e-9, max_order=5))
-    assert np.abs(fast.xc_um - ref.xc_um).max() < 1e-3 * np.ptp(ref.xc_um)
+    assert fast.solver.startswith("modal")
+    assert SolverOptions().atol == 1e-3 and np.ptp(ref.xc_um) > 30
+    assert np.abs(fast.xc_um - ref.xc_um).max() < SolverOptions().atol
 
 
 def test_inertia_cutoff_keeps_the_response_and_conserves_volume(rig, model):

@@ -227,4 +227,8 @@ def test_generated_fit_specs(tmp_path, edits):
     except SpecError as exc:
         _one_line(exc, "spec.toml")
         return
-    assert spec.free and spec.experiments
+    # accepted: the one free parameter as written (a generated key has no dot, so it cannot
+    # name air.pipe_B; the drive's nuisance parameters come with the experiment)
+    assert [(p.name, p.guess, p.lower, p.upper) for p in spec.free
+            if not p.name.startswith("drive.")] == [("air.pipe_B", 0.01, 1e-6, 0.2)]
+    assert len(spec.experiments) == 1
