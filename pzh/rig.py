@@ -12,7 +12,6 @@ import copy
 import hashlib
 import json
 import math
-import tomllib
 import warnings
 from collections.abc import Iterable, Mapping
 from importlib import resources
@@ -23,7 +22,8 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from pzh import fluid as fl
 from pzh.errors import InputError
-from pzh.units import UnitError, parse_quantity
+from pzh.tomlfile import toml_text
+from pzh.units import SI_UNIT, UnitError, parse_quantity
 
 DEFAULT_RIG = "nasser2000-double-ended"
 
@@ -35,7 +35,8 @@ class RigError(InputError):
 def _quantity(dimension: str, positive: bool = False, nonnegative: bool = False):
     def parse(value: Any) -> float:
         if isinstance(value, float) and not isinstance(value, bool) and value != value:
-            raise ValueError("is NaN")
+            raise ValueError(f"is NaN; give a {dimension} with its unit, e.g. "
+                             f"\"1 {SI_UNIT[dimension]}\"")
         try:
             out = parse_quantity(value, dimension, key="value")
         except UnitError as exc:
@@ -432,9 +433,13 @@ def rig_reference(value: str, base: str | Path | None) -> str:
 
 def rig_identity(rig: Rig) -> str:
     """The SHA-256 of a rig's validated content: two files with one rig are one rig, two rigs
-    under one name are two."""
-    text = json.dumps(rig.model_dump(mode="json"), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()
+    under one name are two. Its name, description and reference are words about the rig and
+    are left out; so is every value at its schema default, so that a key the schema gains
+    with a default leaves the rigs written before it (and the results that record them) the
+    rig they were."""
+    content = rig.model_dump(mode="json", exclude_defaults=True,
+                             exclude={"name", "description", "reference"})
+    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
 
 
 def _read_toml(rig: str | Path, _seen: tuple[str, ...] = ()) -> tuple[dict[str, Any], str]:
@@ -457,10 +462,7 @@ def _read_toml(rig: str | Path, _seen: tuple[str, ...] = ()) -> tuple[dict[str, 
             )
         text_source = f"built-in rig {name}"
         raw = resources.files("pzh.rigs").joinpath(f"{name}.toml").read_bytes()
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise RigError(f"{text_source}: not valid TOML ({exc})") from None
+    data = toml_text(raw, text_source, RigError)
     if "base" in data:
         data = _with_base(data, path if text_source == str(path) else None, text_source,
                           _seen)
