@@ -338,8 +338,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         last = x[-(n + 1):] if x.size > n else x
         print(f"  piston x_c: last-cycle peak-to-peak {np.ptp(last):.3f} um, final {x[-1]:.3f} um")
     if args.model == "dae":
-        print(f"  stack: max voltage {res['voltage_V'].max():.1f} V "
-              f"(limit {rig.stack.max_voltage:.0f} V), max |current| "
+        v = res["voltage_V"]
+        print(f"  stack: voltage {v.min():.1f} to {v.max():.1f} V, {np.ptp(v):.1f} V p-p "
+              f"(range {rig.stack.min_voltage:g}..{rig.stack.max_voltage:g} V), max |current| "
               f"{np.abs(res['current_A']).max():.3f} A (limit {rig.stack.max_current:.2f} A)")
         lo = min(res.min_pressures().items(), key=lambda kv: kv[1])
         hi = max(((k, float(v.max())) for k, v in res.node_pressures().items()),

@@ -268,10 +268,11 @@ def _plausibility(rig_ref: str, t: np.ndarray, sig: dict[str, np.ndarray],
 
     out = []
     stack = load_rig(rig_ref).stack
-    rated = stack.capacitance * stack.max_voltage
+    room = stack.max_voltage - stack.min_voltage
+    rated = stack.capacitance * room
     if charge is not None and np.ptp(charge) > 2 * rated:
         out.append(f"the charge spans {np.ptp(charge) * 1e3:.4g} mC, {np.ptp(charge) / rated:.3g}"
-                   f" times what the stack holds at {stack.max_voltage:g} V "
+                   f" times what the stack holds over its {room:g} V range "
                    f"({rated * 1e3:.3g} mC): check the current's or charge's unit")
     if freq:
         for key in ("frequency_Hz", "frequency"):

@@ -31,7 +31,7 @@ from pzh.files import save_figure
 from pzh.metrics import displacement_per_cycle, return_per_cycle
 from pzh.model import ModelOptions, UnitModel, build_model
 from pzh.rig import Rig
-from pzh.simulate import SimulationError, simulate
+from pzh.simulate import SimulationError, simulate, stack_voltage_check
 from pzh.valves import (
     Pattern,
     PatternError,
@@ -174,8 +174,9 @@ def pumping_point(
     e_in = _cycle_integral(r.t, np.maximum(V * current, 0.0), t0)
     w_h = _cycle_integral(r.t, r["pressure_force_N"] * r["vc_mm_s"] * 1e-3, t0)
     vmax, imax = float(np.abs(V).max()), float(np.abs(current).max())
-    exceeded = [n for n, v, lim in (("voltage", vmax, rig.stack.max_voltage),
-                                    ("current", imax, rig.stack.max_current)) if v > lim]
+    voltage_warning, _ = stack_voltage_check(rig.stack, np.asarray(V), level_known=False)
+    exceeded = (["voltage"] if voltage_warning else []) + \
+        (["current"] if imax > rig.stack.max_current else [])
     return {**row, "dx_per_cycle_um": float(dx), "return_um": float(ret),
             "speed_mm_s": float(dx * freq / 1e3),
             "overlap": any(m == "overlap" for _, _, m in r.modes),

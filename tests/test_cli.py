@@ -224,13 +224,14 @@ def test_inspect_simulates_a_lab_recording_as_the_fit_does(tmp_path, capsys, mon
 
 
 def test_simulate_says_where_the_drive_passes_the_amplifier(tmp_path, capsys):
-    """6.5 mC at 50 Hz on the stiff default rig needs more than the amplifier's 150 V
-    (the stack's blocked capacitance against the pressure): a warning, not a refusal."""
+    """6.5 mC at 50 Hz on the stiff default rig spans more than the stack's 170 V range
+    (-20 to 150 V, fig. 2.13) at any bias (the blocked capacitance against the pressure adds
+    to Q/C): a warning, not a refusal."""
     assert main(["simulate", "--pattern", "one-sided-B", "--freq", "50", "--cycles", "2",
                  "--out", str(tmp_path / "s.csv"), "--plot", str(tmp_path / "s.png")]) == 0
     out = capsys.readouterr().out
-    volts = float(out.split("max voltage ")[1].split(" V")[0])
-    assert volts > 150 and "beyond the amplifier's 150 V (stack.max_voltage)" in out
+    span = float(out.split(" V p-p")[0].rsplit(", ", 1)[1])
+    assert span > 170 and "more than the 170 V of the stack's range -20..150 V" in out
 
 
 def test_a_uniform_air_override_says_what_it_replaces():
