@@ -14,7 +14,8 @@ at 2 kHz).
 - lab/     : recorded the way the thesis's DAQ did (sec. 5.4.1, fig. 5.3-5.4): shunt current
              with 450 mA rms of noise at 10 kHz and a 15 mA offset, 0.3 um of vibrometer
              noise; uneven air (pump, valves, connectors 0.4 %, pipe B 0.3 %, cylinder
-             0.2 %, pipe A 0.6 %), viscosity 0.19 Pa s, t_tr = 0.03 s; made on a network
+             0.2 %, pipe A 0.6 %), viscosity 0.19 Pa s, t_tr = 0.03 s; a 6.0 mC p-p drive,
+             within the stack's -20 to 150 V at every test (fig. 2.13); made on a network
              with twice the lumps by IDAS at rtol 1e-7 (not the model a fit uses). Tests:
              one-sided B at 10 Hz (10 cycles) and 50 Hz (20), one-sided A at 50 Hz (20),
              offset25 BA and AB at 3 Hz and onset50 BA at 5 Hz (6 cycles each).
@@ -48,6 +49,9 @@ CASES = {
 LAB = {"fluid.viscosity": 0.19, "air.pump": 0.004, "air.valves": 0.004,
        "air.connectors": 0.004, "air.pipe_B": 0.003, "air.cylinder": 0.002,
        "air.pipe_A": 0.006}
+LAB_CHARGE = 6.0e-3
+"""The lab sets' drive, peak to peak [C]: inside the stack's -20 to 150 V (thesis fig. 2.13)
+at every test's load (6.5 mC, the thesis's level, spans 173 V at 50 Hz)."""
 LAB_TESTS = [("osc-B-10Hz", "one-sided-B", 10.0, 10), ("osc-B-50Hz", "one-sided-B", 50.0, 20),
              ("osc-A-50Hz", "one-sided-A", 50.0, 20),
              ("offset25-BA-3Hz", "offset25-BA", 3.0, 6), ("offset25-AB-3Hz", "offset25-AB", 3.0, 6),
@@ -59,7 +63,8 @@ def _lab_tests(folder: str, seed: int, **amplifier) -> None:
     noise = amplifier.pop("current_noise", 0.45)
     for k, (name, pattern, f, cycles) in enumerate(LAB_TESTS):
         synthesize(HERE / folder, name, pattern=pattern, freq=f, cycles=cycles,
-                   transition_time=0.03, params=LAB, settings=SynthSettings(
+                   amplitude=LAB_CHARGE, transition_time=0.03, params=LAB,
+                   settings=SynthSettings(
                        rate=10e3, current_noise=noise, current_offset=0.015,
                        displacement_noise_abs=0.3e-6, lump_factor=2, seed=seed + k,
                        **amplifier),

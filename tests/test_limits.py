@@ -137,9 +137,6 @@ def test_the_thesis_tables_6_5_mC_tests_fit_the_range():
     assert not [w for w in out if "stack voltage" in w], out
 
 
-@pytest.mark.xfail(strict=True, reason="the lab recordings (6.5 mC on the double-ended rig, "
-                   "measurements/generate.py) span 173-177 V at the bundled fit's estimate "
-                   "(169-173 V at their truth), beyond the stack's 170 V")
 def test_the_default_fit_s_bundled_drives_fit_the_range():
     """The default fit's tests (identification/lab.toml), each drive estimated from its
     recorded current as the fit does (drive "current-fit"), through the fit's plausibility
