@@ -8,7 +8,7 @@ least_squares`` (TRF, the same bounds, log transforms, start and residual weight
 2-point finite-difference Jacobians around ``scipy.integrate.solve_ivp`` (BDF with the sparse
 CasADi Jacobian, as benchmarks/simulate.py) simulations of the same model on the same
 recorded inputs, one experiment after another. The baseline gets a wall-time budget (default
-1800 s, 30 s with --quick); when it runs out the table shows the best cost it reached and
+1800 s, 60 s with --quick); when it runs out the table shows the best cost it reached and
 the speed-up as a lower bound.
 """
 
@@ -106,10 +106,10 @@ def baseline(spec, budget_s: float) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="baseline budget 30 s")
+    ap.add_argument("--quick", action="store_true", help="baseline budget 60 s")
     ap.add_argument("--budget", type=float, default=None, help="baseline budget [s]")
     args = ap.parse_args()
-    budget = args.budget or (30.0 if args.quick else 1800.0)
+    budget = args.budget or (60.0 if args.quick else 1800.0)
     from pzh.identify import fit, load_spec
 
     spec = load_spec(ROOT / "identification" / "caseII.toml")

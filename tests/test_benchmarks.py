@@ -112,14 +112,15 @@ def _check_simulate(lines):
             label, (wall, ms, err) = ln[2:46].strip(), map(float, ln[46:].split())
             _positive(wall, ms)
             assert ms == pytest.approx(1e3 * wall / T, rel=0.01, abs=1e3 * 6e-4 / T)
-            rows.append((label, wall, err))
+            rows.append((label, wall, err, ms))
         assert rows[0][0].startswith("pzh default: ")
-        t_pzh, err_pzh = rows[0][1], rows[0][2]
+        err_pzh, ms_pzh = rows[0][2], rows[0][3]
         assert 0 <= err_pzh < 0.1  # um, against the tight IDAS reference
-        assert any(lb.startswith("solve_ivp BDF rtol ") for lb, _, _ in rows)
+        assert any(lb.startswith("solve_ivp BDF rtol ") for lb, *_ in rows)
         tail = body[len(rows) + 1:]
         m = re.fullmatch(rf"  pzh: ({NUM})x faster than real time", tail[0])
-        assert m and float(m[1]) == pytest.approx(T / t_pzh, rel=0.01, abs=0.06), tail[0]
+        # (from the ms column: the wall column's rounding to 1 ms is 15 % of a 7 ms run)
+        assert m and float(m[1]) == pytest.approx(1e3 / ms_pzh, rel=0.01, abs=0.06), tail[0]
         m = re.fullmatch(rf"  speed-up over solve_ivp at equal accuracy: ({NUM})x", tail[1])
         if m:  # the last solve_ivp row reached pzh's accuracy
             assert rows[-1][2] <= err_pzh
@@ -127,7 +128,7 @@ def _check_simulate(lines):
             m = re.fullmatch(rf"  solve_ivp did not reach pzh's accuracy within its budget: "
                              rf"speed-up > ({NUM})x", tail[1])
             assert m, tail[1]
-        assert float(m[1]) == pytest.approx(rows[-1][1] / t_pzh, rel=0.01, abs=0.6)
+        assert float(m[1]) == pytest.approx(rows[-1][3] / ms_pzh, rel=0.01, abs=0.6)
 
     body = _after(lines, "cost versus lumps")
     assert body[0].split() == ["lumps", "x", "states", "solver", "ms", "per", "sim", "s",

@@ -196,7 +196,7 @@ def test_params_toml_file_and_the_renamed_method_flag(tmp_path, capsys):
     assert capsys.readouterr().out.splitlines()[-1] == via_file
     f.write_text('"air.pipe_A" = "lots"\n')
     assert main(["poles", "--params", str(f)]) == 2
-    assert "air.pipe_A is not a number" in capsys.readouterr().err
+    assert "air.pipe_A = 'lots' is not a number" in capsys.readouterr().err
     assert main(["simulate", "--method", "dae", "--cycles", "1", "--out", str(tmp_path / "s.csv"),
                  "--plot", str(tmp_path / "s.png")]) == 0
     captured = capsys.readouterr()

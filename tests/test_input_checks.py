@@ -58,9 +58,10 @@ def test_params_keeps_the_rig_of_its_fit(tmp_path, capsys):
     own = capsys.readouterr()
     doc = json.loads(THESIS.read_text())
     assert doc["rig_identity"]["name"] in own.out
-    assert main(argv[:-1] + [str(tmp_path / "b.csv"), "--rig", "nasser2000-double-ended"]) == 0
+    with pytest.warns(UserWarning, match="is not the rig the fit"):
+        assert main(argv[:-1] + [str(tmp_path / "b.csv"), "--rig",
+                                 "nasser2000-double-ended"]) == 0
     other = capsys.readouterr()
-    assert "is not the rig the fit" in other.err
     pp = [float(out.split("peak-to-peak ")[1].split()[0]) for out in (own.out, other.out)]
     assert abs(pp[0] - pp[1]) > 1.0, pp  # um: the rigs differ (56.8 against 52.5 measured)
 
@@ -75,7 +76,7 @@ def test_a_result_whose_rig_changed_or_went_missing_is_refused(tmp_path, capsys)
     (folder / "result.json").write_text(json.dumps(doc))
     argv = ["simulate", "--params", str(folder / "result.json"), "--cycles", "1", "--out",
             str(tmp_path / "o.csv")]
-    rig.write_text(rig.read_text().replace('name = "', 'name = "changed-', 1))
+    rig.write_text(rig.read_text() + '\n[valves]\ntransition_time = "0.04 s"\n')
     assert main(argv) == 2
     assert "has changed since the fit" in capsys.readouterr().err
     rig.unlink()

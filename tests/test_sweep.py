@@ -186,7 +186,7 @@ def test_200_simulations_on_a_dask_cluster_equal_the_local_ones_despite_a_killed
     ({"outputs": ["speed"]}, "outputs: 'speed' unknown"),
     ({"operating": {"pattern": ["sideways"]}}, "operating.pattern"),
     ({"parameters": {"valves.transition_time": ["fast"]}}, "valves.transition_time"),
-    ({"colour": "red"}, "unknown key 'colour'"),
+    ({"colour": "red"}, "colour: unknown key; allowed here: rig, method"),
 ])
 def test_bad_specs_name_the_key(tmp_path, patch, match):
     with pytest.raises(SweepError, match=match) as e:
