@@ -28,6 +28,17 @@ def _warning_line(message: Warning | str, category: type[Warning], *_: object,
     return f"pzh: warning: {message}\n"
 
 
+def _count(text: str) -> int:
+    """A count flag: a whole number >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number >= 1, e.g. 10")
+    return n
+
+
 def _frequency(text: str) -> float:
     """A drive frequency flag: a finite number of Hz above 0."""
     try:
@@ -114,6 +125,8 @@ def cmd_rig_show(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_RANGE = 10_000
+"""The most points a FROM:TO:COUNT range flag takes (each is a simulation or a response)."""
 MAX_POINTS = 2e7
 """The largest simulation grid a command accepts (about 5 GB of outputs for the unit)."""
 
@@ -125,8 +138,14 @@ def _drive_from_args(args: argparse.Namespace):
         amplitude = parse_quantity(args.amplitude, "charge", "--amplitude")
     except UnitError as exc:
         raise RigError(str(exc)) from None
-    if amplitude <= 0:
+    if not (math.isfinite(amplitude) and amplitude > 0):
         raise RigError("--amplitude must be > 0, e.g. --amplitude 6.5mC")
+    rig_stack = load_rig(_rig_source(args)).stack
+    room = rig_stack.capacitance * (rig_stack.max_voltage - rig_stack.min_voltage)
+    if amplitude > 10 * room:
+        raise RigError(f"--amplitude {args.amplitude}: more than ten times the "
+                       f"{room * 1e3:.3g} mC the stack holds over its voltage range; give a "
+                       "charge of that order, e.g. --amplitude 6.5mC")
     if not math.isfinite(args.freq) or args.freq <= 0:
         raise RigError(f"--freq {args.freq:g}: give a frequency > 0 in Hz, e.g. --freq 50")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
@@ -152,7 +171,8 @@ def _add_param_args(p: argparse.ArgumentParser) -> None:
                    help="parameters from a result.json of pzh fit, or a TOML file of "
                         "NAME = VALUE (SI units)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="set one parameter in SI units, named as in fit specs (e.g. "
+                   help="set one parameter, a number in SI units or a quantity with its unit, "
+                        "named as in fit specs (e.g. "
                         "--param air.pipe_A=0.02, --param valves.transition_time=0.05); "
                         "applied after --params")
 
@@ -164,6 +184,8 @@ def _param_values(args: argparse.Namespace) -> dict[str, float]:
     from pzh.parameters import check_parameter
 
     values = _params_file(args.params) if args.params else {}
+    if args.params:
+        _known_names(values, f"--params {args.params}", args)
     for item in args.param:
         if "=" not in item:
             raise RigError(f"--param {item!r}: write NAME=VALUE, e.g. --param air.pipe_A=0.02")
@@ -173,7 +195,72 @@ def _param_values(args: argparse.Namespace) -> dict[str, float]:
         except ValueError:
             number = v  # a quantity with its unit, or refused by the check
         values[k] = check_parameter(k, number, "--param")
+        _known_names({k: values[k]}, "--param", args)
     return values
+
+
+def _linear(linear_model, rig, valves: str, input: str, params: dict | None):
+    """The linearised unit, or one line where the parameters leave it without a finite
+    linearisation (a viscosity of 1e308 overflows its resistances)."""
+    import numpy as np
+
+    try:
+        lm = linear_model(rig, valves, input, params=params)
+        lm.pole_table(1)
+    except (np.linalg.LinAlgError, FloatingPointError, OverflowError) as exc:
+        raise RigError(f"--param/--params: the unit has no finite linearisation at these "
+                       f"parameters ({exc}); give values of the order the rig's are") from None
+    return lm
+
+
+def _covariance_result(path: str) -> None:
+    """A result.json whose estimates, standard errors and correlation a band can be drawn
+    from, else refused naming the file and what is wrong."""
+    import json
+
+    import numpy as np
+
+    fix = "give the result.json pzh fit wrote (--bands draws from its covariance)"
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        names = doc["correlation"]["names"]
+        C = np.array(doc["correlation"]["matrix"], dtype=float)
+        est = [doc["parameters"][n]["estimate"] for n in names]
+        se = [doc["parameters"][n]["std_error"] for n in names]
+    except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+        raise RigError(f"--params {path}: no covariance to draw from ({type(exc).__name__}: "
+                       f"{exc!s:.60}); {fix}") from None
+    bad = [n for n, e, s_ in zip(names, est, se, strict=True)
+           if isinstance(e, bool) or isinstance(s_, bool)
+           or not isinstance(e, int | float) or not isinstance(s_, int | float)
+           or not (np.isfinite(e) and np.isfinite(s_) and s_ >= 0)]
+    if bad:
+        raise RigError(f"--params {path}: parameters.{bad[0]}: its estimate and std_error must "
+                       f"be finite numbers, the error >= 0; {fix}")
+    if C.shape != (len(names), len(names)) or not np.all(np.isfinite(C)) or \
+            not np.allclose(C, C.T) or np.linalg.eigvalsh(C).min() < -1e-8:
+        raise RigError(f"--params {path}: correlation.matrix is not a {len(names)}x{len(names)} "
+                       f"symmetric positive semi-definite matrix; {fix}")
+
+
+def _known_names(values: dict[str, float], source: str, args: argparse.Namespace) -> None:
+    """Every name of ``values`` a parameter of the command's rig (its air and loss groups,
+    the scalar parameters, the valve timing), else refused naming ``source``."""
+    from pzh.model import SCALAR_PARAMETERS
+    from pzh.valves import TIMING_PARAMS
+
+    with warnings.catch_warnings():  # (the rig's own warnings come where it is used)
+        warnings.simplefilter("ignore")
+        rig = load_rig(_rig_source(args) if hasattr(args, "rig") else DEFAULT_RIG)
+    groups = rig.groups()
+    names = (["fluid.viscosity", "fluid.density", "fluid.bulk_modulus"]
+             + [f"air.{g}" for g in groups] + [f"loss.{g}" for g in groups]
+             + [f"{sec}.{n}" for sec, ns in SCALAR_PARAMETERS.items() for n in ns]
+             + list(TIMING_PARAMS))
+    unknown = [k for k in values if k not in names]
+    if unknown:
+        raise RigError(f"{source}: {unknown[0]!r} is not a parameter of rig {rig.name}; use one "
+                       f"of {', '.join(names)}")
 
 
 def _params_file(path: str) -> dict[str, float]:
@@ -193,6 +280,9 @@ def _params_file(path: str) -> dict[str, float]:
         if nested:
             raise RigError(f"--params {path}: [{nested[0]}] is a table; write each parameter "
                            "as one line, \"air.pipe_A\" = 0.02, in SI units")
+        if not doc:
+            raise RigError(f"--params {path}: the file sets no parameter; write NAME = VALUE "
+                           "lines, e.g. \"air.pipe_A\" = 0.02")
         return check_parameters(doc, f"--params {path}")
     try:
         values = params_from_result(path)
@@ -252,11 +342,28 @@ def _result_rig(path: str) -> tuple[str, str] | None:
         return None
     try:
         doc = json.loads(p.read_text(encoding="utf-8"))
-        ref, identity = doc["rig"], doc["rig_identity"]["sha256"]
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+    except (ValueError, UnicodeDecodeError):
         return None  # not a result; _params_file says so
-    if not isinstance(ref, str) or not isinstance(identity, str):
+    if not isinstance(doc, dict) or "parameters" not in doc:
         return None
+    if not isinstance(doc.get("rig"), str):
+        raise RigError(f"--params {path}: the result records no rig; give the rig the fit "
+                       "used with --rig FILE")
+    if "rig_identity" not in doc:  # written before results recorded it
+        warnings.warn(f"--params {path} records no rig_identity: its rig {doc['rig']} is "
+                      "taken as named, unchecked", stacklevel=2)
+        ref = doc["rig"]
+        if (ref.endswith(".toml") or "/" in ref) and not Path(ref).is_absolute():
+            ref = str((p.resolve().parent / ref).resolve())
+        return ref, rig_identity(load_rig(ref))
+    try:
+        ref, identity = doc["rig"], doc["rig_identity"]["sha256"]
+    except (KeyError, TypeError):
+        raise RigError(f"--params {path}: its rig_identity is not one pzh fit writes; give "
+                       "the rig the fit used with --rig FILE") from None
+    if not isinstance(ref, str) or not isinstance(identity, str) or len(identity) != 64:
+        raise RigError(f"--params {path}: its rig and rig_identity are not those pzh fit "
+                       "writes; give the rig the fit used with --rig FILE")
     looks_like_path = ref.endswith(".toml") or "/" in ref or "\\" in ref
     if looks_like_path and not Path(ref).is_absolute():
         ref = str((p.resolve().parent / ref).resolve())
@@ -307,7 +414,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     try:
         schedule = make_schedule(args.pattern, rig, args.freq, float(drive.t[-1]), t_tr)
     except PatternError as exc:
-        raise RigError(f"--pattern {args.pattern!r}: {exc}") from None
+        raise RigError(f"--pattern {args.pattern!r} at --freq {args.freq:g} Hz: {exc}") from None
     air_law = None if args.air_law == "auto" else args.air_law
     model = build_model(rig, ModelOptions(air_law=air_law, pumping=schedule.is_pumping))
     with warnings.catch_warnings(record=True):
@@ -371,6 +478,8 @@ def _range(text: str, flag: str = "--freqs", log: bool = False):
     except ValueError:
         unit = " in Hz" if log else ""
         raise RigError(f"{flag} {text!r}: write FROM:TO:COUNT{unit}, e.g. {example}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)) or n > MAX_RANGE:
+        raise RigError(f"{flag} {text!r}: give finite ends and COUNT <= {MAX_RANGE}")
     if log:
         if not (0 < lo < hi) or n < 2:
             raise RigError(f"{flag} {text!r}: need 0 < FROM < TO and COUNT >= 2")
@@ -389,7 +498,7 @@ def cmd_bode(args: argparse.Namespace) -> int:
 
     rig = _rig(args)
     freqs = _range(args.freqs, log=True)
-    lm = linear_model(rig, args.valves, args.input, params=_model_params(args)[0] or None)
+    lm = _linear(linear_model, rig, args.valves, args.input, _model_params(args)[0] or None)
     H = lm.freqresp(freqs)
     unit = f"um_per_{lm.input_unit}"
     summ = bode_summary(freqs, H)
@@ -418,7 +527,7 @@ def cmd_poles(args: argparse.Namespace) -> int:
     from pzh.linear import linear_model
 
     rig = _rig(args)
-    lm = linear_model(rig, args.valves, "charge", params=_model_params(args)[0] or None)
+    lm = _linear(linear_model, rig, args.valves, "charge", _model_params(args)[0] or None)
     print(f"{lm.label}: slowest {args.count} poles of {lm.n} states")
     print(f"  {'f_n [Hz]':>12s} {'zeta':>8s} {'real [1/s]':>12s} {'imag [rad/s]':>13s}")
     for r in lm.pole_table(args.count):
@@ -479,6 +588,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
         except UnitError as exc:
             raise RigError(str(exc)) from None
 
+    if not args.name or Path(args.name).name != args.name or args.name in (".", ".."):
+        raise RigError(f"--name {args.name!r}: give a file name without folders (the files go "
+                       "into --out)")
     params = _param_values(args)
     tau = q(args.amplifier_lag, "time", "--amplifier-lag")
     mains_f = q(args.mains, "frequency", "--mains")
@@ -575,13 +687,20 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if e.charge is not None:
         print(f"    charge: {e.charge.min() * 1e3:.3f} to {e.charge.max() * 1e3:.3f} mC")
     if "current" in e.raw and e.freq:
-        from pzh.identify.spec import ExperimentSpec, SpecError, resolve_drive
+        from pzh.identify.spec import (
+            DriveContradictionError,
+            ExperimentSpec,
+            SpecError,
+            resolve_drive,
+        )
 
         try:  # what a fit of this test alone takes as its drive
             es = resolve_drive(ExperimentSpec(path=e.source), e, str(e.source))
             if es.drive_estimate is not None:
                 print(f"    drive as a fit takes it ({es.drive}): "
                       f"{es.drive_estimate.describe()}")
+        except DriveContradictionError:
+            raise
         except SpecError as exc:
             print(f"  warning: no drive estimated from the current: {exc}")
     if args.simulate:
@@ -737,6 +856,9 @@ def cmd_predict(args: argparse.Namespace) -> int:
     if args.bands:
         if not args.params:
             raise RigError("--bands N needs --params result.json (the fit's covariance)")
+        if args.bands < 2:
+            raise RigError(f"--bands {args.bands}: give at least 2 parameter sets")
+        _covariance_result(args.params)
         df = performance_bands(rig, args.params, patterns, freqs, samples=args.bands,
                                cycles=args.cycles)
         cols[3:3] = ["speed_mm_s_lo", "speed_mm_s_hi"]
@@ -761,8 +883,15 @@ def cmd_timing(args: argparse.Namespace) -> int:
     from pzh.predict import optimise_timing
 
     rig = _rig(args)
-    t_tr = parse_quantity(args.transition_time, "time", "--transition-time") \
-        if args.transition_time else None
+    try:
+        t_tr = parse_quantity(args.transition_time, "time", "--transition-time") \
+            if args.transition_time else None
+    except UnitError as exc:
+        raise RigError(str(exc)) from None
+    if t_tr is not None and not (math.isfinite(t_tr) and 0 <= t_tr < 0.5 / args.freq):
+        raise RigError(f"--transition-time {args.transition_time}: give a time >= 0 and "
+                       f"shorter than half the period, {500 / args.freq:.4g} ms at "
+                       f"{args.freq:g} Hz")
     params = _param_values(args) or None
     opt = optimise_timing(rig, args.freq, t_tr, params, direction=args.direction)
     print(f"best symmetric timing at {opt.freq_hz:g} Hz, transition time "
@@ -778,11 +907,15 @@ def cmd_force(args: argparse.Namespace) -> int:
 
     rig = _rig(args)
     params = _param_values(args) or None
+    forces = _range(args.forces, "--forces")
+    stack_force = rig.stack.stiffness * rig.stack.free_stroke  # the stack's blocked force
+    if forces.max() > 100 * stack_force:
+        raise RigError(f"--forces {args.forces}: beyond 100 times the stack's blocked force "
+                       f"({stack_force:.4g} N); give loads of that order, e.g. 0:400:5")
     lim = blocked_force(rig, args.pattern, args.freq, params, cycles=args.cycles)
     print(f"largest load at {args.freq:g} Hz, {args.pattern}: {lim.force:.1f} N "
           f"(limited by {lim.limited_by}; {lim.dx_free_um:.3g} um per cycle unloaded)")
-    df = force_curve(rig, args.pattern, args.freq, _range(args.forces, "--forces"), params,
-                     cycles=args.cycles)
+    df = force_curve(rig, args.pattern, args.freq, forces, params, cycles=args.cycles)
     cols = ["load_force_N", "speed_mm_s", "dx_per_cycle_um", "load_power_mW",
             "hydraulic_work_mJ", "electrical_energy_mJ", "efficiency"]
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
@@ -878,7 +1011,7 @@ def build_parser() -> argparse.ArgumentParser:
     poles = sub.add_parser("poles", help="slowest poles of the unit at rest")
     _add_rig_args(poles)
     poles.add_argument("--valves", default="B-open", choices=["B-open", "A-open", "both", "none"])
-    poles.add_argument("--count", type=int, default=10)
+    poles.add_argument("--count", type=_count, default=10, help="poles listed (>= 1)")
     _add_param_args(poles)
     poles.set_defaults(func=cmd_poles)
 
@@ -1021,6 +1154,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from pzh.simulate import SimulationError
 
     try:
+        out, plot = getattr(args, "out", None), getattr(args, "plot", None)
+        if out and plot and Path(out).absolute() == Path(plot).absolute():
+            raise InputError(f"--out and --plot name the same file, {out}; give each its own")
         for flag in ("out", "plot"):
             target = getattr(args, flag, None)
             if target:

@@ -97,6 +97,12 @@ def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "-
     if long:
         raise OutputError(f"{flag} {str(path)[:60]}...: the name {long[0][:20]}... is longer "
                           "than 255 bytes, the limit of most file systems; give a shorter name")
+    if path.is_symlink():  # the file written is the link's target
+        try:
+            path = Path(path).resolve(strict=False)
+        except (RuntimeError, OSError):
+            raise OutputError(f"{flag} {path}: a symbolic link that loops; give a file name "
+                              "or a link to a file") from None
     where = path if folder else path.parent
     if not folder and path.is_dir():
         raise OutputError(f"{flag} {path}: is a folder; give a file name, e.g. "

@@ -274,6 +274,11 @@ def _plausibility(rig_ref: str, t: np.ndarray, sig: dict[str, np.ndarray],
         out.append(f"the charge spans {np.ptp(charge) * 1e3:.4g} mC, {np.ptp(charge) / rated:.3g}"
                    f" times what the stack holds over its {room:g} V range "
                    f"({rated * 1e3:.3g} mC): check the current's or charge's unit")
+    elif charge is not None and np.ptp(charge) < rated / 100:
+        out.append(f"the charge spans {np.ptp(charge) * 1e3:.4g} mC, under a hundredth of what "
+                   f"the stack holds over its {room:g} V range ({rated * 1e3:.3g} mC): check "
+                   "the current's or charge's unit (a current in A declared as mA reads 1000x "
+                   "small)")
     if freq:
         for key in ("frequency_Hz", "frequency"):
             if key in meta:
@@ -376,7 +381,12 @@ def load_experiment(path: str | Path) -> Experiment:
     if ("csv" in exp) == ("file" in exp):
         raise ExperimentError(f"{src}: experiment.csv (a CSV) or experiment.file (a .csv, "
                               ".tdms or .mat recording) is required, one of them")
-    recording = (src.parent / str(exp.get("file", exp.get("csv")))).resolve()
+    key = "file" if "file" in exp else "csv"
+    try:
+        recording = (src.parent / str(exp.get("file", exp.get("csv")))).resolve()
+    except (RuntimeError, OSError) as exc:  # a symbolic link that loops
+        raise ExperimentError(f"{src}: experiment.{key}: {exc}; give the recording's file "
+                              "itself") from None
     source_kind = {".tdms": "tdms", ".mat": "mat"}.get(recording.suffix.lower(), "csv")
     kind = exp["kind"]
     if kind not in ("oscillation", "pumping"):

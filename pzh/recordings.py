@@ -374,10 +374,14 @@ def read_mat(path: Path, names: list[str]) -> tuple[dict[str, np.ndarray], dict[
                 v.dtype, np.number):
             raise RecordingError(f"{path}: variable {name!r} is {v.dtype} of shape {v.shape}; "
                                  "map a numeric vector (one column or row)")
+        if np.iscomplexobj(v):
+            raise RecordingError(f"{path}: variable {name!r} holds complex numbers; map a real "
+                                 "vector (save the measured signal, not its transform)")
         out[name] = v.reshape(-1).astype(np.float64)
     sizes = {n: v.size for n, v in out.items()}
     if len(set(sizes.values())) > 1:
-        raise RecordingError(f"{path}: the mapped variables differ in length {sizes}")
+        raise RecordingError(f"{path}: the mapped variables differ in length {sizes}; map "
+                             "vectors of one acquisition")
     meta = {}
     for k, v in variables.items():
         a = np.asarray(v)

@@ -212,7 +212,11 @@ def describe(model: type[BaseModel], err: dict) -> str:
         return (f"{key}: unknown key; allowed here: {', '.join(allowed)}" if allowed
                 else f"{key}: unknown key")
     if err["type"] == "missing":
-        return f"{key}: required"
+        inner = _fields_at(model, loc)
+        if inner:
+            return (f"{key}: required; add the [{key}] table (keys: {', '.join(inner)}), "
+                    "or check its spelling")
+        return f"{key}: required; add {loc[-1]} = ... there"
     msg = err["msg"].removeprefix("Value error, ")
     got = err.get("input")
     if err["type"] == "list_type" and isinstance(got, dict):

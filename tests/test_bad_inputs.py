@@ -516,6 +516,65 @@ def _report_cases(tmp: Path) -> list[Case]:
     return out
 
 
+def _probe_cases(tmp: Path) -> list[Case]:
+    """Inputs a new user's probe found wrongly accepted or answered with a traceback."""
+    good = json.loads((ROOT / "identification" / "results" / "lab" / "result.json").read_text())
+    out = []
+
+    def result(name: str, change) -> str:
+        doc = json.loads(json.dumps(good))
+        change(doc)
+        f = tmp / f"{name}.json"
+        f.write_text(json.dumps(doc))
+        return str(f)
+
+    for name, change in (("rig42", lambda d: d.update(rig=42)),
+                         ("idgarbage", lambda d: d.update(rig_identity="garbage")),
+                         ("norig", lambda d: d.pop("rig"))):
+        f = result(name, change)
+        out.append(Case("--params result.json", ("simulate", "--params", f, "--cycles", "1"),
+                        (Path(f).name,)))
+    bands = ("predict", "--freqs", "3:3:1", "--cycles", "1", "--bands", "5", "--params")
+    toml = tmp / "plain.toml"
+    toml.write_text('"air.pipe_A" = 0.01\n')
+    out.append(Case("--params result.json", (*bands, str(toml)), ("plain.toml",)))
+    for name, change in (
+            ("se-text", lambda d: d["parameters"]["air.pipe_A"].update(std_error="big")),
+            ("se-negative", lambda d: d["parameters"]["air.pipe_A"].update(std_error=-1.0)),
+            ("no-corr", lambda d: d.pop("correlation")),
+            ("corr-shape", lambda d: d["correlation"].update(matrix=[[1.0]]))):
+        f = result(name, change)
+        out.append(Case("--params result.json", (*bands, f), (Path(f).name,)))
+    for text in ("", "# nothing set\n"):
+        f = tmp / f"empty{len(text)}.toml"
+        f.write_text(text)
+        out.append(Case("--params TOML", ("simulate", "--params", str(f), "--cycles", "1"),
+                        (f.name,)))
+    loop = tmp / "loop"
+    loop.mkdir()
+    (loop / "osc-B-50Hz.csv").symlink_to(loop / "osc-B-50Hz.csv")
+    shutil.copy(FORMATS / "csv" / "osc-B-50Hz.toml", loop / "osc-B-50Hz.toml")
+    out.append(Case("CSV recording", ("inspect", str(loop / "osc-B-50Hz.toml")),
+                    ("osc-B-50Hz.toml",)))
+    link = tmp / "self.csv"
+    link.symlink_to(link)
+    out.append(Case("output path", ("simulate", "--cycles", "1", "--out", str(link)),
+                    ("--out",)))
+    out.append(Case("output path", ("simulate", "--cycles", "1", "--out", str(tmp / "s.png"),
+                                    "--plot", str(tmp / "s.png")), ("--out", "--plot")))
+    out.append(Case("command-line flags", ("synth", "--name", "../../x", "--out",
+                                           str(tmp / "syn")), ("--name",)))
+    for cmd, names in ((("poles", "--count", "0"), ("--count",)),
+                       (("timing", "--freq", "7", "--transition-time", "1s"),
+                        ("--transition-time",)),
+                       (("simulate", "--amplitude", "65 C", "--cycles", "1"), ("--amplitude",)),
+                       (("force", "--forces", "0:1e12:3"), ("--forces",)),
+                       (("bode", "--freqs", "1:10:100000000"), ("--freqs",)),
+                       (("poles", "--param", "fluid.viscosity=1e308"), ("--param",))):
+        out.append(Case("command-line flags", cmd, names))
+    return out
+
+
 def _flag_cases() -> list[Case]:
     out = []
     for flag, vals in (("--freq", ("0", "-1", "nan", "inf", "abc", "", "1e400")),
@@ -552,7 +611,7 @@ def cases(tmp_path_factory) -> list[Case]:
                        ("exp", _experiment_cases), ("csv", _csv_cases),
                        ("bin", _binary_cases), ("spec", _spec_cases), ("sweep", _sweep_cases),
                        ("rig", _rig_cases), ("out", _output_cases),
-                       ("report", _report_cases)):
+                       ("report", _report_cases), ("probe", _probe_cases)):
         d = t / name
         d.mkdir()
         made += make(d)

@@ -180,7 +180,7 @@ def test_param_reaches_the_linear_analysis(capsys):
     assert dc(air) > 1.2 * dc([])
     assert main(["poles", "--param", "air.pipe_Q=0.02"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "unknown model parameter 'air.pipe_Q'" in err
+    assert err.count("\n") == 1 and "--param: 'air.pipe_Q' is not a parameter of rig" in err
     assert "air.pipe_A" in err
 
 

@@ -277,6 +277,8 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     try:
         phi = objective.best_phi
         if phi is None:
+            if status.startswith("interrupted"):
+                raise KeyboardInterrupt  # nothing to keep: the CLI says so in one line
             raise RuntimeError("no trial point could be simulated; see the messages above")
         point = objective(phi)
         result = _summarise(spec, exps, names, phi, point, objective.best_cost, objective.nfev,
@@ -581,7 +583,9 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
                            math.exp(min(phi[i] + 1.96 * se_phi[i], 700.0)))
         else:
             se[fp.name] = se_phi[i]
-            ci[fp.name] = (v - 1.96 * se_phi[i], v + 1.96 * se_phi[i])
+            # cut at the parameter's bounds: an air fraction's interval never goes below 0
+            ci[fp.name] = (max(v - 1.96 * se_phi[i], fp.lower),
+                           min(v + 1.96 * se_phi[i], fp.upper))
     # what the data alone can separate: the data rows and the physical parameters (a drive
     # gain is held by its prior by design, and prior rows would set the scale)
     phys = [j for j, nm in enumerate(names) if not nm.startswith("drive.")]
@@ -607,6 +611,11 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
         if abs(phi[i] - spec.free[i].to_phi(spec.free[i].lower)) < 1e-6 or \
                 abs(phi[i] - spec.free[i].to_phi(spec.free[i].upper)) < 1e-6:
             warn.append(f"{nme} is at a bound ({est[nme]:.4g}); its interval is not valid")
+        elif spec.free[i].transform == "linear" and not nme.startswith("drive.") and (
+                ci[nme][0] == spec.free[i].lower or ci[nme][1] == spec.free[i].upper):
+            warn.append(f"{nme}: its 95 % interval is cut at a bound ({ci[nme][0]:.4g} to "
+                        f"{ci[nme][1]:.4g}); the Gauss-Newton interval reaches past it "
+                        "(--profile gives a profile-likelihood one)")
     # per-experiment metrics and traces at the estimate
     exp_rows, traces, tab_rows = [], [], []
     for pe, y in zip(exps, ys, strict=True):

@@ -79,6 +79,11 @@ deviations (the statement's tolerance and the estimate's error together) contrad
 other: the file is refused, not averaged (a current in A declared as mA reads 1000x off)."""
 
 
+class DriveContradictionError(SpecError):
+    """An experiment file whose stated drive and recorded current disagree: refused wherever
+    the drive is read (a fit, and ``pzh inspect``)."""
+
+
 @dataclass
 class ExperimentSpec:
     path: Path
@@ -278,7 +283,8 @@ def load_spec(path: str | Path) -> FitSpec:
     fixed = {}
     for name, v in raw.get("fixed", {}).items():
         if name not in allowed:
-            raise SpecError(f"{src}: fixed.{name}: unknown parameter")
+            raise SpecError(f"{src}: fixed.{name}: unknown parameter; parameters are "
+                            f"{', '.join(sorted(allowed))}")
         if name in params:
             raise SpecError(f"{src}: {name} is both free and fixed; give it in one of "
                             "[parameters] and [fixed]")
@@ -287,7 +293,7 @@ def load_spec(path: str | Path) -> FitSpec:
     for name, p in raw.get("priors", {}).items():
         if name not in params:
             raise SpecError(f"{src}: priors.{name}: a prior needs a free parameter of that name")
-        priors[name] = (float(p["mean"]), float(p["sd"]))
+        priors[name] = (_value(name, p["mean"], f"{src}: priors.{name}.mean"), float(p["sd"]))
     sol = raw.get("solver", {})
     budget = _q(sol["time_budget"], "time", "solver.time_budget", src) \
         if "time_budget" in sol else 600.0
@@ -439,7 +445,7 @@ def resolve_drive(e: ExperimentSpec, ex: Experiment, where: str,
                             "= \"2 %\")")
         sd = math.hypot(c.tolerance * c.charge_pp, est.charge_pp_se)
         if abs(c.charge_pp - est.charge_pp) > STATED_AGREEMENT * sd:
-            raise SpecError(
+            raise DriveContradictionError(
                 f"{where}: {e.path.name}: the stated drive, {c.charge_pp * 1e3:.4g} mC p-p "
                 f"(+-{c.tolerance * 100:g} %), and the shunt current's, "
                 f"{est.charge_pp * 1e3:.4g} +- {est.charge_pp_se * 1e3:.2g} mC, disagree by "
