@@ -580,12 +580,17 @@ def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> dict[
 def load_rig(rig: str | Path = DEFAULT_RIG, overrides: Mapping[str, Any] | None = None) -> Rig:
     """Load a built-in rig by name or a TOML rig file, apply overrides and validate it."""
     data, source = _read_toml(rig)
-    if overrides:
-        data = apply_overrides(data, overrides)
-    try:
-        return Rig.model_validate(data)
-    except ValidationError as exc:
-        raise RigError(_format_errors(source, exc, data)) from None
+    with warnings.catch_warnings(record=True) as said:  # said only of a rig that validates
+        warnings.simplefilter("always")
+        if overrides:
+            data = apply_overrides(data, overrides)
+        try:
+            out = Rig.model_validate(data)
+        except ValidationError as exc:
+            raise RigError(_format_errors(source, exc, data)) from None
+    for w in said:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return out
 
 
 def parse_set(items: Iterable[str]) -> dict[str, str]:
