@@ -257,6 +257,25 @@ def read_csv_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None
 # ------------------------------------------------------------------------ description
 
 
+def _sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
+                        recording: Path) -> None:
+    """A sample rate the recording's header states (``sample_rate_Hz``) against the one its
+    time column gives as declared: more than a factor of 2 apart, the time column's unit is
+    wrong (ms declared for s reads 1000x off), and the file is refused."""
+    if "sample_rate_Hz" not in meta or t.size < 3:
+        return
+    try:
+        stated = float(meta["sample_rate_Hz"])
+    except ValueError:
+        return
+    rate = 1.0 / float(np.median(np.diff(t)))
+    if stated > 0 and np.isfinite(rate) and not 0.5 < rate / stated < 2.0:
+        raise ExperimentError(f"{src}: columns.time.unit: the time column reads {rate:.4g} "
+                              f"samples a second, the header of {recording.name} says "
+                              f"sample_rate_Hz = {meta['sample_rate_Hz']}; fix the time "
+                              "column's unit")
+
+
 def _plausibility(rig_ref: str, t: np.ndarray, sig: dict[str, np.ndarray],
                   charge: np.ndarray | None, freq: float | None,
                   meta: dict[str, str]) -> list[str]:
@@ -477,6 +496,7 @@ def load_experiment(path: str | Path) -> Experiment:
         raise ExperimentError(f"{src}: conditioning.gaps = {gaps!r}; use 'error' or "
                               "'interpolate'")
     t = sig["time"]
+    t_recorded = t  # as the file has it, before any resampling
     if np.isnan(t).any():
         i = int(np.flatnonzero(np.isnan(t))[0])
         raise ExperimentError(f"{csv}, data row {i + 1}, column {roles['time'][0]!r}: time is "
@@ -623,6 +643,7 @@ def load_experiment(path: str | Path) -> Experiment:
                       f"mC p-p +- {commanded.tolerance * 100:.3g} % (phase: "
                       f"{commanded.phase})")
     check(ExperimentFile, spec, str(src), ExperimentError)
+    _sample_rate_agrees(t_recorded, meta, src, recording)
     warns = _plausibility(rig, t, sig, charge, freq, meta)
     report.extend(f"warning: {w}" for w in warns)
     return Experiment(
