@@ -181,6 +181,9 @@ def _experiment_cases(tmp: Path) -> list[Case]:
     add(base.replace(unit, 'displacement = { column = "x_um", unit = "um", scale = 2 }'))
     add(base.replace('time = { column = "time_s", unit = "s" }',
                      'time = { column = "time_s", unit = "Hz" }'))
+    for unit in ("ms", "us", "min"):  # against the header's sample_rate_Hz
+        add(base.replace('time = { column = "time_s", unit = "s" }',
+                         f'time = {{ column = "time_s", unit = "{unit}" }}'), ("osc-B-50Hz.csv",))
     add(base.replace('current = { column = "current_mA", unit = "mA" }',
                      'current = { column = "current_mA", unit = "mV" }'))
     half = 'vibrometer_half_range = "2500 um"'
