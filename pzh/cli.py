@@ -131,7 +131,7 @@ MAX_POINTS = 2e7
 """The largest simulation grid a command accepts (about 5 GB of outputs for the unit)."""
 
 
-def _drive_from_args(args: argparse.Namespace):
+def _drive_from_args(args: argparse.Namespace, stack):
     from pzh.drives import triangular_charge
 
     try:
@@ -140,8 +140,7 @@ def _drive_from_args(args: argparse.Namespace):
         raise RigError(str(exc)) from None
     if not (math.isfinite(amplitude) and amplitude > 0):
         raise RigError("--amplitude must be > 0, e.g. --amplitude 6.5mC")
-    rig_stack = load_rig(_rig_source(args)).stack
-    room = rig_stack.capacitance * (rig_stack.max_voltage - rig_stack.min_voltage)
+    room = stack.capacitance * (stack.max_voltage - stack.min_voltage)
     if amplitude > 10 * room:
         raise RigError(f"--amplitude {args.amplitude}: more than ten times the "
                        f"{room * 1e3:.3g} mC the stack holds over its voltage range; give a "
@@ -186,6 +185,7 @@ def _param_values(args: argparse.Namespace) -> dict[str, float]:
     values = _params_file(args.params) if args.params else {}
     if args.params:
         _known_names(values, f"--params {args.params}", args)
+    given: list[str] = []
     for item in args.param:
         if "=" not in item:
             raise RigError(f"--param {item!r}: write NAME=VALUE, e.g. --param air.pipe_A=0.02")
@@ -195,7 +195,9 @@ def _param_values(args: argparse.Namespace) -> dict[str, float]:
         except ValueError:
             number = v  # a quantity with its unit, or refused by the check
         values[k] = check_parameter(k, number, "--param")
-        _known_names({k: values[k]}, "--param", args)
+        given.append(k)
+    if given:
+        _known_names(dict.fromkeys(given), "--param", args)
     return values
 
 
@@ -243,7 +245,7 @@ def _covariance_result(path: str) -> None:
                        f"symmetric positive semi-definite matrix; {fix}")
 
 
-def _known_names(values: dict[str, float], source: str, args: argparse.Namespace) -> None:
+def _known_names(values: dict, source: str, args: argparse.Namespace) -> None:
     """Every name of ``values`` a parameter of the command's rig (its air and loss groups,
     the scalar parameters, the valve timing), else refused naming ``source``."""
     from pzh.model import SCALAR_PARAMETERS
@@ -400,7 +402,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from pzh.valves import PatternError, make_schedule
 
     rig = _rig(args)
-    drive = _drive_from_args(args)
+    drive = _drive_from_args(args, rig.stack)
     t_tr = None
     if args.transition_time is not None:
         try:
