@@ -12,30 +12,14 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-
-from pzh.cli import main
+from badinput import Case, assert_refused
 
 ROOT = Path(__file__).resolve().parents[1]
 FORMATS = ROOT / "measurements" / "formats"
-FIX = re.compile(r"\b(give|use|write|set|save|export|remove|check|run|choose|declare|"
-                 r"must|should|need|needs|expected|only|e\.g\.|see|add|rename|map|make|"
-                 r"cannot|is not|not a|no such|unknown|required|allowed|shorter|longer|"
-                 r"got|between|inside|lie|at least|at most|in \[|fix|copy|empty|truncated)", re.I)
-
-
-@dataclass(frozen=True)
-class Case:
-    entry: str  # the entry point, for the count per entry point
-    argv: tuple[str, ...]
-    names: tuple[str, ...]  # the message must name one of these (a flag, a file, a key)
-
-
 # ---------------------------------------------------------------------------- values
 
 BAD_NUMBERS = ["nan", "inf", "-inf", "abc", "", "1e400", "0x10", "--1"]
@@ -621,38 +605,12 @@ def cases(tmp_path_factory) -> list[Case]:
     return _param_cases() + _flag_cases() + made
 
 
-def _run(case: Case, capsys) -> tuple[int, str]:
-    try:
-        rc = main(list(case.argv))
-    except SystemExit as exc:  # argparse
-        rc = exc.code if isinstance(exc.code, int) else 1
-    return rc, capsys.readouterr().err
-
-
 def test_every_bad_input_is_refused_in_one_line(cases, capsys):
     """All generated cases at once (at least 1 500, at least 50 per entry point): exit code 2,
     one line on stderr naming the flag or file and the fix, no traceback, nothing run."""
     per_entry: dict[str, int] = {}
-    bad = []
     for case in cases:
         per_entry[case.entry] = per_entry.get(case.entry, 0) + 1
-        rc, err = _run(case, capsys)
-        lines = [line for line in err.splitlines() if line.strip()
-                 and not line.startswith("pzh: warning:")]
-        problem = None
-        if rc != 2:
-            problem = f"exit code {rc}"
-        elif len(lines) != 1 or "Traceback" in err:
-            problem = f"{len(lines)} lines"
-        elif not re.match(r"pzh[\w -]*: error: ", lines[0]):
-            problem = "not a pzh error line"
-        elif not any(n in lines[0] for n in case.names):
-            problem = f"names none of {case.names}"
-        elif not FIX.search(lines[0].split("error:", 1)[1]):
-            problem = "says no fix"
-        if problem:
-            bad.append(f"{case.entry}: {' '.join(case.argv)[-150:]}: {problem}: "
-                       f"{(lines or [err])[0][:200] if lines or err else ''}")
     assert len(cases) >= 1500, len(cases)
     assert min(per_entry.values()) >= 50, per_entry
-    assert not bad, f"{len(bad)} of {len(cases)} bad:\n" + "\n".join(bad[:60])
+    assert_refused(cases, capsys)
