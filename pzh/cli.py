@@ -127,40 +127,16 @@ def cmd_rig_show(args: argparse.Namespace) -> int:
 
 MAX_RANGE = 10_000
 """The most points a FROM:TO:COUNT range flag takes (each is a simulation or a response)."""
-MAX_POINTS = 2e7
-"""The largest simulation grid a command accepts (about 5 GB of outputs for the unit)."""
-
-
 def _drive_from_args(args: argparse.Namespace, stack):
-    from pzh.drives import triangular_charge
+    from pzh.drives import check_request, triangular_charge
 
     try:
         amplitude = parse_quantity(args.amplitude, "charge", "--amplitude")
     except UnitError as exc:
         raise RigError(str(exc)) from None
-    if not (math.isfinite(amplitude) and amplitude > 0):
-        raise RigError("--amplitude must be > 0, e.g. --amplitude 6.5mC")
-    room = stack.capacitance * (stack.max_voltage - stack.min_voltage)
-    if amplitude > 10 * room:
-        raise RigError(f"--amplitude {args.amplitude}: more than ten times the "
-                       f"{room * 1e3:.3g} mC the stack holds over its voltage range; give a "
-                       "charge of that order, e.g. --amplitude 6.5mC")
-    if not math.isfinite(args.freq) or args.freq <= 0:
-        raise RigError(f"--freq {args.freq:g}: give a frequency > 0 in Hz, e.g. --freq 50")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise RigError("--duration must be > 0 s")
     cycles = None if args.duration is not None else args.cycles
-    if cycles is not None and not (math.isfinite(cycles) and cycles > 0):
-        raise RigError("--cycles must be > 0")
-    ppc = args.points_per_cycle
-    if ppc < 4 or ppc % 2:
-        raise RigError(f"--points-per-cycle {ppc}: give an even number >= 4 (the drive's "
-                       "corners are grid points)")
-    n = (cycles if cycles is not None else args.duration * args.freq) * ppc
-    if n > MAX_POINTS:
-        flag = "--cycles" if cycles is not None else "--duration"
-        raise RigError(f"{flag}: the run would hold {n:.3g} grid points, more than "
-                       f"{MAX_POINTS:.0e}; give fewer cycles or a lower --points-per-cycle")
+    check_request(stack, amplitude, args.freq, cycles=cycles, duration=args.duration,
+                  points_per_cycle=args.points_per_cycle)
     return triangular_charge(args.freq, amplitude, cycles=cycles, duration=args.duration,
                              points_per_cycle=args.points_per_cycle)
 

@@ -9,6 +9,8 @@ the waveform fall on grid points, so the integrator never steps across a kink.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -53,6 +55,56 @@ class Drive:
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0])
+
+
+MAX_POINTS = 2e7
+"""The largest simulation grid a request may make (about 5 GB of outputs for the unit)."""
+MAX_CHARGE_FACTOR = 10.0
+"""A charge amplitude is refused beyond this many times what the stack holds over its range."""
+MAX_CYCLES = 1e4
+"""The most drive cycles one run may ask for (a steady state takes a few)."""
+
+
+def check_request(stack, amplitude: float, freq: float, cycles: float | None = None,
+                  duration: float | None = None, points_per_cycle: int = 64,
+                  name: Callable[[str], str] = lambda key: f"--{key.replace('_', '-')}",
+                  transition_time: float | None = None) -> None:
+    """Refuse a triangular-charge request no run can use, in one line naming its key.
+
+    ``amplitude`` [C p-p] must be > 0 and at most ``MAX_CHARGE_FACTOR`` times the charge the
+    stack holds over ``min_voltage..max_voltage``; ``freq`` [Hz] in (0, 1 MHz]; ``cycles`` in
+    (0, ``MAX_CYCLES``] or ``duration`` [s] > 0; ``points_per_cycle`` even and >= 4; the grid at
+    most ``MAX_POINTS``; a ``transition_time`` [s] shorter than a period. ``name(key)`` is how
+    the caller calls each key (a flag, or a file and key)."""
+    room = stack.capacitance * (stack.max_voltage - stack.min_voltage)
+    if not (math.isfinite(amplitude) and amplitude > 0):
+        raise InputError(f"{name('amplitude')} {amplitude:g} C: give a charge > 0, e.g. 6.5 mC")
+    if amplitude > MAX_CHARGE_FACTOR * room:
+        raise InputError(f"{name('amplitude')} {amplitude * 1e3:.4g} mC: more than ten times "
+                         f"the {room * 1e3:.3g} mC the stack holds over its voltage range; "
+                         "give a charge of that order, e.g. 6.5 mC")
+    if not (math.isfinite(freq) and 0 < freq <= 1e6):
+        raise InputError(f"{name('freq')} {freq:g}: give a frequency in (0, 1 MHz] in Hz, "
+                         "e.g. 50")
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise InputError(f"{name('duration')} {duration:g}: give a duration > 0 s")
+    if cycles is not None and not (math.isfinite(cycles) and 0 < cycles <= MAX_CYCLES):
+        raise InputError(f"{name('cycles')} {cycles:g}: give a number of cycles in "
+                         f"(0, {MAX_CYCLES:.0f}]")
+    ppc = points_per_cycle
+    if isinstance(ppc, bool) or not isinstance(ppc, int) or ppc < 4 or ppc % 2:
+        raise InputError(f"{name('points_per_cycle')} {ppc}: give an even number >= 4 (the "
+                         "drive's corners are grid points)")
+    n = (cycles if cycles is not None else (duration or 0.0) * freq) * ppc
+    if n > MAX_POINTS:
+        key = "cycles" if cycles is not None else "duration"
+        raise InputError(f"{name(key)}: the run would hold {n:.3g} grid points, more than "
+                         f"{MAX_POINTS:.0e}; give fewer cycles or fewer points per cycle")
+    if transition_time is not None and not (
+            math.isfinite(transition_time) and 0 <= transition_time < 0.5 / freq):
+        raise InputError(f"{name('transition_time')} {transition_time:g} s: the valves must "
+                         f"open and close within a half period, {500 / freq:.4g} ms at "
+                         f"{freq:g} Hz; give a shorter transition time or a lower frequency")
 
 
 def _grid(freq: float, cycles: float | None, duration: float | None, points_per_cycle: int):
