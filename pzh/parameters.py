@@ -30,34 +30,43 @@ class ParameterError(InputError):
     """A parameter value outside its physical range, of the wrong dimension, or not a number."""
 
 
-_Multiplier = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-_Gain = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+MAX_LOSS = 1e4
+"""The largest loss multiplier: a group whose resistance is 10 000 times its pipes' laminar
+value is a blocked path, not a loss."""
+MAX_GAIN = 10.0
+"""The largest drive gain: a drive ten times off its estimate is another drive."""
+_Multiplier = Annotated[float, Field(gt=0.0, le=MAX_LOSS, allow_inf_nan=False)]
+_Gain = Annotated[float, Field(gt=0.0, le=MAX_GAIN, allow_inf_nan=False)]
 
 
 def _kind(name: str) -> tuple[TypeAdapter, str | None, str]:
     """The rig schema's type of parameter ``name``, its dimension (None: a pure number) and
-    what it is, for messages. Unknown names raise KeyError (the model lists its names)."""
+    what it is, with its range, for messages. Unknown names raise KeyError (the model lists
+    its names)."""
     from pzh import rig
     from pzh.model import SCALAR_PARAMETERS
     from pzh.valves import TIMING_PARAMS
+
+    def quantity(typ: Any, what: str) -> tuple[TypeAdapter, str, str]:
+        rng = rig.quantity_range(typ)
+        return TypeAdapter(typ), rng.dimension, f"{what} {rng.text()}"
 
     section, _, field = name.partition(".")
     if section == "air" and field:
         return TypeAdapter(rig.Fraction), None, "a volume fraction in [0, 1)"
     if section == "loss" and field:
-        return TypeAdapter(_Multiplier), None, "a loss multiplier > 0"
+        return TypeAdapter(_Multiplier), None, f"a loss multiplier in (0, {MAX_LOSS:g}]"
     if name in TIMING_PARAMS:
-        return TypeAdapter(rig.TimeNN), "time", "a transition time >= 0 s"
+        return quantity(rig.TransitionTime, "a transition time")
     if name == "stack.x_o":
-        return (TypeAdapter(rig._quantity("length_per_voltage", positive=True)),
-                "length_per_voltage", "a free displacement per volt > 0 m/V")
+        return quantity(rig.LengthPerVoltage, "a free displacement per volt")
     if section == "drive":
         if field.startswith("gain"):
-            return TypeAdapter(_Gain), None, "a drive gain > 0"
+            return TypeAdapter(_Gain), None, f"a drive gain in (0, {MAX_GAIN:g}]"
         if field.startswith("delay"):
-            return TypeAdapter(rig._quantity("time")), "time", "a drive delay in s"
+            return quantity(rig.Delay, "a drive delay")
         if field == "lag":
-            return TypeAdapter(rig.TimeNN), "time", "an amplifier time constant >= 0 s"
+            return quantity(rig.TransitionTime, "an amplifier time constant")
     model = {"fluid": rig.Fluid, "stack": rig.Stack, "mechanics": rig.Mechanics,
              "load": rig.Load, "friction": rig.Friction, "valves": rig.Valves}.get(section)
     fields = ({"viscosity", "density", "bulk_modulus"} if section == "fluid"
@@ -67,7 +76,9 @@ def _kind(name: str) -> tuple[TypeAdapter, str | None, str]:
     info = model.model_fields[field]
     typ = Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
     dim = _DIMENSION.get(name)
-    what = (f"a {dim.replace('_', ' ')} in {SI_UNIT[dim]}" if dim
+    rng = rig.quantity_range(typ)
+    word = "bulk modulus" if name == "fluid.bulk_modulus" else (dim or "").replace("_", " ")
+    what = (f"a {word} {rng.text() if rng else 'in ' + SI_UNIT[dim]}" if dim
             else "a leakage fraction in [0, 1)" if name == "valves.leakage" else "a number")
     return TypeAdapter(typ), dim, what
 

@@ -14,6 +14,7 @@ import json
 import math
 import warnings
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -32,7 +33,46 @@ class RigError(InputError):
     """A rig file or an override is invalid; the message names the file, the key and the fix."""
 
 
-def _quantity(dimension: str, positive: bool = False, nonnegative: bool = False):
+@dataclass(frozen=True)
+class Range:
+    """The physical range of a rig quantity in SI units, and why it ends there.
+
+    ``low`` is refused itself when ``low_open`` (``> 0``), admitted otherwise (``>= 0``);
+    ``None`` is no bound. The rig schema, and through it every parameter value
+    (:func:`pzh.parameters.check_parameter`), refuses a value outside it."""
+
+    dimension: str
+    low: float | None = None
+    low_open: bool = False
+    high: float | None = None
+    why: str = ""
+
+    def text(self) -> str:
+        """``in (0, 1e+04] Pa*s``, ``>= 0 N/m``: the range as a message gives it."""
+        unit = SI_UNIT[self.dimension]
+        if self.low is not None and self.high is not None:
+            return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}] {unit}"
+        if self.low is not None:
+            return f"{'>' if self.low_open else '>='} {self.low:g} {unit}"
+        if self.high is not None:
+            return f"<= {self.high:g} {unit}"
+        return f"in {unit}"
+
+
+def quantity_range(annotation: Any) -> Range | None:
+    """The :class:`Range` a quantity type of this schema carries (None: not a quantity)."""
+    for meta in getattr(annotation, "__metadata__", ()):
+        if isinstance(meta, Range):
+            return meta
+    return None
+
+
+def _quantity(dimension: str, positive: bool = False, nonnegative: bool = False,
+              high: float | None = None, low: float | None = None, why: str = ""):
+    """A quantity with a unit, parsed to SI and checked against its physical range:
+    ``> 0`` (``positive``), ``>= 0`` (``nonnegative``) or ``>= low``, and ``<= high``."""
+    rng = Range(dimension, 0.0 if positive or nonnegative else low, positive, high, why)
+
     def parse(value: Any) -> float:
         if isinstance(value, float) and not isinstance(value, bool) and value != value:
             raise ValueError(f"is NaN; give a {dimension} with its unit, e.g. "
@@ -45,28 +85,66 @@ def _quantity(dimension: str, positive: bool = False, nonnegative: bool = False)
             raise ValueError(f"must be > 0 (got {value!r})")
         if nonnegative and out < 0:
             raise ValueError(f"must be >= 0 (got {value!r})")
+        reason = f" ({why})" if why else ""
+        if low is not None and out < low:
+            raise ValueError(f"must be at least {low:g} {SI_UNIT[dimension]}{reason} "
+                             f"(got {value!r})")
+        if high is not None and out > high:
+            raise ValueError(f"must be at most {high:g} {SI_UNIT[dimension]}{reason} "
+                             f"(got {value!r})")
         return out
 
-    return Annotated[float, BeforeValidator(parse)]
+    return Annotated[float, BeforeValidator(parse), rng]
 
 
-Length = _quantity("length", positive=True)
-Area = _quantity("area", positive=True)
-Pressure = _quantity("pressure", positive=True)
-PressureNN = _quantity("pressure", nonnegative=True)
-Viscosity = _quantity("viscosity", positive=True)
-Density = _quantity("density", positive=True)
-Stiffness = _quantity("stiffness", positive=True)
-StiffnessNN = _quantity("stiffness", nonnegative=True)
-DampingNN = _quantity("damping", nonnegative=True)
-Mass = _quantity("mass", positive=True)
-ForceNN = _quantity("force", nonnegative=True)
-Force = _quantity("force")
+# The physical ranges (docs/rig-format.md, "Physical ranges"): generous enough for any real
+# rig, narrow enough that a typo of a few decades is refused where it is written.
+_LENGTH = dict(high=100.0, why="longer than any line or part of a hydraulic actuator")
+Length = _quantity("length", positive=True, **_LENGTH)
+Stroke = _quantity("length", positive=True, high=0.01,
+                   why="ten times the free stroke of the largest piezoelectric stacks")
+Area = _quantity("area", positive=True, high=1e4, why="(100 m)^2")
+Pressure = _quantity("pressure", positive=True, high=1e9,
+                     why="above the 700 MPa of the highest-pressure hydraulics")
+PressureNN = _quantity("pressure", nonnegative=True, high=1e9,
+                       why="above the 700 MPa of the highest-pressure hydraulics")
+BulkModulus = _quantity("pressure", positive=True, high=1e11,
+                        why="above every liquid's; mercury's is 2.9e10 Pa, oils' 1-2e9 Pa")
+Modulus = _quantity("pressure", positive=True, high=2e12,
+                    why="above diamond's Young's modulus, 1.2e12 Pa")
+Viscosity = _quantity("viscosity", positive=True, high=1e4,
+                      why="hydraulic oils are 0.01-1 Pa*s, the thickest pumped liquids ~1e3")
+Density = _quantity("density", low=100.0, high=25000.0,
+                    why="liquids lie between ~600 kg/m^3 and mercury's 13 534 kg/m^3")
+_STIFF = dict(high=1e12, why="a steel bar 100 mm across and 1.5 mm long; a rigid link "
+                              "needs no more")
+Stiffness = _quantity("stiffness", positive=True, **_STIFF)
+StiffnessNN = _quantity("stiffness", nonnegative=True, **_STIFF)
+DampingNN = _quantity("damping", nonnegative=True, high=1e9,
+                      why="1 MN at 1 mm/s, a damper that holds the piston still")
+Mass = _quantity("mass", positive=True, high=1e4, why="10 t, the payload of a crane")
+_FORCE = dict(high=1e8, why="the largest hydraulic presses, 10 000 t")
+ForceNN = _quantity("force", nonnegative=True, **_FORCE)
+Force = _quantity("force", low=-1e8, **_FORCE)
+TransitionTime = _quantity("time", nonnegative=True, high=1.0,
+                           why="valves switch in 1-100 ms; one of 1 s pumps below 0.5 Hz")
+Delay = _quantity("time", low=-1.0, high=1.0, why="a drive shifted by a second is another "
+                                                  "test")
 TimeNN = _quantity("time", nonnegative=True)
-Voltage = _quantity("voltage", positive=True)
-Current = _quantity("current", positive=True)
-Capacitance = _quantity("capacitance", positive=True)
-Velocity = _quantity("velocity", positive=True)
+_VOLT = dict(high=1e4, why="piezoelectric stacks are driven at up to ~1 kV")
+Voltage = _quantity("voltage", positive=True, **_VOLT)
+SignedVoltage = _quantity("voltage", low=-1e4, **_VOLT)
+Current = _quantity("current", positive=True, high=1e3, why="a thousand times a stack "
+                                                             "amplifier's ~1 A")
+Capacitance = _quantity("capacitance", positive=True, high=0.1,
+                        why="a thousand times the largest stacks' ~100 uF")
+Velocity = _quantity("velocity", positive=True, high=10.0,
+                     why="faster than any output piston")
+Frequency = _quantity("frequency", positive=True, high=1e6, why="1 MHz")
+LengthPerVoltage = _quantity("length_per_voltage", positive=True, high=1e-3,
+                             why="10 mm of stroke at 10 V; stacks give 0.1-1 um/V")
+
+
 def _fraction(value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"must be a number in [0, 1) (a volume fraction), got {value!r}")
@@ -87,7 +165,7 @@ class Fluid(_Model):
 
     density: Density
     viscosity: Viscosity
-    bulk_modulus: Pressure
+    bulk_modulus: BulkModulus
     fill_pressure: Pressure
     air_fraction: Fraction = 1e-5
     gamma: Annotated[float, Field(ge=1.0, le=2.0)] = 1.4
@@ -95,13 +173,22 @@ class Fluid(_Model):
     vapour_pressure: PressureNN = 0.0
     air_law: Literal["linear", "polytropic", "auto"] = "auto"
     pressure_floor: Pressure = 1000.0
-    inertance_correction_frequency: _quantity("frequency", positive=True) | None = None
+    inertance_correction_frequency: Frequency | None = None
     line_friction: Literal["steady", "unsteady"] = "steady"
     """``steady``: each lump's laminar resistance is Hagen-Poiseuille's at every frequency
     (the thesis's model). ``unsteady``: the exact frequency dependence of laminar pipe flow
     (Womersley's profile; more resistance and the 4/3 to 1 inertance of eq. 3.53 as the
     frequency rises) through five states per branch (:func:`pzh.fluid.unsteady_friction_ratio`).
     """
+
+    @model_validator(mode="after")
+    def _liquid_at_rest(self) -> Fluid:
+        if not self.vapour_pressure < self.fill_pressure:
+            raise ValueError(
+                f"fluid.vapour_pressure ({self.vapour_pressure:g} Pa) must be below "
+                f"fluid.fill_pressure ({self.fill_pressure:g} Pa): the liquid would boil at "
+                "rest; check both values (mineral oils: below 1 kPa at 20 C)")
+        return self
 
     @model_validator(mode="after")
     def _one_inertance_correction(self) -> Fluid:
@@ -124,11 +211,11 @@ class Stack(_Model):
     """
 
     stiffness: Stiffness
-    free_stroke: Length
+    free_stroke: Stroke
     rated_voltage: Voltage
     capacitance: Capacitance
     control: Literal["charge", "current", "voltage"] = "charge"
-    min_voltage: _quantity("voltage") = 0.0
+    min_voltage: SignedVoltage = 0.0
     max_voltage: Voltage = 150.0
     max_current: Current = 1.55
 
@@ -170,9 +257,7 @@ class Cylinder(_Model):
     """Output cylinder. Piston areas are those of the chamber segments at its two faces."""
 
     kind: Literal["double-ended", "single-ended"] = "double-ended"
-    initial_offset: Annotated[float | None, BeforeValidator(
-        lambda v: None if v is None else parse_quantity(v, "length", "cylinder.initial_offset")
-    )] = None
+    initial_offset: _quantity("length", positive=True, **_LENGTH) | None = None
     volumes: Literal["variable", "fixed"] = "variable"
 
 
@@ -195,7 +280,7 @@ class Friction(_Model):
 class Valves(_Model):
     """Active valves (sec. 2.7): transition time of the opening ramp, leakage when closed."""
 
-    transition_time: TimeNN = 0.05
+    transition_time: TransitionTime = 0.05
     motion: Literal["stroke", "rate"] = "stroke"
     """How a partly open valve closes: "stroke" = every transition lasts the transition time
     (thesis fig. 5.59, table 5.3); "rate" = at the full-stroke rate (pzh.valves)."""
@@ -208,7 +293,7 @@ class Wall(_Model):
     """Elastic wall of a segment, for the compliance term of eq. 3.42."""
 
     thickness: Length
-    modulus: Pressure
+    modulus: Modulus
     model: Literal["thin", "thick"] = "thin"
     poisson: Annotated[float, Field(ge=0.0, lt=0.5)] = 0.3
 
