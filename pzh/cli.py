@@ -28,6 +28,21 @@ def _warning_line(message: Warning | str, category: type[Warning], *_: object,
     return f"pzh: warning: {message}\n"
 
 
+def _whole(lo: int, hi: int, example: int) -> typing.Callable[[str], int]:
+    """A whole-number flag in [lo, hi]."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = lo - 1
+        if not lo <= n <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r}: give a whole number in [{lo}, {hi}], "
+                                             f"e.g. {example}")
+        return n
+    parse.__name__ = "whole number"  # argparse's word for the type in its messages
+    return parse
+
+
 def _count(text: str) -> int:
     """A count flag: a whole number >= 1."""
     try:
@@ -39,14 +54,35 @@ def _count(text: str) -> int:
     return n
 
 
+def _number(lo: float, hi: float, unit: str, example: str,
+            open_lo: bool = True) -> typing.Callable[[str], float]:
+    """A finite number flag in (lo, hi], or [lo, hi] when not ``open_lo``."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and (v > lo if open_lo else v >= lo) and v <= hi):
+            low = f"> {lo:g}" if open_lo else f">= {lo:g}"
+            raise argparse.ArgumentTypeError(f"{text!r}: give a number {low} and <= {hi:g}"
+                                             f"{unit}, e.g. {example}")
+        return v
+    parse.__name__ = "number"
+    return parse
+
+
 def _frequency(text: str) -> float:
-    """A drive frequency flag: a finite number of Hz above 0."""
+    """A drive frequency flag: a finite number of Hz in the drives' range."""
+    from pzh.drives import FREQ_RANGE
+
     try:
         f = float(text)
     except ValueError:
         f = math.nan
-    if not (math.isfinite(f) and f > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a frequency > 0 in Hz, e.g. 50")
+    lo, hi = FREQ_RANGE
+    if not (math.isfinite(f) and lo <= f <= hi):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a drive frequency from {lo:g} to "
+                                         f"{hi:g} Hz, e.g. 50")
     return f
 
 
@@ -158,14 +194,26 @@ def _param_values(args: argparse.Namespace) -> dict[str, float]:
     where the values are used (the model lists its names)."""
     from pzh.parameters import check_parameter
 
+    if args.params is not None and not args.params.strip():
+        raise RigError("--params '': give the result.json written by pzh fit or a TOML file "
+                       "of NAME = VALUE")
     values = _params_file(args.params) if args.params else {}
     if args.params:
         _known_names(values, f"--params {args.params}", args)
     given: list[str] = []
+    set_keys = {item.split("=", 1)[0].strip() for item in getattr(args, "overrides", [])}
     for item in args.param:
         if "=" not in item:
             raise RigError(f"--param {item!r}: write NAME=VALUE, e.g. --param air.pipe_A=0.02")
         k, v = (part.strip() for part in item.split("=", 1))
+        if k in given:
+            raise RigError(f"--param {k}: given twice; give each parameter once")
+        if k == "valves.transition_time" and getattr(args, "transition_time", None):
+            raise RigError(f"--param {k}: also given as --transition-time; give the "
+                           "transition time once")
+        if k in set_keys:
+            raise RigError(f"--param {k}: also given to --set; give the value once, with "
+                           "--param or with --set")
         try:
             number: float | str = float(v)
         except ValueError:
@@ -216,9 +264,11 @@ def _covariance_result(path: str) -> None:
         raise RigError(f"--params {path}: parameters.{bad[0]}: its estimate and std_error must "
                        f"be finite numbers, the error >= 0; {fix}")
     if C.shape != (len(names), len(names)) or not np.all(np.isfinite(C)) or \
-            not np.allclose(C, C.T) or np.linalg.eigvalsh(C).min() < -1e-8:
+            not np.allclose(C, C.T) or np.linalg.eigvalsh(C).min() < -1e-8 or \
+            not np.allclose(np.diag(C), 1.0, atol=1e-6) or np.abs(C).max() > 1 + 1e-6:
         raise RigError(f"--params {path}: correlation.matrix is not a {len(names)}x{len(names)} "
-                       f"symmetric positive semi-definite matrix; {fix}")
+                       "correlation matrix (symmetric, positive semi-definite, ones on its "
+                       f"diagonal); {fix}")
 
 
 def _known_names(values: dict, source: str, args: argparse.Namespace) -> None:
@@ -297,6 +347,8 @@ def _rig_source(args: argparse.Namespace) -> str:
     default rig. A ``--rig`` other than the result's warns."""
     from pzh.rig import rig_identity
 
+    if args.rig is not None and not args.rig.strip():
+        raise RigError("--rig '': give a built-in rig name (pzh rig list) or a rig file")
     result = _result_rig(args.params) if getattr(args, "params", None) else None
     if args.rig is None:
         return DEFAULT_RIG if result is None else result[0]
@@ -393,6 +445,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         schedule = make_schedule(args.pattern, rig, args.freq, float(drive.t[-1]), t_tr)
     except PatternError as exc:
         raise RigError(f"--pattern {args.pattern!r} at --freq {args.freq:g} Hz: {exc}") from None
+    if args.solver == "modal" and schedule.is_pumping:
+        raise RigError(f"--solver modal integrates a fixed valve state only, and --pattern "
+                       f"{args.pattern} switches the valves; use --solver idas or auto")
     air_law = None if args.air_law == "auto" else args.air_law
     model = build_model(rig, ModelOptions(air_law=air_law, pumping=schedule.is_pumping))
     with warnings.catch_warnings(record=True):
@@ -444,9 +499,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _range(text: str, flag: str = "--freqs", log: bool = False):
+RESPONSE_RANGE = (1e-4, 1e7)
+"""The frequencies [Hz] a frequency response is evaluated at (the unit's poles lie within)."""
+
+
+def _range(text: str, flag: str = "--freqs", log: bool = False,
+           bounds: tuple[float, float] | None = None):
     """FROM:TO:COUNT, log-spaced (frequency responses, 0 < FROM < TO, COUNT >= 2) or linearly
-    spaced (frequencies in Hz, forces in N; 0 <= FROM <= TO, COUNT >= 1)."""
+    spaced (drive frequencies in Hz, forces in N; 0 <= FROM <= TO, COUNT >= 1), both ends
+    within ``bounds`` where given."""
     import numpy as np
 
     example = "1:1000:200" if log else "1:10:19"
@@ -461,10 +522,12 @@ def _range(text: str, flag: str = "--freqs", log: bool = False):
     if log:
         if not (0 < lo < hi) or n < 2:
             raise RigError(f"{flag} {text!r}: need 0 < FROM < TO and COUNT >= 2")
-        return np.logspace(np.log10(lo), np.log10(hi), n)
-    if not (0 <= lo <= hi) or n < 1:
+    elif not (0 <= lo <= hi) or n < 1:
         raise RigError(f"{flag} {text!r}: need 0 <= FROM <= TO and COUNT >= 1")
-    return np.linspace(lo, hi, n)
+    if bounds is not None and not (bounds[0] <= lo and hi <= bounds[1]):
+        raise RigError(f"{flag} {text!r}: both ends must lie from {bounds[0]:g} to "
+                       f"{bounds[1]:g} Hz, e.g. {example}")
+    return np.logspace(np.log10(lo), np.log10(hi), n) if log else np.linspace(lo, hi, n)
 
 
 def cmd_bode(args: argparse.Namespace) -> int:
@@ -475,7 +538,7 @@ def cmd_bode(args: argparse.Namespace) -> int:
     from pzh.linear import bode_summary, linear_model
 
     rig = _rig(args)
-    freqs = _range(args.freqs, log=True)
+    freqs = _range(args.freqs, log=True, bounds=RESPONSE_RANGE)
     lm = _linear(linear_model, rig, args.valves, args.input, _model_params(args)[0] or None)
     H = lm.freqresp(freqs)
     unit = f"um_per_{lm.input_unit}"
@@ -558,7 +621,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from pzh.synth import SynthSettings, synthesize
+    from pzh.drives import check_request
+    from pzh.synth import SynthSettings, daq_points_per_cycle, synthesize
+    from pzh.valves import PatternError, parse_pattern
 
     def q(v, dim, key):
         try:
@@ -610,6 +675,13 @@ def cmd_synth(args: argparse.Namespace) -> int:
         mains_amplitude=mains_a,
     )
     t_tr = q(args.transition_time, "time", "--transition-time") if args.transition_time else None
+    try:  # a transition time matters only where the valves switch
+        switching = parse_pattern(args.pattern).is_pumping
+    except PatternError:
+        switching = False  # (refused by synthesize, naming --pattern)
+    check_request(_rig(args).stack, amplitude, args.freq, cycles=args.cycles,
+                  points_per_cycle=daq_points_per_cycle(rate, args.freq),
+                  transition_time=t_tr if switching else None)
     paths = synthesize(args.out, args.name, rig=_rig_source(args), pattern=args.pattern,
                        freq=args.freq, cycles=args.cycles, amplitude=amplitude,
                        transition_time=t_tr, rig_overrides=parse_set(args.overrides),
@@ -631,6 +703,14 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         return_per_cycle,
     )
 
+    if not args.simulate:
+        used = [flag for flag, given in (("--param", args.param),
+                                         ("--params", args.params is not None),
+                                         ("--set", args.overrides),
+                                         ("--drive", args.drive != "auto")) if given]
+        if used:
+            raise RigError(f"{used[0]} is used only with --simulate; add --simulate, or "
+                           f"remove {used[0]}")
     e = load_experiment(args.experiment)
     print(f"experiment {e.name}: {e.kind}, rig {e.rig}, pattern {e.pattern}, "
           f"f = {e.freq} Hz")
@@ -827,15 +907,17 @@ def cmd_predict(args: argparse.Namespace) -> int:
     )
 
     rig = _rig(args)
-    freqs = _range(args.freqs)
+    from pzh.drives import FREQ_RANGE
+
+    freqs = _range(args.freqs, bounds=FREQ_RANGE)
     patterns = args.pattern or ["offset25", "onset50"]
+    for name in patterns:
+        _pumping_pattern(name)
     cols = ["pattern", "freq_hz", "speed_mm_s", "dx_per_cycle_um", "return_um", "overlap",
             "overlap_free_limit_hz", "max_voltage_V", "max_current_A", "limits_exceeded"]
     if args.bands:
         if not args.params:
             raise RigError("--bands N needs --params result.json (the fit's covariance)")
-        if args.bands < 2:
-            raise RigError(f"--bands {args.bands}: give at least 2 parameter sets")
         _covariance_result(args.params)
         df = performance_bands(rig, args.params, patterns, freqs, samples=args.bands,
                                cycles=args.cycles)
@@ -879,10 +961,24 @@ def cmd_timing(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pumping_pattern(name: str) -> None:
+    """A ``--pattern`` that pumps (speed and force need the valves to rectify)."""
+    from pzh.valves import PatternError, parse_pattern
+
+    try:
+        pattern = parse_pattern(name)
+    except PatternError as exc:
+        raise RigError(f"--pattern {name!r}: {exc}") from None
+    if not pattern.is_pumping:
+        raise RigError(f"--pattern {name!r} holds the valves fixed and pumps nothing; give a "
+                       "pumping pattern: onset50, offset25, their -AB forms or duty:...")
+
+
 def cmd_force(args: argparse.Namespace) -> int:
     from pzh.files import write_csv
     from pzh.predict import blocked_force, force_curve
 
+    _pumping_pattern(args.pattern)
     rig = _rig(args)
     params = _param_values(args) or None
     forces = _range(args.forces, "--forces")
@@ -902,10 +998,35 @@ def cmd_force(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scheduler_answers(address: str) -> None:
+    """A ``--scheduler`` address a TCP connection reaches (tcp:// and tls:// addresses are
+    probed before any case is sent; others are left to dask)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    fix = "start one (dask scheduler) and give its address, e.g. tcp://127.0.0.1:8786"
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    if parts.scheme not in ("tcp", "tls"):
+        return
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host, port = None, None
+    if not host or port is None:
+        raise RigError(f"--scheduler {address!r}: write HOST:PORT or tcp://HOST:PORT; {fix}")
+    try:
+        socket.create_connection((host, port), timeout=5).close()
+    except OSError as exc:
+        raise RigError(f"--scheduler {address}: no dask scheduler answers there "
+                       f"({exc.strerror or exc}); {fix}, or leave out --scheduler") from None
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from pzh.sweep import load_sweep, run_sweep
 
     spec = load_sweep(args.spec)
+    if args.scheduler is not None:
+        _scheduler_answers(args.scheduler)
     out = Path(args.out or Path("out") / f"sweep-{Path(args.spec).stem}")
     backend = "dask" if args.scheduler else args.backend
     run = run_sweep(spec, out, backend=backend, jobs=args.jobs, scheduler=args.scheduler,
@@ -954,8 +1075,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "duty:B=0.2-0.45,A=0.7-0.95 (default offset25)")
     sim.add_argument("--freq", type=_frequency, default=3.0, help="drive frequency [Hz] (3)")
     g = sim.add_mutually_exclusive_group()
-    g.add_argument("--cycles", type=float, default=3, help="number of drive cycles (3)")
-    g.add_argument("--duration", type=float, default=None, help="duration [s]")
+    g.add_argument("--cycles", type=_number(0, 1e4, "", "3"), default=3,
+                   help="number of drive cycles (3)")
+    g.add_argument("--duration", type=_number(0, 1e6, " s", "2"), default=None,
+                   help="duration [s]")
     sim.add_argument("--amplitude", default="6.5mC",
                      help="peak-to-peak charge of the triangular drive (6.5mC, fig. 5.6)")
     sim.add_argument("--transition-time", default=None,
@@ -970,7 +1093,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="auto: modal integration at a fixed valve state (IDAS if it does "
                           "not converge), IDAS for pumping; see docs/numerics.md")
     _add_param_args(sim)
-    sim.add_argument("--points-per-cycle", type=int, default=200)
+    sim.add_argument("--points-per-cycle", type=_whole(4, 100_000, 200), default=200,
+                     help="grid points per drive cycle, even (200)")
     sim.add_argument("--out", default="out/simulate.csv",
                      help="CSV file (time_s, xc_um, ...); default out/simulate.csv")
     sim.add_argument("--plot", default="out/simulate.png", help="PNG file (out/simulate.png)")
@@ -996,10 +1120,12 @@ def build_parser() -> argparse.ArgumentParser:
     conv = sub.add_parser("convergence", help="lump convergence (thesis chain or a rig)")
     _add_rig_args(conv)
     conv.add_argument("--chain", default=None, help="thesis-table-3.3: the chain of sec. 3.6.3")
-    conv.add_argument("--max-lumps", type=int, default=20, help="chain: up to this many lumps")
-    conv.add_argument("--max-factor", type=int, default=6, help="rig: lump factors 1..N")
+    conv.add_argument("--max-lumps", type=_whole(1, 200, 20), default=20,
+                      help="chain: up to this many lumps")
+    conv.add_argument("--max-factor", type=_whole(1, 20, 6), default=6,
+                      help="rig: lump factors 1..N")
     conv.add_argument("--valves", default="B-open", choices=["B-open", "A-open", "both", "none"])
-    conv.add_argument("--band", type=float, default=200.0,
+    conv.add_argument("--band", type=_number(0, 1e6, " Hz", "200"), default=200.0,
                       help="rig: bandwidth of interest [Hz] for the recommendation")
     conv.add_argument("--out", default=None, help="CSV (lumps, slowest_pole_hz, change_pct)")
     conv.set_defaults(func=cmd_convergence)
@@ -1013,13 +1139,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_param_args(syn)
     syn.add_argument("--pattern", default="one-sided-B")
     syn.add_argument("--freq", type=_frequency, default=50.0)
-    syn.add_argument("--cycles", type=float, default=5)
+    syn.add_argument("--cycles", type=_number(0, 1e4, "", "5"), default=5)
     syn.add_argument("--amplitude", default="6.5mC")
     syn.add_argument("--transition-time", default=None)
     syn.add_argument("--rate", default="10 kHz", help="DAQ sample rate")
     syn.add_argument("--current-noise", default="10 mA")
     syn.add_argument("--current-offset", default="15 mA")
-    syn.add_argument("--displacement-noise", type=float, default=0.01,
+    syn.add_argument("--displacement-noise", type=_number(0, 0.5, "", "0.01", open_lo=False),
+                     default=0.01,
                      help="standard deviation as a fraction of the trace's range (0.01)")
     syn.add_argument("--vibrometer-range", default="2500 um", help="half range (wraps beyond)")
     syn.add_argument("--amplifier-lag", default="0 ms",
@@ -1027,7 +1154,7 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--mains", default="50 Hz", help="mains frequency of the pickup")
     syn.add_argument("--mains-amplitude", default="0 mA",
                      help="mains pickup on the recorded current (0 mA: none)")
-    syn.add_argument("--seed", type=int, default=0)
+    syn.add_argument("--seed", type=_whole(0, 2**32 - 1, 0), default=0)
     syn.add_argument("--name", default="synthetic")
     syn.add_argument("--format", default="csv", choices=["csv", "tdms", "mat"],
                      help="the recording's file: CSV, LabVIEW TDMS or MATLAB MAT (csv)")
@@ -1052,11 +1179,11 @@ def build_parser() -> argparse.ArgumentParser:
                                     "bundled case-II set)")
     ft.add_argument("spec", nargs="?", default=None, help="fit specification (TOML)")
     ft.add_argument("--out", default=None, help="result folder (out/fit-NAME)")
-    ft.add_argument("--multistart", type=int, default=None,
+    ft.add_argument("--multistart", type=_whole(0, 1000, 8), default=None,
                     help="extra starts from a seeded Latin hypercube")
-    ft.add_argument("--profile", type=int, default=None, metavar="K",
+    ft.add_argument("--profile", type=_whole(0, 100, 3), default=None, metavar="K",
                     help="profile likelihood for the K worst-determined parameters")
-    ft.add_argument("--jobs", type=int, default=0,
+    ft.add_argument("--jobs", type=_whole(0, 1024, 2), default=0,
                     help="worker processes simulating experiments in parallel (default 0: "
                          "all cores; 1: serial, in this process)")
     ft.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -1068,12 +1195,12 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--pattern", action="append", default=None,
                     help="timing pattern (repeat; default offset25 and onset50, BA)")
     pr.add_argument("--freqs", default="1:9:9", help="FROM:TO:COUNT [Hz], linear")
-    pr.add_argument("--cycles", type=int, default=4)
+    pr.add_argument("--cycles", type=_whole(1, 10_000, 4), default=4)
     pr.add_argument("--out", default=None, help="CSV: pattern, freq_hz, speed_mm_s, ...")
     pr.add_argument("--plot", default=None, help="PNG file")
     pr.set_defaults(func=cmd_predict)
 
-    pr.add_argument("--bands", type=int, default=0, metavar="N",
+    pr.add_argument("--bands", type=_whole(2, 10_000, 200), default=None, metavar="N",
                     help="2.5-97.5 %% bands from N samples of the fit's covariance "
                          "(needs --params)")
     tm = sub.add_parser("timing", help="valve phase and duty that maximise speed")
@@ -1088,7 +1215,7 @@ def build_parser() -> argparse.ArgumentParser:
     fo.add_argument("--pattern", default="offset25-BA")
     fo.add_argument("--freq", type=_frequency, default=5.0, help="drive frequency [Hz]")
     fo.add_argument("--forces", default="0:400:5", help="FROM:TO:COUNT [N]")
-    fo.add_argument("--cycles", type=int, default=4)
+    fo.add_argument("--cycles", type=_whole(1, 10_000, 4), default=4)
     _add_param_args(fo)
     fo.add_argument("--out", default=None, help="CSV file")
     fo.set_defaults(func=cmd_force)
@@ -1100,7 +1227,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="local processes (default), a dask LocalCluster, or in-process")
     sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="address of a running dask scheduler (implies --backend dask)")
-    sw.add_argument("--jobs", type=int, default=0,
+    sw.add_argument("--jobs", type=_whole(0, 1024, 2), default=0,
                     help="worker processes (default 0: all cores; 1: serial)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
@@ -1137,9 +1264,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise InputError(f"--out and --plot name the same file, {out}; give each its own")
         for flag in ("out", "plot"):
             target = getattr(args, flag, None)
-            if target:
-                check_writable(target, folder=flag == "out" and args.func in _FOLDER_OUTPUT,
-                               flag=f"--{flag}")
+            if target is not None:
+                folder = flag == "out" and args.func in _FOLDER_OUTPUT
+                check_writable(target, folder=folder, flag=f"--{flag}",
+                               suffix=".csv" if flag == "out" and not folder else None)
         return int(args.func(args) or 0)
     except BrokenPipeError:  # output piped into head & co.
         import os

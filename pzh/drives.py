@@ -61,6 +61,8 @@ MAX_POINTS = 2e7
 """The largest simulation grid a request may make (about 5 GB of outputs for the unit)."""
 MAX_CHARGE_FACTOR = 10.0
 """A charge amplitude is refused beyond this many times what the stack holds over its range."""
+FREQ_RANGE = (1e-3, 1e5)
+"""The drive frequencies [Hz] a request may use: a period of 1000 s to 10 us."""
 MAX_CYCLES = 1e4
 """The most drive cycles one run may ask for (a steady state takes a few)."""
 
@@ -72,9 +74,10 @@ def check_request(stack, amplitude: float, freq: float, cycles: float | None = N
     """Refuse a triangular-charge request no run can use, in one line naming its key.
 
     ``amplitude`` [C p-p] must be > 0 and at most ``MAX_CHARGE_FACTOR`` times the charge the
-    stack holds over ``min_voltage..max_voltage``; ``freq`` [Hz] in (0, 1 MHz]; ``cycles`` in
+    stack holds over ``min_voltage..max_voltage``; ``freq`` [Hz] in ``FREQ_RANGE``; ``cycles`` in
     (0, ``MAX_CYCLES``] or ``duration`` [s] > 0; ``points_per_cycle`` even and >= 4; the grid at
-    most ``MAX_POINTS``; a ``transition_time`` [s] shorter than a period. ``name(key)`` is how
+    most ``MAX_POINTS``; a ``transition_time`` [s] (give it for a switching pattern only)
+    shorter than half a period. ``name(key)`` is how
     the caller calls each key (a flag, or a file and key)."""
     room = stack.capacitance * (stack.max_voltage - stack.min_voltage)
     if not (math.isfinite(amplitude) and amplitude > 0):
@@ -83,9 +86,10 @@ def check_request(stack, amplitude: float, freq: float, cycles: float | None = N
         raise InputError(f"{name('amplitude')} {amplitude * 1e3:.4g} mC: more than ten times "
                          f"the {room * 1e3:.3g} mC the stack holds over its voltage range; "
                          "give a charge of that order, e.g. 6.5 mC")
-    if not (math.isfinite(freq) and 0 < freq <= 1e6):
-        raise InputError(f"{name('freq')} {freq:g}: give a frequency in (0, 1 MHz] in Hz, "
-                         "e.g. 50")
+    lo, hi = FREQ_RANGE
+    if not (math.isfinite(freq) and lo <= freq <= hi):
+        raise InputError(f"{name('freq')} {freq:g}: give a drive frequency from {lo:g} to "
+                         f"{hi:g} Hz, e.g. 50")
     if duration is not None and not (math.isfinite(duration) and duration > 0):
         raise InputError(f"{name('duration')} {duration:g}: give a duration > 0 s")
     if cycles is not None and not (math.isfinite(cycles) and 0 < cycles <= MAX_CYCLES):

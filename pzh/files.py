@@ -89,10 +89,22 @@ class OutputError(InputError):
     """An output that cannot be written; the message names it and the fix."""
 
 
-def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "--out") -> Path:
+def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "--out",
+                   suffix: str | None = None) -> Path:
     """Fail before the work, not after it: ``path`` (a file, or with ``folder`` a folder
-    to write into) can be made and written. The folders it needs are created."""
+    to write into) can be made and written, and a file's name ends with ``suffix`` where one
+    is given. Nothing is created: the nearest folder that exists must be writable (the
+    writers make the folders below it)."""
+    text = os.fspath(path)
+    if not text.strip():
+        raise OutputError(f"{flag} '': give a {'folder' if folder else 'file'} name")
+    if not folder and text.endswith(("/", os.sep)):
+        raise OutputError(f"{flag} {text}: ends with a slash, so names a folder; give a file "
+                          f"name, e.g. {text}result{suffix or '.csv'}")
     path = Path(path)
+    if not folder and suffix and path.suffix.lower() != suffix:
+        raise OutputError(f"{flag} {text}: this output is a {suffix.lstrip('.').upper()} file; "
+                          f"give a name ending {suffix}, e.g. {path.with_suffix(suffix)}")
     long = [part for part in path.parts if len(os.fsencode(part)) > 255]
     if long:
         raise OutputError(f"{flag} {str(path)[:60]}...: the name {long[0][:20]}... is longer "
@@ -118,8 +130,15 @@ def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "-
             raise OutputError(f"{flag} {path}: .{suffix} is not an image format matplotlib "
                               f"writes; use one of .png, .pdf, .svg (all: "
                               f"{', '.join(sorted(formats))})")
+    while not where.exists() and where != where.parent:  # made by the writer, not here
+        if where.is_symlink():
+            raise OutputError(f"{flag} {path}: {where} is a broken symbolic link; give a "
+                              "folder that exists or can be made")
+        where = where.parent
+    if not where.is_dir():
+        raise OutputError(f"{flag} {path}: {where} is a file, not a folder; give a path "
+                          "under a folder")
     try:
-        where.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".pzh-write-test.", dir=where)
         os.close(fd)
         os.unlink(tmp)

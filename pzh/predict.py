@@ -41,17 +41,26 @@ from pzh.valves import (
     split_timing,
 )
 
+FIT_STATUSES = ("converged", "stopped at", "interrupted")
+"""How the statuses ``pzh fit`` writes begin (a fit that stopped keeps its best point)."""
+
 
 def params_from_result(path: str | Path) -> dict[str, float]:
     """Estimates and fixed values of a ``result.json`` written by ``pzh fit``."""
     doc = json.loads(Path(path).read_text())
+    status = doc.get("status", "converged")
+    if not isinstance(status, str) or not status.startswith(FIT_STATUSES):
+        raise ValueError(f"status {status!r} is not one pzh fit writes")
+    if not doc["parameters"]:
+        raise ValueError("parameters is empty: the result holds no estimate")
     fixed = doc.get("fixed", {})
-    estimates = {k: v["estimate"] for k, v in doc["parameters"].items()
-                 if not k.startswith("drive.")}  # drive gains belong to their experiments
-    for table, values in (("fixed", fixed), ("parameters", estimates)):
+    every = {k: v["estimate"] for k, v in doc["parameters"].items()}
+    for table, values in (("fixed", fixed), ("parameters", every)):
         for k, v in values.items():
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                raise ValueError(f"{table}.{k} = {v!r} is not a number")
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"{table}.{k} = {v!r} is not a finite number")
+    # drive gains and lags belong to their experiments, not to a rig
+    estimates = {k: v for k, v in every.items() if not k.startswith("drive.")}
     both = sorted(set(fixed) & set(estimates))
     if both:
         raise ValueError(f"{both[0]} is both fixed and estimated")

@@ -85,6 +85,11 @@ class Truth:
     params: dict[str, float]
 
 
+def daq_points_per_cycle(rate: float, freq: float) -> int:
+    """The drive's grid points per cycle for a DAQ sampling at ``rate`` [Hz]: even, >= 4."""
+    return max(4, int(round(rate / freq / 2.0)) * 2)
+
+
 def simulate_truth(rig: str = "nasser2000-double-ended", pattern: str = "one-sided-B",
                    freq: float = 50.0, cycles: float = 5, amplitude: float = 6.5e-3,
                    transition_time: float | None = None,
@@ -98,7 +103,7 @@ def simulate_truth(rig: str = "nasser2000-double-ended", pattern: str = "one-sid
     schedule = make_schedule(pattern, r, freq, cycles / freq, transition_time)
     model = build_model(r, ModelOptions(pumping=schedule.is_pumping,
                                         lump_factor=s.lump_factor))
-    ppc = max(4, int(round(s.rate / freq / 2.0)) * 2)
+    ppc = daq_points_per_cycle(s.rate, freq)
     ideal = triangular_charge(freq, amplitude, cycles=cycles, points_per_cycle=ppc)
     t = ideal.t  # the DAQ samples (a subset of the drive's grid)
     if s.amplifier_time_constant > 0:
@@ -148,8 +153,7 @@ def synthesize(
     if file_format not in FORMATS:
         raise InputError(f"format {file_format!r}: use one of {', '.join(FORMATS)}")
     s = settings or SynthSettings()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out_dir)  # made when the files are written (a refused run leaves no folder)
     ref = rig_reference(rig, None)  # a rig file: named relative to the experiment file
     rig_entry = ref if ref in builtin_rigs() else \
         Path(os.path.relpath(ref, out.resolve())).as_posix()

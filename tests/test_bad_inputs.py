@@ -562,6 +562,112 @@ def _probe_cases(tmp: Path) -> list[Case]:
     return out
 
 
+def _command_cases(tmp: Path) -> list[Case]:
+    """Flags that duplicate a spec key or a range, flags a command does not use, values given
+    twice, results a fit cannot have written, outputs that cannot be what the command writes."""
+    out = []
+
+    def flag(argv: tuple[str, ...], *names: str) -> None:
+        out.append(Case("command-line flags", argv, names))
+
+    for cmd, name, values in (
+            (("convergence",), "--max-factor", ("0", "-1", "100", "1.5")),
+            (("convergence", "--chain", "thesis-table-3.3"), "--max-lumps",
+             ("0", "100000", "-3")),
+            (("convergence",), "--band", ("nan", "-5", "0", "inf", "1e9")),
+            (("timing",), "--freq", ("1e-4", "1e6", "1e-300")),
+            (("simulate",), "--freq", ("1e-6", "1e9")),
+            (("synth", "--out", str(tmp / "syn")), "--seed", ("-1", "1.5", str(2**33))),
+            (("synth", "--out", str(tmp / "syn")), "--displacement-noise", ("5", "-0.1", "nan")),
+            (("fit",), "--multistart", ("-1", "1e9", "x")),
+            (("fit",), "--profile", ("-1", "1000")),
+            (("fit",), "--jobs", ("-2", "100000")),
+            (("sweep", "nosuch.toml"), "--jobs", ("-2", "-1")),
+            (("predict",), "--bands", ("0", "1", "1e9", "abc")),
+            (("predict",), "--cycles", ("0", "-4")),
+            (("force",), "--cycles", ("0", "1e9")),
+            (("simulate",), "--points-per-cycle", ("7", "1e9", "1000001")),
+            (("simulate",), "--duration", ("1e9",))):
+        for v in values:
+            flag((*cmd, name, v), name)
+    for cmd in ("bode", "predict"):
+        for rng in ("1e-300:1:5", "1:1e300:5", "1e-9:1:3", "1:1e12:3"):
+            flag((cmd, "--freqs", rng), "--freqs")
+    flag(("predict", "--freqs", "0:9:9"), "--freqs")
+    for pattern in ("offset25", "onset50-AB"):
+        flag(("synth", "--out", str(tmp / "syn"), "--pattern", pattern, "--transition-time",
+              "1h"), "--transition-time")
+    flag(("synth", "--out", str(tmp / "syn"), "--amplitude", "65 C"), "--amplitude")
+    flag(("synth", "--out", str(tmp / "syn"), "--cycles", "1e9"), "--cycles")
+    exp = str(ROOT / "measurements" / "lab" / "osc-A-50Hz.toml")
+    for extra in (("--param", "air.pipe_A=0.01"), ("--params", "x.json"),
+                  ("--set", "fluid.viscosity=0.03 Pa*s"), ("--drive", "recorded")):
+        flag(("inspect", exp, *extra), extra[0])
+    for cmd in (("simulate", "--cycles", "1"), ("bode",), ("poles",), ("timing",)):
+        flag((*cmd, "--param", "air.pipe_A=0.01", "--param", "air.pipe_A=0.02"), "--param")
+        flag((*cmd, "--set", "fluid.viscosity=0.03 Pa*s", "--param", "fluid.viscosity=0.04"),
+             "--param", "--set")
+        flag((*cmd, "--params", ""), "--params")
+        flag((*cmd, "--rig", ""), "--rig")
+    for cmd in (("simulate", "--cycles", "1"), ("timing",),
+                ("synth", "--out", str(tmp / "syn"), "--pattern", "offset25")):
+        flag((*cmd, "--transition-time", "30 ms", "--param", "valves.transition_time=0.04"),
+             "--transition-time", "--param")
+    for pattern in ("offset25", "onset50", "offset25-AB", "duty:B=0.2-0.45,A=0.7-0.95"):
+        flag(("simulate", "--cycles", "1", "--pattern", pattern, "--solver", "modal"),
+             "--solver")
+    for pattern in ("one-sided-A", "one-sided-B"):
+        flag(("force", "--pattern", pattern), "--pattern")
+        flag(("predict", "--pattern", pattern), "--pattern")
+    sweep = tmp / "sweep.toml"
+    sweep.write_text(SWEEP.format(method="grid", extra="", params='"air.pipe_A" = [0.01]'))
+    for address in ("tcp://127.0.0.1:1", "127.0.0.1:1", "tcp://nohost.invalid:8786",
+                    "tcp://:8786"):
+        flag(("sweep", str(sweep), "--out", str(tmp / "sw"), "--scheduler", address),
+             "--scheduler")
+
+    good = json.loads((ROOT / "identification" / "results" / "lab" / "result.json").read_text())
+    good["rig"] = str((ROOT / "identification" / "results" / "lab" / good["rig"]).resolve()) \
+        if good["rig"].endswith(".toml") else good["rig"]
+
+    def result(name: str, change) -> str:
+        doc = json.loads(json.dumps(good))
+        change(doc)
+        f = tmp / f"{name}.json"
+        f.write_text(json.dumps(doc, allow_nan=True))
+        return str(f)
+
+    first = next(iter(good["parameters"]))
+    lag = [k for k in good["parameters"] if k.startswith("drive.")] or [first]
+    for name, change in (
+            ("failed", lambda d: d.update(status="failed")),
+            ("status42", lambda d: d.update(status=42)),
+            ("noparams", lambda d: d.update(parameters={})),
+            ("lagnan", lambda d: d["parameters"][lag[0]].update(estimate=math.nan)),
+            ("laginf", lambda d: d["parameters"][lag[-1]].update(estimate=math.inf)),
+            ("lagtext", lambda d: d["parameters"][lag[0]].update(estimate="0.2 ms"))):
+        f = result(name, change)
+        for cmd in (("simulate", "--cycles", "1"), ("bode",), ("poles",)):
+            out.append(Case("--params result.json", (*cmd, "--params", f), (Path(f).name,)))
+    bands = ("predict", "--freqs", "3:3:1", "--cycles", "1", "--bands", "5", "--params")
+    for name, change in (
+            ("corr2", lambda d: d["correlation"].update(
+                matrix=[[2.0] * len(row) for row in d["correlation"]["matrix"]])),
+            ("corr-diag", lambda d: d["correlation"].update(
+                matrix=[[0.5 if i == j else 0.0 for j in range(len(row))]
+                        for i, row in enumerate(d["correlation"]["matrix"])]))):
+        f = result(name, change)
+        out.append(Case("--params result.json", (*bands, f), (Path(f).name,)))
+
+    for cmd in (("simulate", "--cycles", "1"), ("bode",), ("predict", "--freqs", "3:3:1"),
+                ("convergence", "--chain", "thesis-table-3.3"),
+                ("force", "--forces", "0:10:2")):
+        for target in ("", str(tmp / "folder") + "/", str(tmp / "p.png"),
+                       str(tmp / "p.json")):
+            out.append(Case("output path", (*cmd, "--out", target), ("--out",)))
+    return out
+
+
 def _flag_cases() -> list[Case]:
     out = []
     for flag, vals in (("--freq", ("0", "-1", "nan", "inf", "abc", "", "1e400")),
@@ -598,7 +704,8 @@ def cases(tmp_path_factory) -> list[Case]:
                        ("exp", _experiment_cases), ("csv", _csv_cases),
                        ("bin", _binary_cases), ("spec", _spec_cases), ("sweep", _sweep_cases),
                        ("rig", _rig_cases), ("out", _output_cases),
-                       ("report", _report_cases), ("probe", _probe_cases)):
+                       ("report", _report_cases), ("probe", _probe_cases),
+                       ("command", _command_cases)):
         d = t / name
         d.mkdir()
         made += make(d)
