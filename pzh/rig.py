@@ -633,17 +633,25 @@ def settable_keys() -> list[str]:
     return keys
 
 
-def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any],
+                    origin: str | None = None) -> dict[str, Any]:
     """Apply ``--set KEY=VALUE`` overrides to raw rig data (before validation).
 
     ``fluid.air_fraction`` sets a uniform air fraction: it also clears every segment's own.
+    ``origin`` names where the values come from in messages (``"FILE: parameters"`` for a
+    sweep's ``parameters.KEY``); by default they are ``--set KEY=VALUE``.
     """
+    def said(key: str, value: Any = None) -> str:
+        if origin is None:
+            return f"--set {key}" + ("" if value is None else f"={value}")
+        return f"{origin}.{key}" + ("" if value is None else f" = {value!r}")
+
     out = copy.deepcopy(data)
     allowed = settable_keys()
     for key, value in overrides.items():
         if key not in allowed:
             raise RigError(
-                f"--set {key}: unknown key; settable keys are: {', '.join(allowed)}"
+                f"{said(key)}: unknown key; settable keys are: {', '.join(allowed)}"
             )
         section, name = key.split(".", 1)
         out.setdefault(section, {})[name] = _coerce(value)
@@ -655,20 +663,24 @@ def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> dict[
                         if s.pop("air_fraction", None) is not None:
                             own.append(f"{p.get('name')}/{c.get('name')}")
             if own:
-                warnings.warn(f"--set fluid.air_fraction={value} is the air of every segment: "
+                instead = ("--param air.GROUP=VALUE" if origin is None
+                           else f"{origin}.\"air.GROUP\"")
+                warnings.warn(f"{said(key, value)} is the air of every segment: "
                               f"it replaces the own air fraction of {len(own)} segment(s) "
                               f"({', '.join(sorted(set(own)))}); set one group's air with "
-                              "--param air.GROUP=VALUE instead", stacklevel=2)
+                              f"{instead} instead", stacklevel=2)
     return out
 
 
-def load_rig(rig: str | Path = DEFAULT_RIG, overrides: Mapping[str, Any] | None = None) -> Rig:
-    """Load a built-in rig by name or a TOML rig file, apply overrides and validate it."""
+def load_rig(rig: str | Path = DEFAULT_RIG, overrides: Mapping[str, Any] | None = None,
+             origin: str | None = None) -> Rig:
+    """Load a built-in rig by name or a TOML rig file, apply overrides and validate it.
+    ``origin`` names where the overrides come from (:func:`apply_overrides`)."""
     data, source = _read_toml(rig)
     with warnings.catch_warnings(record=True) as said:  # said only of a rig that validates
         warnings.simplefilter("always")
         if overrides:
-            data = apply_overrides(data, overrides)
+            data = apply_overrides(data, overrides, origin)
         try:
             out = Rig.model_validate(data)
         except ValidationError as exc:

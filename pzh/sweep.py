@@ -50,6 +50,7 @@ import json
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -70,6 +71,15 @@ METHODS = ("grid", "sobol", "morris")
 OUTPUTS = ("dx_per_cycle_um", "return_um", "speed_mm_s", "max_voltage_V", "max_current_A",
            "electrical_energy_mJ", "hydraulic_work_mJ", "efficiency", "min_pressure_kPa")
 SPECIAL = ("valves.transition_time", "amplitude")
+PUMPING_OUTPUTS = ("dx_per_cycle_um", "return_um", "speed_mm_s")
+"""Outputs that are the net motion of pumping: a pattern that holds the valves (one-sided, or
+windows on one valve only) oscillates the piston and has none."""
+MAX_RUNS = 100_000
+"""The most runs (operating points x parameter sets) one sweep may ask for: at 1-3 s a run,
+100 000 runs are days of a 32-core machine."""
+POINTS_PER_CYCLE = 200
+"""Grid points per drive cycle of every run: :func:`pzh.predict.pumping_point`'s triangular
+charge (:func:`pzh.drives.triangular_charge`'s default)."""
 
 
 class SweepError(InputError):
@@ -142,9 +152,13 @@ def _checked(name: str, value: Any, src: str, rig: str) -> float:
     from pzh.rig import RigError, load_rig
 
     try:
-        load_rig(rig, {name: value})
+        load_rig(rig, {name: value}, origin=f"{src}: parameters")
     except RigError as exc:
-        raise SweepError(f"{where}: {value!r}: {exc}") from None
+        lines = str(exc).splitlines()
+        said = [ln.strip().removeprefix(f"{name}:").strip() for ln in lines[1:]
+                if ln.strip().startswith(f"{name}:")]
+        reason = said[0] if said else "; ".join(ln.strip() for ln in lines)
+        raise SweepError(f"{where} = {value!r}: {reason}") from None
     return _si(value, where)
 
 
@@ -207,7 +221,11 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
                                 "valves.transition_time, amplitude or a --set key"))
         if not isinstance(vals, list) or not vals:
             raise SweepError(f"{where}: give a list (grid: values; sobol/morris: [low, high])")
-        v = [_checked(name, x, src, rig) for x in vals]
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            v = [_checked(name, x, src, rig) for x in vals]
+        if said:  # once per swept key, not once per value
+            warnings.warn(str(said[0].message), said[0].category, stacklevel=2)
         strs = [x for x in vals if isinstance(x, str)]
         if strs:
             units[name] = str(registry().Quantity(strs[0]).to_base_units().units)
@@ -230,11 +248,18 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
     freqs = op.get("freq_hz", [5.0])
     pats = [pats] if isinstance(pats, str) else list(pats)
     freqs = [freqs] if isinstance(freqs, int | float) else list(freqs)
+    if not pats:
+        raise SweepError(f"{src}: operating.pattern = []: give at least one pattern, e.g. "
+                         "pattern = [\"offset25-BA\"]")
+    if not freqs:
+        raise SweepError(f"{src}: operating.freq_hz = []: give at least one frequency in Hz, "
+                         "e.g. freq_hz = [5.0]")
     from pzh.valves import PatternError, parse_pattern
 
+    patterns = []
     for p in pats:
         try:
-            parse_pattern(p)
+            patterns.append(parse_pattern(p))
         except PatternError as exc:
             raise SweepError(f"{src}: operating.pattern: {exc}") from None
     for f in freqs:
@@ -244,22 +269,89 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
     if extra:
         raise SweepError(f"{src}: operating.{sorted(extra)[0]}: unknown; use pattern, freq_hz")
     outputs = list(raw.get("outputs", ["speed_mm_s", "dx_per_cycle_um"]))
+    if not outputs:
+        raise SweepError(f"{src}: outputs = []: give at least one of {', '.join(OUTPUTS)}")
     for o in outputs:
         if o not in OUTPUTS:
             raise SweepError(f"{src}: outputs: {o!r} unknown; choose from {', '.join(OUTPUTS)}")
+    held = [pt.name for pt in patterns if not pt.is_pumping]
+    motion = [o for o in outputs if o in PUMPING_OUTPUTS]
+    if held and motion:
+        raise SweepError(
+            f"{src}: operating.pattern {held[0]!r} holds the valves (no pumping), but outputs "
+            f"{', '.join(motion)}{'' if 'outputs' in raw else ' (the default)'} are the net "
+            "motion of pumping; use a pumping pattern (onset50, offset25, duty:B=...,A=...) "
+            f"or outputs from {', '.join(o for o in OUTPUTS if o not in PUMPING_OUTPUTS)}")
     samples = int(raw.get("samples", 16))
     if method == "sobol" and (samples < 2 or samples & (samples - 1)):
         raise SweepError(f"{src}: samples = {samples}: Sobol' sampling needs a power of 2 "
                          "(e.g. 16, 64, 256)")
+    _check_run_count(src, method, params, samples, len(pats) * len(freqs))
+    cycles = int(raw.get("cycles", 3))
+    amplitude = _checked("amplitude", raw.get("amplitude", 6.5e-3), src, rig)
+    _check_drives(src, rig, patterns, freqs, cycles, amplitude, params)
     return SweepSpec(
         rig=rig, method=method, parameters=params, log=log,
         operating=[{"pattern": p, "freq_hz": float(f)} for p in pats for f in freqs],
-        outputs=outputs, samples=samples, cycles=int(raw.get("cycles", 3)),
-        amplitude=_checked("amplitude", raw.get("amplitude", 6.5e-3), src, rig),
+        outputs=outputs, samples=samples, cycles=cycles, amplitude=amplitude,
         seed=int(raw.get("seed", 1)), levels=int(raw.get("levels", 4)), units=units,
         source=source,
         raw=raw,
     )
+
+
+def _check_run_count(src: str, method: str, params: dict[str, list[float]], samples: int,
+                     points: int) -> None:
+    """Refuse a sweep of more than :data:`MAX_RUNS` runs, naming what makes them."""
+    d = len(params)
+    if method == "grid":
+        sets = math.prod(len(v) for v in params.values())
+        what = ("[parameters] lists of " + " x ".join(str(len(v)) for v in params.values())
+                + " values" if params else "no parameters")
+        fix = "fewer values per parameter or fewer operating points"
+    elif method == "sobol":
+        sets = samples * (d + 2)
+        what = f"samples = {samples} with {d} parameters ({samples} x {d + 2} sets)"
+        fix = "a smaller power of 2 for samples"
+    else:
+        sets = samples * (d + 1)
+        what = f"samples = {samples} trajectories of {d + 1} sets"
+        fix = "fewer samples (trajectories)"
+    runs = sets * points
+    if runs > MAX_RUNS:
+        raise SweepError(f"{src}: {what} at {points} operating point(s) make {runs} runs, "
+                         f"more than {MAX_RUNS}; give {fix}")
+
+
+def _check_drives(src: str, rig: str, patterns: list, freqs: list[float], cycles: int,
+                  amplitude: float, params: dict[str, list[float]]) -> None:
+    """The drive of every operating point through :func:`pzh.drives.check_request`, at the
+    largest amplitude and transition time the sweep runs, before any run."""
+    from pzh.drives import check_request
+    from pzh.rig import RigError
+
+    try:
+        base = _rig(rig, ())
+    except RigError as exc:
+        raise SweepError(f"{src}: rig: {exc}") from None
+    amp_key = "parameters.amplitude (largest)" if "amplitude" in params else "amplitude"
+    amp = max(params["amplitude"]) if "amplitude" in params else amplitude
+    tt = "valves.transition_time"
+    t_tr = max(params[tt]) if tt in params else base.valves.transition_time
+    for pat in patterns:
+        for f in freqs:
+            keys = {"amplitude": f"{src}: {amp_key}", "freq": f"{src}: operating.freq_hz",
+                    "cycles": f"{src}: cycles",
+                    "points_per_cycle": f"{src}: points per cycle",
+                    "transition_time": (f"{src}: parameters.{tt} (largest)" if tt in params
+                                        else f"{src}: operating.freq_hz = {f:g} with the "
+                                             f"rig's {tt}")}
+            try:
+                check_request(base.stack, amp, float(f), cycles=cycles,
+                              points_per_cycle=POINTS_PER_CYCLE, name=keys.__getitem__,
+                              transition_time=t_tr if pat.is_pumping else None)
+            except InputError as exc:
+                raise SweepError(str(exc)) from None
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
@@ -319,7 +411,9 @@ def _rig(name: str, overrides: tuple[tuple[str, str], ...]):
     """The rig with ``--set``-style overrides, loaded once per process and combination."""
     from pzh.rig import load_rig
 
-    return load_rig(name, dict(overrides) or None)
+    with warnings.catch_warnings():  # said once, when the spec was loaded
+        warnings.simplefilter("ignore")
+        return load_rig(name, dict(overrides) or None)
 
 
 def run_case(spec: SweepSpec, case: dict[str, Any]) -> dict[str, Any]:
