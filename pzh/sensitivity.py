@@ -25,7 +25,7 @@ import numpy as np
 
 from pzh.drives import Drive
 from pzh.model import UnitModel
-from pzh.simulate import SimulationError, SolverOptions, idas
+from pzh.simulate import SimulationError, SolverOptions, idas, idas_failure, native_stderr
 from pzh.valves import TIMING_PARAMS, ValveSchedule, input_grid, timing_symbols, timing_value
 
 
@@ -157,12 +157,14 @@ def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedul
                 pv[model.p_names.index(n)] = theta[j]
             elif n in directions:
                 pv[p.size + drive_names.index(n)] = theta[j] - values.get(n, 0.0)
+        said: list[str] = []
         try:
-            X = np.asarray(F(x0=s0, p=pv, u=U_aug)["xf"])
+            with native_stderr(said):
+                X = np.asarray(F(x0=s0, p=pv, u=U_aug)["xf"])
         except RuntimeError as exc:
             what = drive.label or "the drive"
             raise SimulationError(f"IDAS failed with sensitivities on {what} with valves "
-                                  f"{schedule.label}: {exc}") from None
+                                  f"{schedule.label}: {idas_failure(exc, said)}") from None
         X = np.hstack([s0[:, None], X])
         S = X[model.nx:].reshape(len(free), model.nx, -1).transpose(1, 0, 2) / c[None, :, None]
         return Trajectory(t=t_grid, x=X[:model.nx], dx=S, u_end=u_end,

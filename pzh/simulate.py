@@ -7,7 +7,12 @@ IDAS restarts only at the grid points.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import tempfile
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -74,6 +79,11 @@ class SolverOptions:
             "max_num_steps": self.max_num_steps,
             "linear_solver": "csparse",
             "fsens_err_con": self.sens_error_control,
+            # SUNDIALS's and CasADi's own lines on stderr (IDAS's "mxstep steps taken", one
+            # "Inf detected" per Jacobian evaluation) would come before, and bury, the one
+            # line pzh gives for a failed run
+            "disable_internal_warnings": True,
+            "show_eval_warnings": False,
         }
 
 
@@ -95,6 +105,39 @@ def _check_drive(model: UnitModel, drive: Drive) -> None:
             f"the model is {model.control}-controlled, so it needs a {want} drive "
             f"(got a {drive.kind} drive); build the model with ModelOptions(control=...)"
         )
+
+
+@contextlib.contextmanager
+def native_stderr(lines: list[str]) -> Iterator[None]:
+    """Inside, what native code (SUNDIALS, CasADi) writes to the process's stderr is kept in
+    ``lines`` instead: IDAS prints "At t = ..., mxstep steps taken" there before it raises,
+    which would come before, and bury, the one line pzh gives. Python's own ``sys.stderr``
+    (a notebook's, pytest's) is left alone when it is not the process's fd 2."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no fd 2 to redirect
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            lines.extend(line.strip(" ,") for line in
+                         tmp.read().decode(errors="replace").splitlines() if line.strip())
+
+
+def idas_failure(exc: RuntimeError, lines: list[str]) -> str:
+    """IDAS's reason for a failed run, in one line: its return flag and where it stopped."""
+    text = str(exc)
+    flag = text[text.find("returned"):].split(".")[0] if "returned" in text else text[-120:]
+    where = next((line.replace(", ,", ",").rstrip(".").replace("At t", "at t", 1)
+                  for line in lines if line.startswith("At t")), "")
+    return " ".join(part for part in ("IDAS " + flag.strip(), where) if part)
 
 
 def idas(name: str, dae: dict, t: np.ndarray, solver: SolverOptions) -> ca.Function:
@@ -213,12 +256,15 @@ def _integrate_idas(model: UnitModel, t: np.ndarray, U: np.ndarray, x0: np.ndarr
     args = {"x0": x0, "u": U}
     if solver.keep_algebraic:  # consistent valve flows to start from
         args["z0"] = np.asarray(model.algebraic_function()(t[0], x0, U[:, 0], p)).ravel()
+    said: list[str] = []
     try:
-        res = call(F, args, ["xf"])
+        with native_stderr(said):
+            res = call(F, args, ["xf"])
     except RuntimeError as exc:
         raise SimulationError(
-            f"IDAS failed on {drive.label or 'the drive'} with valves {schedule.label}: {exc}. "
-            "Try a tighter tolerance, fewer points per cycle, or check the parameters."
+            f"IDAS failed on {drive.label or 'the drive'} with valves {schedule.label}: "
+            f"{idas_failure(exc, said)}. Try a tighter tolerance, fewer points per cycle, or "
+            "check the parameters."
         ) from None
     return np.hstack([np.asarray(x0, float).reshape(-1, 1), res["xf"]])
 
