@@ -21,6 +21,7 @@ from __future__ import annotations
 import re
 import struct
 import zipfile
+from collections.abc import Collection
 from pathlib import Path
 
 import numpy as np
@@ -122,6 +123,28 @@ def _refuse_other(path: Path, kind: str, words: str, expected: str) -> Recording
     return RecordingError(f"{path}: {words}, not {expected}; {fix}")
 
 
+FORMAT_OF = {"tdms": "tdms", "mat5": "mat", "mat73": "mat"}
+"""The reader each signature of :func:`identify` needs (a CSV has none: it is text)."""
+
+
+def check_kind(path: Path, expected: str) -> None:
+    """Refuses a TDMS or MAT file that is named for another format (``expected``, one of
+    ``"csv"``, ``"tdms"``, ``"mat"``, from its suffix: a TDMS file named ``.dat`` would be
+    read as CSV): its first bytes say what it is, and the suffix may not overrule them. The
+    refusal says what it is and the name to give it. Other contents are left to the reader
+    of ``expected``, which refuses them as what they are."""
+    kind, words = identify(path)
+    actual = FORMAT_OF.get(kind)
+    if actual is None or actual == expected:
+        return
+    if expected == "csv":
+        what = "a CSV" + ("" if path.suffix.lower() == ".csv" else
+                          " (a name not ending .tdms or .mat is read as CSV)")
+    else:
+        what = {"tdms": "a TDMS file", "mat": "a MAT file"}[expected]
+    raise _refuse_other(path, kind, words, what)
+
+
 def _check_tdms_segments(path: Path) -> None:
     """Refuses a TDMS file cut short: each segment's 28-byte lead-in says how long the
     segment is; one that runs past the file's end is truncated (a segment whose length is
@@ -216,8 +239,9 @@ def stated_units(path: Path, kind: str, columns: dict[str, tuple[str, str | None
     channel's ``unit_string`` property (its metadata only is read); a MAT file's text
     variable ``<name>_unit`` or ``<name>_units``; a CSV column's bracketed unit
     (:func:`unit_in_name`). A file that cannot be read states nothing here (its reader
-    says why)."""
+    says why); a MAT unit variable that is not text is refused."""
     out: dict[str, str] = {}
+    not_text = ""
     try:
         if kind == "tdms":
             from nptdms import TdmsFile
@@ -238,9 +262,16 @@ def stated_units(path: Path, kind: str, columns: dict[str, tuple[str, str | None
             for name, (channel, _) in columns.items():
                 for k in (f"{channel}_unit", f"{channel}_units"):
                     a = np.asarray(variables.get(k, ""))
-                    if a.dtype.kind in "US" and a.size and str(a.reshape(-1)[0]).strip():
+                    if a.dtype.kind not in "US":
+                        not_text = (f"{path}: variable {k!r} is {a.dtype} {a.reshape(-1)[:3]}, "
+                                    f"not text: the unit of {channel!r} must be text, e.g. "
+                                    f"{k} = 'um'; save it as a char array, or remove it")
+                        break
+                    if a.size and str(a.reshape(-1)[0]).strip():
                         out[name] = str(a.reshape(-1)[0]).strip()
                         break
+                if not_text:
+                    break
         else:
             for name, (column, _) in columns.items():
                 unit = unit_in_name(column)
@@ -248,6 +279,8 @@ def stated_units(path: Path, kind: str, columns: dict[str, tuple[str, str | None
                     out[name] = unit
     except (RecordingError, OSError):
         return {}
+    if not_text:
+        raise RecordingError(not_text)
     return out
 
 
@@ -293,11 +326,27 @@ def resolve_unit(path: Path, column: str, declared: str | None, stated: str | No
     return declared
 
 
-def read_tdms(path: Path, columns: dict[str, tuple[str, str | None]], time_from: str | None
-              ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+def _signal(path: Path, name: str, v: np.ndarray, logic: Collection[str], what: str
+            ) -> np.ndarray:
+    """A mapped signal as float64. Logical (true/false) data are accepted only for the
+    names in ``logic`` (valve commands, read as 0 and 1 V; their levels are checked later);
+    a logical displacement or current was not measured and is refused (``what``: "channel"
+    or "variable")."""
+    if v.dtype == np.bool_ and name not in logic:
+        raise RecordingError(
+            f"{path}: {what} {name!r} holds logical (true/false) values, not a measured "
+            f"signal; map the {what} of the measured numbers (only valve commands may be "
+            "logical)")
+    return np.asarray(v, dtype=np.float64)
+
+
+def read_tdms(path: Path, columns: dict[str, tuple[str, str | None]], time_from: str | None,
+              logic: Collection[str] = ()) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """The mapped channels of a TDMS file by column name (``columns``: name -> (channel,
     group)), and its metadata; with ``time_from`` (a column name) the time base of that
-    channel's waveform properties under :data:`TIME_FROM_WAVEFORM`."""
+    channel's waveform properties under :data:`TIME_FROM_WAVEFORM`. Mapped channels must
+    share one sample rate (their ``wf_increment``); ``logic`` names the columns that may be
+    boolean channels (valve commands)."""
     from nptdms import TdmsFile
 
     kind, words = identify(path)
@@ -334,11 +383,22 @@ def read_tdms(path: Path, columns: dict[str, tuple[str, str | None]], time_from:
                                  f"{[g.name for g in found]}; name one with group = \"...\"")
         ch = found[0][channel]
         channels[name] = ch
-        out[name] = np.asarray(ch[:], dtype=np.float64)
+        out[name] = _signal(path, name, np.asarray(ch[:]), logic, "channel")
     sizes = {n: v.size for n, v in out.items()}
     if len(set(sizes.values())) > 1:
         raise RecordingError(f"{path}: the mapped channels differ in length {sizes}; map "
                              "channels of one acquisition")
+    steps = {}
+    for name, ch in channels.items():
+        try:
+            steps[name] = float(ch.properties["wf_increment"])
+        except (KeyError, TypeError, ValueError):
+            continue
+    if steps and max(steps.values()) > min(steps.values()) * (1.0 + 1e-6):
+        said = ", ".join(f"{n!r} {v:.6g} s" for n, v in steps.items())
+        raise RecordingError(f"{path}: the mapped channels were sampled at different rates "
+                             f"(wf_increment: {said}); map channels of one acquisition rate, "
+                             "or resample them to one rate before saving")
     if time_from is not None:
         props = channels[time_from].properties
         if "wf_increment" not in props:
@@ -355,9 +415,11 @@ def read_tdms(path: Path, columns: dict[str, tuple[str, str | None]], time_from:
     return out, meta
 
 
-def read_mat(path: Path, names: list[str]) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+def read_mat(path: Path, names: list[str], logic: Collection[str] = ()
+             ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """The named vectors of a MAT file (v4-v7 by scipy, v7.3 by h5py) and its scalar or
-    text variables as metadata."""
+    text variables as metadata. MATLAB's logical arrays are read as booleans; ``logic``
+    names the vectors that may be logical (valve commands)."""
     variables = _mat_variables(path)
     if not variables:
         raise RecordingError(f"{path}: the MAT file holds no variables "
@@ -370,14 +432,14 @@ def read_mat(path: Path, names: list[str]) -> tuple[dict[str, np.ndarray], dict[
             raise RecordingError(f"{path}: no variable {name!r}; the file's vectors are {have}; "
                                  "fix [columns]")
         v = np.asarray(variables[name])
-        if v.ndim > 2 or (v.ndim == 2 and min(v.shape) != 1) or not np.issubdtype(
-                v.dtype, np.number):
+        if v.ndim > 2 or (v.ndim == 2 and min(v.shape) != 1) or not (np.issubdtype(
+                v.dtype, np.number) or v.dtype == np.bool_):
             raise RecordingError(f"{path}: variable {name!r} is {v.dtype} of shape {v.shape}; "
                                  "map a numeric vector (one column or row)")
         if np.iscomplexobj(v):
             raise RecordingError(f"{path}: variable {name!r} holds complex numbers; map a real "
                                  "vector (save the measured signal, not its transform)")
-        out[name] = v.reshape(-1).astype(np.float64)
+        out[name] = _signal(path, name, v.reshape(-1), logic, "variable")
     sizes = {n: v.size for n, v in out.items()}
     if len(set(sizes.values())) > 1:
         raise RecordingError(f"{path}: the mapped variables differ in length {sizes}; map "
@@ -429,6 +491,8 @@ def _mat_variables(path: Path, only: list[str] | None = None) -> dict[str, np.nd
                         a = ds[()]
                         if ds.attrs.get("MATLAB_class", b"") in (b"char", "char"):
                             a = np.array(["".join(map(chr, np.asarray(a).reshape(-1)))])
+                        elif ds.attrs.get("MATLAB_class", b"") in (b"logical", "logical"):
+                            a = np.asarray(a).astype(np.bool_)
                         out[k] = a
                 return out
         except OSError as exc:
@@ -451,7 +515,14 @@ def _mat_variables(path: Path, only: list[str] | None = None) -> dict[str, np.nd
                 "save the variables from MATLAB") from None
         raise RecordingError(f"{path}: a damaged MAT file ({_one_line(exc)}); save it again "
                              "from MATLAB or copy it again") from None
-    return {k: v for k, v in doc.items() if not k.startswith("__")}
+    out = {k: v for k, v in doc.items() if not k.startswith("__")}
+    try:  # scipy reads MATLAB's logical arrays as uint8: its header says logical
+        logical = {n for n, _, c in scipy.io.whosmat(path) if c == "logical"}
+    except Exception:  # (a file loadmat read but whosmat cannot: no classes to add)
+        logical = set()
+    for k in logical & set(out):
+        out[k] = np.asarray(out[k]).astype(np.bool_)
+    return out
 
 
 def write_tdms(path: Path, columns: dict[str, np.ndarray], units: dict[str, str],
