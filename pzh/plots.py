@@ -48,14 +48,16 @@ def experiment_plot(e, path: str | os.PathLike):
     if e.voltage is not None:
         panels.append(("stack voltage [V]", e.voltage, None))
     panels.append(("displacement [um]", e.raw["displacement"] * 1e6, e.xc_um))
-    if "valve_A" in e.raw:
-        panels.append(("valve commands [V]", e.raw["valve_A"], e.raw["valve_B"]))
+    if "valve_A" in e.raw or "valve_B" in e.raw:  # (a loaded experiment maps both or neither)
+        panels.append(("valve commands [V]", e.raw.get("valve_A"), e.raw.get("valve_B")))
     fig, ax = subplots(len(panels), 1, sharex=True, figsize=(8, 1.9 * len(panels) + 1))
     ax = np.atleast_1d(ax)
     for a, (label, y1, y2) in zip(ax, panels, strict=True):
         if label.startswith("valve"):
-            a.plot(e.t, y1, label="A")
-            a.plot(e.t, y2, "--", label="B")
+            if y1 is not None:
+                a.plot(e.t, y1, label="A")
+            if y2 is not None:
+                a.plot(e.t, y2, "--", label="B")
             a.legend(loc="upper right")
         elif y2 is not None:
             a.plot(e.t, y1, color="0.6", lw=0.8, label="raw")

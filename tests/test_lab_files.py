@@ -722,8 +722,8 @@ def test_a_tdms_unit_that_contradicts_the_declared_one_is_refused(tmp_path, caps
 
 def test_a_tdms_unit_is_used_where_none_is_declared(tmp_path):
     ref = load_experiment(FORMATS / "tdms" / "osc-B-50Hz.toml")
-    e = load_experiment(_tdms_with_units(tmp_path / "", {"x_um": "mm"}, None))
-    np.testing.assert_allclose(e.xc_um, 1e3 * ref.xc_um, rtol=1e-12)
+    e = load_experiment(_tdms_with_units(tmp_path / "", {"x_um": "nm"}, None))
+    np.testing.assert_allclose(e.xc_um, 1e-3 * ref.xc_um, rtol=1e-12)  # (mm: beyond the rig)
     e = load_experiment(_tdms_with_units(tmp_path, {}, None))  # the file's "um"
     np.testing.assert_allclose(e.xc_um, ref.xc_um, rtol=1e-12)
 
