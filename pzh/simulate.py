@@ -8,6 +8,7 @@ IDAS restarts only at the grid points.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import sys
 import tempfile
@@ -109,26 +110,28 @@ def _check_drive(model: UnitModel, drive: Drive) -> None:
 
 @contextlib.contextmanager
 def native_stderr(lines: list[str]) -> Iterator[None]:
-    """Inside, what native code (SUNDIALS, CasADi) writes to the process's stderr is kept in
-    ``lines`` instead: IDAS prints "At t = ..., mxstep steps taken" there before it raises,
-    which would come before, and bury, the one line pzh gives. Python's own ``sys.stderr``
-    (a notebook's, pytest's) is left alone when it is not the process's fd 2."""
+    """Inside, what CasADi and SUNDIALS write to stderr is kept in ``lines`` instead: IDAS
+    prints "At t = ..., mxstep steps taken" before it raises, which would come before, and
+    bury, the one line pzh gives. CasADi's Python bindings write through ``sys.stderr``;
+    native code writing to the process's fd 2 is caught too."""
+    kept = io.StringIO()
     try:
         sys.stderr.flush()
         saved = os.dup(2)
     except (OSError, ValueError):  # no fd 2 to redirect
-        yield
-        return
-    with tempfile.TemporaryFile() as tmp:
-        os.dup2(tmp.fileno(), 2)
+        saved = None
+    with tempfile.TemporaryFile() as tmp, contextlib.redirect_stderr(kept):
+        if saved is not None:
+            os.dup2(tmp.fileno(), 2)
         try:
             yield
         finally:
-            os.dup2(saved, 2)
-            os.close(saved)
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
             tmp.seek(0)
-            lines.extend(line.strip(" ,") for line in
-                         tmp.read().decode(errors="replace").splitlines() if line.strip())
+            text = kept.getvalue() + tmp.read().decode(errors="replace")
+            lines.extend(line.strip(" ,") for line in text.splitlines() if line.strip())
 
 
 def idas_failure(exc: RuntimeError, lines: list[str]) -> str:

@@ -167,3 +167,19 @@ def test_an_output_on_a_symlink_is_written_through_it(tmp_path):
     link.symlink_to(target)
     write_text(link, "new")
     assert link.is_symlink() and target.read_text() == "new"
+
+
+def test_a_failed_idas_run_is_one_line_without_sundials_text(rig, model, capfd):
+    """IDAS prints "At t = ..., mxstep steps taken" on the process's stderr before it raises;
+    that text goes into pzh's one line (where the run stopped), not onto the terminal."""
+    from pzh.drives import triangular_charge
+    from pzh.simulate import SimulationError, SolverOptions, simulate
+    from pzh.valves import make_schedule
+
+    drive = triangular_charge(50, 6e-3, cycles=1, points_per_cycle=100)
+    with pytest.raises(SimulationError) as info:
+        simulate(model, drive, valves=make_schedule("one-sided-B", rig, 50, 0.02),
+                 solver=SolverOptions(method="idas", max_num_steps=3))
+    captured = capfd.readouterr()
+    assert "mxstep" not in captured.err and "At t" not in captured.err
+    assert "IDA_TOO_MUCH_WORK" in str(info.value) and "at t = " in str(info.value)
