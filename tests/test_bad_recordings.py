@@ -1,0 +1,448 @@
+"""Generated bad recordings: each is refused in one line, exit code 2, naming its place and a
+fix (the contract of ``tests/badinput.py``).
+
+Every case is a bundled good recording (the CSV of measurements/formats and a pumping test of
+measurements/caseII, written again as CSV, TDMS or MAT) with one thing changed the way a lab
+gets it wrong: a resample rate too low for the drive, one valve column mapped, a record
+shorter than a period, a time axis in another unit than declared, a displacement in another
+unit or beyond the vibrometer's range, valve commands that contradict the declared kind or
+pattern (or are mapped the wrong way round), a header naming another rig, channels at
+different rates, logical data for a measured signal, a unit that is not text, a recording
+named for another format. Beside them, the same changes reversed (or made consistently) load.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from badinput import Case, assert_refused
+
+from pzh.io import experiment_csv_text, load_experiment
+from pzh.recordings import write_mat, write_tdms
+
+ROOT = Path(__file__).resolve().parents[1]
+OSC = ROOT / "measurements" / "formats" / "csv" / "osc-B-50Hz"
+PUMP = ROOT / "measurements" / "caseII" / "offset25-BA-3Hz"
+UNITS = {"time_s": "s", "current_mA": "mA", "valve_A_V": "V", "valve_B_V": "V", "x_um": "um"}
+FORMATS = ("csv", "tdms", "mat")
+
+
+def _read(base: Path) -> tuple[dict[str, np.ndarray], dict[str, str], str]:
+    """A bundled CSV recording: its columns, its ``#`` metadata and its description."""
+    text = base.with_suffix(".csv").read_text()
+    meta = {}
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        k, _, v = line[1:].partition(":")
+        meta[k.strip()] = v.strip()
+    df = pd.read_csv(base.with_suffix(".csv"), comment="#")
+    return {c: df[c].to_numpy(float) for c in df.columns}, meta, \
+        base.with_suffix(".toml").read_text()
+
+
+class Recording:
+    """A recording to write in a format: columns, metadata, description (its CSV form)."""
+
+    def __init__(self, base: Path) -> None:
+        self.cols, self.meta, self.toml = _read(base)
+        self.name = base.name
+
+    def copy(self) -> Recording:
+        out = object.__new__(Recording)
+        out.cols = {k: v.copy() for k, v in self.cols.items()}
+        out.meta, out.toml, out.name = dict(self.meta), self.toml, self.name
+        return out
+
+    def write(self, folder: Path, fmt: str, suffix: str | None = None,
+              wf_time: float | None = None, units: dict[str, str] | None = None) -> Path:
+        """The recording as ``fmt`` in ``folder`` (named with ``suffix``, by default the
+        format's); with ``wf_time`` a TDMS file's time base is that wf_increment and the
+        description maps no time channel. Returns the description."""
+        folder.mkdir(parents=True, exist_ok=True)
+        suffix = suffix if suffix is not None else f".{fmt}"
+        data = folder / f"{self.name}{suffix}"
+        toml = self.toml.replace(f'csv = "{self.name}.csv"', f'file = "{data.name}"')
+        if fmt == "csv":
+            data.write_text(experiment_csv_text(self.cols, self.meta, "%.10g"))
+        elif fmt == "tdms":
+            cols = dict(self.cols)
+            if wf_time is not None:
+                cols.pop("time_s")
+                toml = "\n".join(line for line in toml.splitlines()
+                                 if not line.startswith("time ="))
+            rate = 1.0 / (wf_time or float(np.median(np.diff(self.cols["time_s"]))))
+            write_tdms(data, cols, {**UNITS, **(units or {})}, rate, self.meta)
+        else:
+            write_mat(data, self.cols, self.meta)
+        f = folder / f"{self.name}.toml"
+        f.write_text(toml)
+        return f
+
+
+def _case(entry: str, toml: Path, *names: str) -> Case:
+    return Case(entry, ("inspect", str(toml), "--plot", str(toml.with_suffix(".png"))),
+                (toml.name, *names))
+
+
+def _swap_mapping(toml: str) -> str:
+    return toml.replace('"valve_A_V"', '"@"').replace('"valve_B_V"', '"valve_A_V"') \
+        .replace('"@"', '"valve_B_V"')
+
+
+@pytest.fixture(scope="module")
+def bases() -> dict[str, Recording]:
+    return {"osc": Recording(OSC), "pump": Recording(PUMP)}
+
+
+# ------------------------------------------------------------------------------ the cases
+
+
+def _time_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
+    out = []
+    k = 0
+
+    def add(rec: Recording, fmt: str, *names: str, **kw) -> None:
+        nonlocal k
+        k += 1
+        out.append(_case(f"time axis {fmt}", rec.write(tmp / f"t{k}", fmt, **kw),
+                         rec.name + (".csv" if fmt == "csv" else f".{fmt}"), *names))
+
+    for fmt in FORMATS:
+        # 1. a resample rate too low for the drive
+        for kind, rates in (("osc", ("1 Hz", "100 Hz", "390 Hz")), ("pump", ("1 Hz", "20 Hz"))):
+            for rate in rates:
+                r = b[kind].copy()
+                r.toml += f'resample = "{rate}"\n'
+                add(r, fmt, "conditioning.resample")
+        # 3. less than one period of the drive
+        for kind, rows in (("osc", (11, 50, 150)), ("pump", (11, 300))):
+            for n in rows:
+                r = b[kind].copy()
+                r.cols = {c: v[:n] for c, v in r.cols.items()}
+                add(r, fmt)
+        # 4. a time axis in another unit than declared (the header's rate left out)
+        if fmt != "tdms":
+            for scale, unit in ((1e3, "s"), (1.0, "ms"), (1.0, "us"), (1.0, "min")):
+                r = b["osc"].copy()
+                r.meta.pop("sample_rate_Hz")
+                r.cols["time_s"] = r.cols["time_s"] * scale
+                r.toml = r.toml.replace('time_s", unit = "s"', f'time_s", unit = "{unit}"')
+                add(r, fmt, "columns.time")
+    for wf in (1.0, 0.1, 1e-7, 1e-8):  # a TDMS wf_increment of another unit
+        for kind in ("osc", "pump"):
+            r = b[kind].copy()
+            r.meta.pop("sample_rate_Hz")
+            add(r, "tdms", "wf_increment", wf_time=wf)
+    return out
+
+
+def _valve_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
+    out = []
+    k = 0
+
+    def add(rec: Recording, fmt: str, *names: str) -> None:
+        nonlocal k
+        k += 1
+        out.append(_case(f"valves {fmt}", rec.write(tmp / f"v{k}", fmt), *names))
+
+    for fmt in FORMATS:
+        # 2. one valve column mapped
+        for kind in ("osc", "pump"):
+            for v in ("A", "B"):
+                r = b[kind].copy()
+                r.toml = r.toml.replace(f'valve_{v} = {{ column = "valve_{v}_V", unit = "V" }}\n',
+                                        "")
+                add(r, fmt, f"valve_{v}")
+        # 7. the commands against a one-sided pattern
+        osc = b["osc"]
+        r = osc.copy()
+        r.toml = r.toml.replace('"one-sided-B"', '"one-sided-A"')
+        add(r, fmt, "experiment.pattern")
+        r = osc.copy()
+        r.cols["valve_A_V"] = r.cols["valve_B_V"].copy()  # both open
+        add(r, fmt, "valve_A_V")
+        r = osc.copy()
+        r.cols["valve_B_V"] = r.cols["valve_A_V"].copy()  # both closed
+        add(r, fmt, "valve_A_V")
+        r = osc.copy()
+        t = r.cols["time_s"]
+        r.cols["valve_A_V"] = np.where((t * 20) % 1 < 0.5, 6.0, -1.5)  # A switching, B open
+        add(r, fmt, "valve_A_V")
+        # 8. valve columns mapped the wrong way round
+        for kind in ("osc", "pump"):
+            r = b[kind].copy()
+            r.toml = _swap_mapping(r.toml)
+            add(r, fmt, "valve_A", "swap")
+        r = b["pump"].copy()  # an -AB test mapped the wrong way round
+        r.cols["valve_A_V"], r.cols["valve_B_V"] = r.cols["valve_B_V"], r.cols["valve_A_V"]
+        r.cols["x_um"] = -r.cols["x_um"]
+        r.toml = _swap_mapping(r.toml.replace('"offset25-BA"', '"offset25-AB"'))
+        add(r, fmt, "valve_A", "swap")
+        r = b["pump"].copy()  # the pattern declared the wrong way round
+        r.toml = r.toml.replace('"offset25-BA"', '"offset25-AB"')
+        add(r, fmt, "experiment.pattern")
+        # 9. the kind against the valves' activity
+        for pat in ("one-sided-B", "one-sided-A"):
+            r = b["pump"].copy()
+            r.toml = r.toml.replace('"pumping"', '"oscillation"').replace('"offset25-BA"',
+                                                                          f'"{pat}"')
+            add(r, fmt, "experiment.kind")
+        r = b["osc"].copy()
+        r.toml = r.toml.replace('"oscillation"', '"pumping"').replace('"one-sided-B"',
+                                                                     '"offset25-BA"')
+        add(r, fmt, "experiment.kind")
+    return out
+
+
+def _displacement_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
+    out = []
+    k = 0
+
+    def add(rec: Recording, fmt: str, *names: str) -> None:
+        nonlocal k
+        k += 1
+        out.append(_case(f"displacement {fmt}", rec.write(tmp / f"x{k}", fmt, units={
+            "x_um": ""}), "x_um", *names))  # (a TDMS unit stated would be refused beside it)
+
+    for fmt in FORMATS:
+        # 5. um data declared mm: beyond the rig's travel (and the vibrometer's range)
+        for kind in ("osc", "pump"):
+            for half in ("", '"2500 um"', '"100 mm"'):
+                r = b[kind].copy()
+                r.toml = r.toml.replace('column = "x_um", unit = "um"',
+                                        'column = "x_um", unit = "mm"')
+                r.toml = r.toml.replace('vibrometer_half_range = "2500 um"',
+                                        f"vibrometer_half_range = {half}" if half else "")
+                add(r, fmt, "columns.displacement.unit")
+        # 6. a signal beyond the vibrometer's declared range
+        for kind, halves in (("osc", ("1 um", "5 um", "20 um")), ("pump", ("50 um",))):
+            for half in halves:
+                r = b[kind].copy()
+                r.toml = r.toml.replace('"2500 um"', f'"{half}"')
+                add(r, fmt, "vibrometer_half_range")
+    return out
+
+
+def _file_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
+    from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
+    from scipy.io import savemat
+
+    out = []
+    k = 0
+
+    def folder() -> Path:
+        nonlocal k
+        k += 1
+        d = tmp / f"f{k}"
+        d.mkdir()
+        return d
+
+    # 10. a header naming another rig than experiment.rig
+    for fmt in FORMATS:
+        for kind, (stated, declared) in (("osc", ("nasser2000-single-ended", None)),
+                                         ("pump", (None, "nasser2000-single-ended"))):
+            r = b[kind].copy()
+            if stated:
+                r.meta["rig"] = stated
+            if declared:
+                r.toml = r.toml.replace('rig = "nasser2000-double-ended"', f'rig = "{declared}"')
+            out.append(_case(f"files rig {fmt}", r.write(folder(), fmt), "experiment.rig"))
+    # 11. TDMS channels at different rates
+    osc = b["osc"]
+    for factor, channel in ((2.0, "current_mA"), (10.0, "valve_B_V"), (0.5, "x_um"),
+                            (1.001, "current_mA")):
+        d = folder()
+        f = osc.write(d, "tdms", wf_time=1e-4)
+        with TdmsWriter(d / f"{osc.name}.tdms") as w:
+            objs = [RootObject(properties=dict(osc.meta)), GroupObject("DAQ")]
+            for name, v in osc.cols.items():
+                if name != "time_s":
+                    objs.append(ChannelObject("DAQ", name, v, properties={
+                        "unit_string": UNITS[name],
+                        "wf_increment": 1e-4 * (factor if name == channel else 1.0)}))
+            w.write_segment(objs)
+        out.append(_case("files", f, "wf_increment"))
+    # logical data for a measured signal (MAT and TDMS)
+    for fmt in ("mat", "tdms"):
+        for name in ("x_um", "current_mA"):
+            d = folder()
+            r = osc.copy()
+            f = r.write(d, fmt)
+            cols = {c: (v > np.median(v)) if c == name else v for c, v in r.cols.items()}
+            if fmt == "mat":
+                savemat(d / f"{r.name}.mat", {c: np.asarray(v).reshape(-1, 1)
+                                              for c, v in cols.items()}, format="5")
+            else:
+                with TdmsWriter(d / f"{r.name}.tdms") as w:
+                    w.write_segment([RootObject(), GroupObject("DAQ")] + [
+                        ChannelObject("DAQ", c, np.asarray(v), properties={
+                            "wf_increment": 1e-4}) for c, v in cols.items()])
+            out.append(_case("files", f, name))
+    # a MAT unit variable that is not text
+    for value in (3.0, 1, np.array([1.0, 2.0])):
+        d = folder()
+        f = osc.write(d, "mat")
+        savemat(d / f"{osc.name}.mat", {**{c: v.reshape(-1, 1) for c, v in osc.cols.items()},
+                                        "x_um_unit": value}, format="5")
+        out.append(_case("files", f, "x_um_unit"))
+    # 12. a TDMS or MAT file under another suffix
+    for fmt, suffix in (("tdms", ".dat"), ("tdms", ".txt"), ("tdms", ".csv"), ("tdms", ""),
+                        ("mat", ".dat"), ("mat", ".csv"), ("mat", ".tdms"), ("tdms", ".mat")):
+        d = folder()
+        real = osc.write(d, fmt)
+        toml = real.read_text().replace(f"{osc.name}.{fmt}", f"{osc.name}{suffix}")
+        if suffix in ("", ".dat", ".txt", ".csv"):
+            toml = toml.replace(f'file = "{osc.name}{suffix}"', f'csv = "{osc.name}{suffix}"')
+        (d / f"{osc.name}.{fmt}").rename(d / f"{osc.name}{suffix}")
+        real.write_text(toml)
+        out.append(_case("files", real, f"{osc.name}{suffix}"))
+    return out
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory, bases) -> list[Case]:
+    t = tmp_path_factory.mktemp("badrec")
+    out = []
+    for name, make in (("time", _time_cases), ("valves", _valve_cases),
+                       ("x", _displacement_cases), ("files", _file_cases)):
+        (t / name).mkdir()
+        out += make(t / name, bases)
+    return out
+
+
+def test_every_bad_recording_is_refused_in_one_line(cases, capsys):
+    """Every case: exit code 2, one line on stderr naming the file or key and the fix."""
+    per_entry: dict[str, int] = {}
+    for case in cases:
+        per_entry[case.entry.split()[0]] = per_entry.get(case.entry.split()[0], 0) + 1
+    assert len(cases) >= 60, len(cases)
+    assert min(per_entry.values()) >= 10, per_entry
+    assert_refused(cases, capsys)
+
+
+# ----------------------------------------------------------- the same changes, reversed
+
+
+def _good(tmp: Path, bases: dict[str, Recording]) -> list[tuple[str, Path]]:
+    """Recordings with each change made consistently (or undone): all must load."""
+    out = []
+
+    def add(label: str, rec: Recording, fmt: str, **kw) -> None:
+        out.append((label, rec.write(tmp / f"g{len(out)}", fmt, **kw)))
+
+    for fmt in FORMATS:
+        for kind in ("osc", "pump"):
+            add(f"{kind} as it is", bases[kind].copy(), fmt)
+        r = bases["osc"].copy()
+        r.toml += 'resample = "400 Hz"\n'  # the lowest rate usable at 50 Hz
+        add("resampled at 8 samples a period", r, fmt)
+        r = bases["osc"].copy()
+        r.cols = {c: v[:201] for c, v in r.cols.items()}  # one period and a sample
+        add("one period", r, fmt)
+        r = bases["osc"].copy()
+        r.meta.pop("sample_rate_Hz")
+        r.cols["time_s"] = r.cols["time_s"] * 1e3
+        r.toml = r.toml.replace('time_s", unit = "s"', 'time_s", unit = "ms"')
+        add("ms declared for ms", r, fmt, units={"time_s": "ms"})
+        for kind in ("osc", "pump"):
+            r = bases[kind].copy()
+            r.cols["x_um"] = r.cols["x_um"] / 1e3
+            r.toml = r.toml.replace('unit = "um" }', 'unit = "mm" }').replace(
+                '"2500 um"', '"2.5 mm"')
+            add(f"{kind} mm declared for mm", r, fmt, units={"x_um": "mm"})
+        r = bases["osc"].copy()
+        r.toml = r.toml.replace('"2500 um"', '"40 um"')  # just above the signal
+        add("half range above the signal", r, fmt)
+        for kind in ("osc", "pump"):
+            r = bases[kind].copy()  # columns swapped and the mapping swapped back
+            r.cols["valve_A_V"], r.cols["valve_B_V"] = r.cols["valve_B_V"], r.cols["valve_A_V"]
+            r.toml = _swap_mapping(r.toml)
+            add(f"{kind} swapped twice", r, fmt)
+        r = bases["pump"].copy()  # an -AB test as an -AB test
+        r.cols["valve_A_V"], r.cols["valve_B_V"] = r.cols["valve_B_V"], r.cols["valve_A_V"]
+        r.cols["x_um"] = -r.cols["x_um"]
+        r.toml = r.toml.replace('"offset25-BA"', '"offset25-AB"')
+        add("offset25-AB", r, fmt)
+        r = bases["osc"].copy()
+        r.cols["valve_A_V"], r.cols["valve_B_V"] = r.cols["valve_B_V"], r.cols["valve_A_V"]
+        r.toml = r.toml.replace('"one-sided-B"', '"one-sided-A"')
+        add("one-sided-A", r, fmt)
+        r = bases["pump"].copy()
+        r.meta["rig"] = "nasser2000-single-ended"
+        r.toml = r.toml.replace('rig = "nasser2000-double-ended"',
+                                'rig = "nasser2000-single-ended"')
+        add("the header's rig", r, fmt)
+        for kind in ("osc", "pump"):  # no valve columns: the pattern gives the valves
+            r = bases[kind].copy()
+            r.toml = "\n".join(line for line in r.toml.splitlines()
+                               if not line.startswith("valve_"))
+            add(f"{kind} without valve columns", r, fmt)
+    for kind in ("osc", "pump"):
+        add(f"{kind} TDMS time from wf_increment", bases[kind].copy(), "tdms",
+            wf_time=float(np.median(np.diff(bases[kind].cols["time_s"]))))
+    r = bases["osc"].copy()
+    d = tmp / "logic"
+    f = r.write(d, "mat")  # logical valve commands with their levels declared
+    from scipy.io import savemat
+
+    savemat(d / f"{r.name}.mat", {**{c: v.reshape(-1, 1) for c, v in r.cols.items()
+                                     if not c.startswith("valve")},
+                                  "valve_A_V": (r.cols["valve_A_V"] > 2).reshape(-1, 1),
+                                  "valve_B_V": (r.cols["valve_B_V"] > 2).reshape(-1, 1),
+                                  "x_um_unit": "um"}, format="5")
+    f.write_text(f.read_text() + 'open_level = "1 V"\nclosed_level = "0 V"\n')
+    out.append(("logical valve commands", f))
+    d = tmp / "dat"
+    f = r.write(d, "csv")
+    (d / f"{r.name}.csv").rename(d / f"{r.name}.dat")  # a CSV named .dat is a CSV
+    f.write_text(f.read_text().replace(f"{r.name}.csv", f"{r.name}.dat"))
+    out.append(("a CSV named .dat", f))
+    return out
+
+
+def test_the_changes_reversed_load(tmp_path, bases):
+    """Each check can fail: the good recording with the same change made consistently (a
+    unit declared as written, a pattern as the commands show, a rate of 8 samples a period,
+    a record of one period) loads in every format."""
+    bad = []
+    for label, f in _good(tmp_path, bases):
+        try:
+            load_experiment(f)
+        except Exception as exc:  # noqa: BLE001 (collected, to name every one)
+            bad.append(f"{label} ({f.parent.name}/{f.name}): {exc}")
+    assert not bad, "\n".join(bad)
+
+
+def test_a_rig_file_named_otherwise_than_the_header_is_a_warning(tmp_path, bases, capsys):
+    """A rig file (possibly derived from the header's rig) is warned of in one line, not
+    refused."""
+    from pzh.cli import main
+
+    rig = tmp_path / "bench.toml"
+    rig.write_text('base = "nasser2000-double-ended"\nname = "bench"\n')
+    r = bases["osc"].copy()
+    r.toml = r.toml.replace('rig = "nasser2000-double-ended"', 'rig = "../bench.toml"')
+    f = r.write(tmp_path / "rec", "csv")
+    with pytest.warns(UserWarning) as said:
+        assert main(["inspect", str(f), "--plot", str(tmp_path / "p.png")]) == 0
+    rigs = [str(w.message) for w in said if "says rig:" in str(w.message)]
+    assert len(rigs) == 1 and "rig: nasser2000-double-ended" in rigs[0], rigs
+    assert "\n" not in rigs[0] and "error" not in capsys.readouterr().err
+
+
+def test_every_bundled_experiment_description_loads():
+    """The good data stay good: every experiment description under measurements/ loads."""
+    files = sorted(p for p in (ROOT / "measurements").rglob("*.toml")
+                   if "[experiment]" in p.read_text())
+    assert len(files) > 100
+    bad = []
+    for f in files:
+        try:
+            load_experiment(f)
+        except Exception as exc:  # noqa: BLE001
+            bad.append(f"{f.relative_to(ROOT)}: {exc}")
+    assert not bad, "\n".join(bad)
