@@ -457,7 +457,8 @@ def _displacement_fits(x_raw: np.ndarray, x: np.ndarray, half_range: float | Non
             f"{recording}, column {column!r}: the displacement spans {span * 1e3:.4g} mm peak "
             f"to peak read in {unit!r}, beyond what rig {rig.name} can travel in this {kind} "
             f"test ({limit * 1e3:.3g} mm: {why}); check columns.displacement.unit (the numbers "
-            "may be in um)")
+            "may be in um)" + (", or experiment.kind if it is a pumping test"
+                               if kind == "oscillation" else ""))
 
 
 def _valve_state(windows: list[tuple[float, float]], t0: float, t1: float) -> str:
@@ -864,9 +865,7 @@ def load_experiment(path: str | Path) -> Experiment:
                 src, positive=True)
         x, n = cond.unwrap_range(x, hr)
         report.append(f"vibrometer wrap of +-{hr * 1e6:g} um undone at {n} jump(s)")
-    _displacement_fits(sig["displacement"], x, hr, conf.get("vibrometer_half_range"), rig_obj,
-                       kind, freq, float(t[-1] - t[0]), csv, roles["displacement"][0],
-                       cols["displacement"].get("unit"))
+    x_unwrapped = x
     if "lowpass" in conf:
         fc = _q(conf["lowpass"], "frequency", "conditioning.lowpass", src, positive=True)
         try:
@@ -922,6 +921,10 @@ def load_experiment(path: str | Path) -> Experiment:
         report.append(f"valve commands not recorded: {pattern.name} at {freq:g} Hz from "
                       "experiment.pattern, the first sample taken as the start of a drive "
                       "period (the stack's push)")
+    # (after the commands: the rig's travel in a test depends on its kind)
+    _displacement_fits(sig["displacement"], x_unwrapped, hr, conf.get("vibrometer_half_range"),
+                       rig_obj, kind, freq, float(t[-1] - t[0]), csv, roles["displacement"][0],
+                       cols["displacement"].get("unit"))
     pressures = {k[len(PRESSURE_PREFIX):]: v for k, v in sig.items()
                  if k.startswith(PRESSURE_PREFIX)}
     commanded = _commanded_drive(spec.get("drive"), freq, src)
