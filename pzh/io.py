@@ -567,11 +567,12 @@ def _commands_fit(windows: dict[str, list[tuple[float, float]]], t: np.ndarray, 
                           f"wrong way round, {swap})")
 
 
-def _rig_agrees(meta: dict[str, str], rig_ref: str, src: Path, recording: Path) -> None:
+def _rig_agrees(meta: dict[str, str], rig_ref: str, rig_name: str, src: Path,
+                recording: Path) -> None:
     """The rig a recording's metadata names (``rig``: a CSV's ``# rig:`` line, a TDMS or
-    MAT property) against ``experiment.rig``. Two different built-in rigs are a
-    contradiction and refused; a rig file whose name (or file name) is not the stated one
-    is warned of, as the file may be derived from it."""
+    MAT property) against ``experiment.rig`` (``rig_name``: the loaded rig's name). Two
+    different built-in rigs are a contradiction and refused; a rig file whose name (or file
+    name) is not the stated one is warned of, as the file may be derived from it."""
     from pzh.rig import builtin_rigs
 
     stated = str(meta.get("rig", "")).strip()
@@ -586,7 +587,7 @@ def _rig_agrees(meta: dict[str, str], rig_ref: str, src: Path, recording: Path) 
                 f"{src}: experiment.rig = {rig_ref!r}, but the header of {recording.name} "
                 f"says rig: {stated}; set experiment.rig = \"{stated}\" if the recording was "
                 "made on it, or correct the file's header")
-    elif stated in (load_rig(rig_ref).name, Path(rig_ref).stem, Path(rig_ref).name):
+    elif stated in (rig_name, Path(rig_ref).stem, Path(rig_ref).name):
         return
     warnings.warn(f"{src}: experiment.rig = {rig_ref!r}, but the header of {recording.name} "
                   f"says rig: {stated}; check that the recording was made on this rig",
@@ -767,7 +768,7 @@ def load_experiment(path: str | Path) -> Experiment:
         rig_obj = load_rig(rig)
     except RigError as exc:
         raise ExperimentError(f"{src}: experiment.rig: {exc}") from None
-    _rig_agrees(meta, rig, src, csv)
+    _rig_agrees(meta, rig, rig_obj.name, src, csv)
 
     # gaps
     gaps = conf.get("gaps", "error")
