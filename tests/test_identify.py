@@ -84,6 +84,22 @@ def test_modal_jacobian_of_a_one_sided_test_matches_the_variational_equations(tm
     assert not J[:, 3].any() and not J_ref[:, 3].any()  # the valves do not move
 
 
+def _trace(model, pe, values: dict, solver: SolverOptions) -> np.ndarray:
+    """x_c [um] at an experiment's fit samples by a plain simulation (no directions beside
+    it): the drive and valve schedule at ``values``, as the fit makes them."""
+    from pzh.identify.experiments import _drive, _schedule
+    from pzh.simulate import simulate
+    from pzh.valves import TIMING_PARAMS
+
+    res = simulate(model, _drive(model, pe, values),
+                   valves=_schedule(model, pe, {k: v for k, v in values.items()
+                                                if k in TIMING_PARAMS}),
+                   params={k: v for k, v in values.items() if k in model.p_names},
+                   solver=solver)
+    rows = np.searchsorted(res.t, pe.t - 1e-12)
+    return res.xc_um[rows]
+
+
 def test_drive_parameters_jacobian_matches_central_differences(tmp_path):
     """The directions of a drive's gain, delay and amplifier lag (a lagged square current,
     0.2 ms, fitted from its current) in both paths, the modal integrator's central
@@ -127,8 +143,7 @@ def test_drive_parameters_jacobian_matches_central_differences(tmp_path):
             vp, vm = dict(vals), dict(vals)
             vp[n] += steps[n]
             vm[n] -= steps[n]
-            yp, _ = experiment_function(m, pe, names, vp, tight)(np.array([vp[k] for k in names]))
-            ym, _ = experiment_function(m, pe, names, vm, tight)(np.array([vm[k] for k in names]))
+            yp, ym = _trace(m, pe, vp, tight), _trace(m, pe, vm, tight)
             fd = (yp - ym) / (2 * steps[n])
             scale = np.abs(fd).max()
             assert scale > 0
