@@ -15,7 +15,9 @@ import types
 import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, TypeAdapter, ValidationError
+
+from pzh.errors import InputError
 
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A finite number (TOML's ``nan`` and ``inf`` are refused here)."""
@@ -29,6 +31,18 @@ GridPoints = Annotated[int, Field(strict=True, ge=4, multiple_of=2)]
 """Points per drive cycle: even (the drive's corners are grid points), at least 4."""
 GainSD = Annotated[float, Field(strict=True, ge=0.0, lt=0.2, allow_inf_nan=False)]
 """A drive level's relative standard deviation, in [0, 0.2)."""
+MAX_MULTISTART = 1000
+"""The most extra starts of a fit (each is a whole fit: more is a global search, which
+``solver.time_budget`` bounds better)."""
+MAX_JOBS = 1024
+"""The most worker processes a command may ask for."""
+Multistart = Annotated[int, Field(strict=True, ge=0, le=MAX_MULTISTART)]
+"""Extra Latin-hypercube starts of a fit, 0 (none) to ``MAX_MULTISTART``."""
+Profile = Annotated[int, Field(strict=True, ge=0)]
+"""Parameters to profile, 0 (none) to the number of the fit's free parameters (checked where
+that number is known, :func:`check_fit_option`)."""
+Jobs = Annotated[int, Field(strict=True, ge=0, le=MAX_JOBS)]
+"""Worker processes: 0 is every core, 1 serial in this process."""
 
 
 class _Table(BaseModel):
@@ -129,9 +143,9 @@ class PriorEntry(_Table):
 
 class SolverTable(_Table):
     max_nfev: Count | None = None
-    multistart: CountNN | None = None
+    multistart: Multistart | None = None
     seed: CountNN | None = None
-    profile: CountNN | None = None
+    profile: Profile | None = None
     time_budget: Value | None = None
 
 
@@ -184,6 +198,42 @@ class SweepFile(_Table):
     log: dict[str, StrictBool] | None = None
 
 
+# ------------------------------------------------------------- one option of a fit
+
+FIT_OPTIONS: dict[str, tuple[Any, int, int | None, str]] = {
+    "multistart": (Multistart, 0, MAX_MULTISTART, "extra Latin-hypercube starts"),
+    "profile": (Profile, 0, None, "parameters to profile, the worst-determined first"),
+    "jobs": (Jobs, 0, MAX_JOBS, "worker processes, 0 for every core, 1 serial"),
+    "max_nfev": (Count, 1, None, "evaluations of the model per start"),
+    "seed": (CountNN, 0, None, "the seed of the extra starts"),
+}
+"""The options a fit takes from its spec's ``[solver]`` and from the command line alike:
+the type, its range and what the number is."""
+
+
+def check_fit_option(key: str, value: Any, source: str, free: int | None = None) -> int:
+    """``value`` of the fit option ``key`` (``multistart``, ``profile``, ``jobs``,
+    ``max_nfev``, ``seed``) checked against the range the spec declares for it, and
+    returned. ``source`` names it in the message (``"--profile"``, ``"FILE: solver.profile"``);
+    ``free``, the number of the fit's free parameters, caps ``profile``. Raises
+    :class:`pzh.errors.InputError` in one line."""
+    typ, low, high, what = FIT_OPTIONS[key]
+    if key == "profile" and free is not None:
+        high = free
+    span = f"from {low} to {high}" if high is not None else f"{low} or more"
+    try:
+        out = TypeAdapter(typ).validate_python(value)
+    except ValidationError:
+        raise InputError(f"{source} = {value!r}: give a whole number {span} ({what})") \
+            from None
+    if high is not None and out > high:
+        if key == "profile":
+            raise InputError(f"{source} = {out}: the fit has {free} free parameter(s) to "
+                             f"profile; give a whole number {span} ({what})")
+        raise InputError(f"{source} = {out}: give a whole number {span} ({what})")
+    return int(out)
+
+
 # --------------------------------------------------------------------------- checks
 
 
@@ -227,6 +277,8 @@ def describe(model: type[BaseModel], err: dict) -> str:
         return f"{key}: must be a table, e.g. [{key}] with its keys below it (got {got!r})"
     if err["type"] == "finite_number":
         return f"{key}: must be a finite number (got {got!r})"
+    if err["type"] in ("int_type", "int_from_float", "int_parsing"):
+        return f"{key}: give a whole number, e.g. {key.rsplit('.', 1)[-1]} = 3 (got {got!r})"
     return f"{key}: {msg} (got {got!r})"
 
 

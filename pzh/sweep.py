@@ -147,8 +147,9 @@ def _checked(name: str, value: Any, src: str, rig: str) -> float:
     if known(name):
         try:
             return check_parameter(name, value, f"{src}: parameters")
-        except ParameterError as exc:
-            raise SweepError(str(exc)) from None
+        except ParameterError as exc:  # named as the file writes it: parameters.KEY
+            raise SweepError(str(exc).replace(f"{src}: parameters: {name}",
+                                              f"{where}", 1)) from None
     from pzh.rig import RigError, load_rig
 
     try:

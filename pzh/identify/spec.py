@@ -27,8 +27,8 @@ from pzh.identify.summaries import SummaryTest, Target, check_metric
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.model import build_model
 from pzh.parameters import ParameterError, check_parameter
-from pzh.rig import DEFAULT_RIG, RigError, load_rig, rig_identity, rig_reference
-from pzh.schema import FitFile, check
+from pzh.rig import DEFAULT_RIG, Rig, RigError, load_rig, rig_identity, rig_reference
+from pzh.schema import FitFile, check, check_fit_option
 from pzh.tomlfile import read_toml
 from pzh.valves import TIMING_PARAMS, PatternError
 
@@ -179,21 +179,34 @@ def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
                           int(e.get("points_per_cycle", 100)), drive, gain_sd)
 
 
-def _summary_entry(e: dict, where: str, src: Path) -> SummaryTest:
-    """One ``[[summaries]]`` entry: the test as a table states it and its targets."""
+def _summary_entry(e: dict, where: str, src: Path, rig: Rig) -> SummaryTest:
+    """One ``[[summaries]]`` entry: the test as a table states it and its targets; its
+    triangular charge is checked as every such request is (:func:`pzh.drives.check_request`)."""
+    from pzh.drives import check_request
     from pzh.valves import parse_pattern
 
     for key in ("name", "pattern", "frequency", "targets"):
         if key not in e:
             raise SpecError(f"{src}: {where}.{key} is required")
     try:
-        parse_pattern(str(e["pattern"]))
+        pattern = parse_pattern(str(e["pattern"]))
     except PatternError as exc:
         raise SpecError(f"{src}: {where}.pattern: {exc}") from None
     freq = _q(e["frequency"], "frequency", f"{where}.frequency", src)
     charge = _q(e.get("charge", "6.5 mC"), "charge", f"{where}.charge", src)
     if not (freq > 0 and charge > 0):
         raise SpecError(f"{src}: {where}: frequency and charge must be > 0")
+    keys = {"amplitude": "charge", "freq": "frequency", "cycles": "cycles",
+            "points_per_cycle": "points_per_cycle",
+            "transition_time": "frequency with the rig's valves.transition_time"}
+    try:
+        check_request(rig.stack, charge, freq, cycles=int(e.get("cycles", 4)),
+                      points_per_cycle=int(e.get("points_per_cycle", 200)),
+                      name=lambda k: f"{src}: {where}.{keys[k]}",
+                      transition_time=rig.valves.transition_time if pattern.is_pumping
+                      else None)
+    except InputError as exc:
+        raise SpecError(str(exc)) from None
     targets = []
     if not isinstance(e["targets"], dict) or not e["targets"]:
         raise SpecError(f"{src}: {where}.targets: give at least one, e.g. targets = "
@@ -244,11 +257,12 @@ def load_spec(path: str | Path) -> FitSpec:
     fit = raw.get("fit", {})
     try:
         rig = rig_reference(fit.get("rig", DEFAULT_RIG), src)
-        rig_id = rig_identity(load_rig(rig))
+        the_rig = load_rig(rig)
+        rig_id = rig_identity(the_rig)
     except RigError as exc:
         raise SpecError(f"{src}: fit.rig: {exc}") from None
     exps = raw.get("experiments", [])
-    summaries = [_summary_entry(e, f"summaries[{i}]", src)
+    summaries = [_summary_entry(e, f"summaries[{i}]", src, the_rig)
                  for i, e in enumerate(raw.get("summaries", []))]
     if not exps and not summaries:
         raise SpecError(f"{src}: no [[experiments]] and no [[summaries]]; give at least one "
@@ -256,7 +270,8 @@ def load_spec(path: str | Path) -> FitSpec:
     especs = [_experiment_entry(e, f"experiments[{i}]", src) for i, e in enumerate(exps)]
     vspecs = [replace(_experiment_entry(e, f"validation[{i}]", src), drive_gain_sd=0.0)
               for i, e in enumerate(raw.get("validation", []))]
-    model = build_model(load_rig(rig))
+    _held_out(especs, vspecs, src)
+    model = build_model(the_rig)
     allowed = set(model.p_names) | set(TIMING_PARAMS)
     params = raw.get("parameters", {})
     if not params:
@@ -322,6 +337,7 @@ def load_spec(path: str | Path) -> FitSpec:
                 raise SpecError(f"{src}: {table}[{i}] ({e.path.name}) has no "
                                 "experiment.frequency")
             if e.window is not None:
+                _window_in_record(e, ex, f"{src}: {table}[{i}]")
                 a, b = max(e.window[0], float(ex.t[0])), min(e.window[1], float(ex.t[-1]))
                 if not b - a >= 1.0 / ex.freq:
                     raise SpecError(
@@ -355,7 +371,39 @@ def load_spec(path: str | Path) -> FitSpec:
             name, sd = drive_delay_name(e.path), e.drive_delay_sd
             spec.free.append(FreeParameter(name, 0.0, -10 * sd, 10 * sd, "linear"))
             spec.priors[name] = (0.0, sd)
+    try:
+        check_fit_option("profile", spec.profile, f"{src}: solver.profile", free=len(spec.free))
+    except InputError as exc:
+        raise SpecError(str(exc)) from None
     return spec
+
+
+def _held_out(train: list[ExperimentSpec], held: list[ExperimentSpec], src: Path) -> None:
+    """Refuse a validation test that is also one the fit uses (the same file, windows that
+    overlap): its prediction would not be a test of the fitted model."""
+    def span(e: ExperimentSpec) -> tuple[float, float]:
+        return e.window if e.window is not None else (-math.inf, math.inf)
+
+    for j, v in enumerate(held):
+        for i, e in enumerate(train):
+            (a0, b0), (a1, b1) = span(e), span(v)
+            if v.path == e.path and a0 < b1 and a1 < b0:
+                raise SpecError(
+                    f"{src}: validation[{j}] ({v.path.name}) is also experiments[{i}], a test "
+                    "the fit uses; a validation test must be held out: remove it from one of "
+                    "the two (or give them windows that do not overlap)")
+
+
+def _window_in_record(e: ExperimentSpec, ex: Experiment, where: str) -> None:
+    """Refuse a window that starts before the record or ends after it (one sample's
+    tolerance): the fit would silently use less than it says."""
+    t0, t1 = float(ex.t[0]), float(ex.t[-1])
+    tol = 1.0 / float(ex.rate) if ex.rate else 0.0
+    a, b = e.window
+    if a < t0 - tol or b > t1 + tol:
+        side = f"starts at {a:g} s, before" if a < t0 - tol else f"ends at {b:g} s, after"
+        raise SpecError(f"{where}.window {side} the record of {e.path.name}, {t0:g}-{t1:g} s; "
+                        f"give a window inside it, e.g. window = [\"{t0:g} s\", \"{t1:g} s\"]")
 
 
 def _valve_phase(est: DriveEstimate, ex: Experiment, phase: str, where: str
