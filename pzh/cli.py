@@ -19,6 +19,7 @@ from pathlib import Path
 
 from pzh.identify.spec import DRIVES
 from pzh.rig import DEFAULT_RIG, Rig, RigError, builtin_rigs, load_rig, parse_set
+from pzh.schema import MAX_JOBS, MAX_MULTISTART
 from pzh.units import UnitError, parse_quantity
 
 
@@ -814,6 +815,7 @@ def _default_spec() -> Path:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     from pzh.identify import SpecError, fit, load_spec, write_report, write_result
+    from pzh.schema import check_fit_option
 
     spec_path = Path(args.spec) if args.spec else _default_spec()
     try:
@@ -821,9 +823,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
     except SpecError as exc:
         raise RigError(str(exc)) from None
     if args.multistart is not None:
-        spec.multistart = args.multistart
+        spec.multistart = check_fit_option("multistart", args.multistart, "--multistart")
     if args.profile is not None:
-        spec.profile = args.profile
+        spec.profile = check_fit_option("profile", args.profile, "--profile",
+                                        free=len(spec.free))
     print(f"fit {spec.name}: {len(spec.experiments)} experiment(s) on {spec.rig}, "
           f"{len(spec.free)} free parameter(s): {', '.join(p.name for p in spec.free)}")
     drives = [(e.path.stem, e.drive_estimate) for e in spec.experiments + spec.validation
@@ -1179,11 +1182,11 @@ def build_parser() -> argparse.ArgumentParser:
                                     "bundled case-II set)")
     ft.add_argument("spec", nargs="?", default=None, help="fit specification (TOML)")
     ft.add_argument("--out", default=None, help="result folder (out/fit-NAME)")
-    ft.add_argument("--multistart", type=_whole(0, 1000, 8), default=None,
+    ft.add_argument("--multistart", type=_whole(0, MAX_MULTISTART, 8), default=None,
                     help="extra starts from a seeded Latin hypercube")
     ft.add_argument("--profile", type=_whole(0, 100, 3), default=None, metavar="K",
                     help="profile likelihood for the K worst-determined parameters")
-    ft.add_argument("--jobs", type=_whole(0, 1024, 2), default=0,
+    ft.add_argument("--jobs", type=_whole(0, MAX_JOBS, 2), default=0,
                     help="worker processes simulating experiments in parallel (default 0: "
                          "all cores; 1: serial, in this process)")
     ft.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -1227,7 +1230,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="local processes (default), a dask LocalCluster, or in-process")
     sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="address of a running dask scheduler (implies --backend dask)")
-    sw.add_argument("--jobs", type=_whole(0, 1024, 2), default=0,
+    sw.add_argument("--jobs", type=_whole(0, MAX_JOBS, 2), default=0,
                     help="worker processes (default 0: all cores; 1: serial)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
