@@ -275,17 +275,13 @@ def _covariance_result(path: str) -> None:
 def _known_names(values: dict, source: str, args: argparse.Namespace) -> None:
     """Every name of ``values`` a parameter of the command's rig (its air and loss groups,
     the scalar parameters, the valve timing), else refused naming ``source``."""
-    from pzh.model import SCALAR_PARAMETERS
+    from pzh.model import parameter_defaults
     from pzh.valves import TIMING_PARAMS
 
     with warnings.catch_warnings():  # (the rig's own warnings come where it is used)
         warnings.simplefilter("ignore")
         rig = load_rig(_rig_source(args) if hasattr(args, "rig") else DEFAULT_RIG)
-    groups = rig.groups()
-    names = (["fluid.viscosity", "fluid.density", "fluid.bulk_modulus"]
-             + [f"air.{g}" for g in groups] + [f"loss.{g}" for g in groups]
-             + [f"{sec}.{n}" for sec, ns in SCALAR_PARAMETERS.items() for n in ns]
-             + list(TIMING_PARAMS))
+    names = list(parameter_defaults(rig)) + list(TIMING_PARAMS)
     unknown = [k for k in values if k not in names]
     if unknown:
         raise RigError(f"{source}: {unknown[0]!r} is not a parameter of rig {rig.name}; use one "

@@ -67,6 +67,21 @@ SCALAR_PARAMETERS: dict[str, tuple[str, ...]] = {
 }
 
 
+def parameter_defaults(rig: Rig) -> dict[str, float]:
+    """The model's parameters of ``rig`` by name, in the order of :attr:`UnitModel.p_names`,
+    with the rig's values: the fluid's viscosity, density and bulk modulus, each component
+    group's air fraction and loss multiplier, the scalar parameters. The one list of them
+    (a fit spec, a sweep and ``--param`` check names against it without building a model)."""
+    out = {"fluid.viscosity": rig.fluid.viscosity, "fluid.density": rig.fluid.density,
+           "fluid.bulk_modulus": rig.fluid.bulk_modulus}
+    groups = rig.groups()
+    out.update({f"air.{g}": rig.group_air_fraction(g) for g in groups})
+    out.update({f"loss.{g}": 1.0 for g in groups})
+    out.update({f"{section}.{name}": float(getattr(getattr(rig, section), name))
+                for section, names in SCALAR_PARAMETERS.items() for name in names})
+    return out
+
+
 INPUT_ROWS = ("rate", "a_A", "b_A", "a_B", "b_B")
 """The model's inputs: the drive rate (charge or voltage per second) and each valve's
 opening ``s = a + b t`` on the current interval."""
@@ -229,18 +244,9 @@ def build_model(rig: Rig, options: ModelOptions | None = None) -> UnitModel:
     control = opts.control or rig.stack.control
     unsteady = (opts.line_friction or rig.fluid.line_friction) == "unsteady"
     net = build_network(rig, lump_factor=opts.lump_factor)
-    groups = rig.groups()
 
     # ------------------------------------------------------------ parameters
-    pdef: list[tuple[str, float]] = [
-        ("fluid.viscosity", rig.fluid.viscosity),
-        ("fluid.density", rig.fluid.density),
-        ("fluid.bulk_modulus", rig.fluid.bulk_modulus),
-    ]
-    pdef += [(f"air.{g}", rig.group_air_fraction(g)) for g in groups]
-    pdef += [(f"loss.{g}", 1.0) for g in groups]
-    pdef += [(f"{section}.{name}", float(getattr(getattr(rig, section), name)))
-             for section, names in SCALAR_PARAMETERS.items() for name in names]
+    pdef = list(parameter_defaults(rig).items())
     p_names = [n for n, _ in pdef]
     p_default = np.array([v for _, v in pdef], dtype=float)
     P = ca.SX.sym("p", len(pdef))

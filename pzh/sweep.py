@@ -171,11 +171,10 @@ def _rig_keys(rig_name: str) -> set[str]:
 
 @functools.lru_cache(maxsize=8)
 def _parameter_names(rig_name: str) -> tuple[frozenset[str], frozenset[str]]:
-    from pzh.predict import pumping_model
+    from pzh.model import parameter_defaults
     from pzh.rig import load_rig, settable_keys
 
-    model = pumping_model(load_rig(rig_name))
-    return frozenset(model.p_names), frozenset(settable_keys())
+    return frozenset(parameter_defaults(load_rig(rig_name))), frozenset(settable_keys())
 
 
 def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:

@@ -3,6 +3,7 @@
 import tomllib
 from importlib import resources
 
+import numpy as np
 import pytest
 
 from pzh.network import build_network
@@ -133,3 +134,16 @@ def test_fitting_geometry_takes_loss_factor_from_fluids(tmp_path):
     s = rig.paths[1].components[3].segments[0]
     K = bend_rounded(Di=1.7526e-3, angle=90.0, rc=10e-3, Re=1800)
     assert s.total_ld(1800) == pytest.approx(K / (64 / 1800))
+
+
+def test_parameter_names_without_a_model_are_the_models():
+    """The parameter list a spec, a sweep and --param check names against is the model's
+    own, in its order, with the rig's values (its defaults), for every built-in rig."""
+    from pzh.model import build_model, parameter_defaults
+
+    for name in builtin_rigs():
+        rig = load_rig(name)
+        m = build_model(rig)
+        d = parameter_defaults(rig)
+        assert list(d) == m.p_names, name
+        assert np.allclose(list(d.values()), m.p_default), name

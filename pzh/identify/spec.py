@@ -25,7 +25,7 @@ from pzh.amplifier import (
 from pzh.errors import InputError
 from pzh.identify.summaries import SummaryTest, Target, check_metric
 from pzh.io import Experiment, ExperimentError, load_experiment
-from pzh.model import build_model
+from pzh.model import parameter_defaults
 from pzh.parameters import ParameterError, check_parameter
 from pzh.rig import DEFAULT_RIG, Rig, RigError, load_rig, rig_identity, rig_reference
 from pzh.schema import FitFile, check, check_fit_option
@@ -271,8 +271,7 @@ def load_spec(path: str | Path) -> FitSpec:
     vspecs = [replace(_experiment_entry(e, f"validation[{i}]", src), drive_gain_sd=0.0)
               for i, e in enumerate(raw.get("validation", []))]
     _held_out(especs, vspecs, src)
-    model = build_model(the_rig)
-    allowed = set(model.p_names) | set(TIMING_PARAMS)
+    allowed = set(parameter_defaults(the_rig)) | set(TIMING_PARAMS)
     params = raw.get("parameters", {})
     if not params:
         raise SpecError(f"{src}: [parameters] is empty; free at least one parameter")
