@@ -463,13 +463,14 @@ def _displacement_fits(x_raw: np.ndarray, x: np.ndarray, half_range: float | Non
 
 def _valve_state(windows: list[tuple[float, float]], t0: float, t1: float) -> str:
     """What a valve's thresholded command does over a record ``[t0, t1]``: ``"switching"``
-    (it opens and closes inside the record: two edges or more), else ``"open"`` (open for
-    most of it) or ``"closed"``."""
+    (it opens and closes inside the record, two edges or more; or one edge between states
+    it holds for 10 % of the record at least, as in a pumping record of one period), else
+    ``"open"`` (open for most of it) or ``"closed"``."""
     edges = sum(a > t0 for a, _ in windows) + sum(b < t1 for _, b in windows)
-    if edges >= 2:
+    held = sum(max(0.0, min(b, t1) - max(a, t0)) for a, b in windows) / (t1 - t0)
+    if edges >= 2 or (edges == 1 and 0.1 < held < 0.9):
         return "switching"
-    held = sum(max(0.0, min(b, t1) - max(a, t0)) for a, b in windows)
-    return "open" if held >= 0.5 * (t1 - t0) else "closed"
+    return "open" if held >= 0.5 else "closed"
 
 
 def _swapped(pattern: Pattern) -> str:
@@ -485,12 +486,16 @@ def _swapped(pattern: Pattern) -> str:
 
 
 def _push_contrast(windows: dict[str, list[tuple[float, float]]], t: np.ndarray,
-                   drive: np.ndarray) -> float:
+                   drive: np.ndarray, period: float) -> float:
     """How much more the drive rises while valve A is open than while B is (the mean change
-    of the drive over each valve's windows, A's less B's, over its peak-to-peak): about +1
-    where A is open while the stack pushes and B while it pulls (an -AB pattern), -1 the
-    other way. Noise on a current integrated to charge averages out."""
-    span = float(np.ptp(drive)) or 1.0
+    of the drive over each valve's windows, A's less B's, over its median peak-to-peak in a
+    ``period``): about +1 where A is open while the stack pushes and B while it pulls (an
+    offset25-AB pattern), -1 the other way. Noise on a current integrated to charge
+    averages out."""
+    n = max(1, int((t[-1] - t[0]) / period))
+    spans = [np.ptp(drive[(t >= t[0] + k * period) & (t <= t[0] + (k + 1) * period)])
+             for k in range(n)]
+    span = float(np.median(spans)) or 1.0
     mean = {}
     for v in ("A", "B"):
         rises = [np.interp(min(b, t[-1]), t, drive) - np.interp(max(a, t[0]), t, drive)
@@ -547,9 +552,12 @@ def _commands_fit(windows: dict[str, list[tuple[float, float]]], t: np.ndarray, 
         return
     period = np.linspace(0.0, 1.0, 2001)
     ideal = cond.triangle(period)
-    declared = _push_contrast({v: list(w) for v, w in pattern.windows.items()}, period, ideal)
-    recorded = _push_contrast(windows, t, drive)
-    if abs(declared) < 0.2 or abs(recorded) < 0.2 or declared * recorded > 0:
+    declared = _push_contrast({v: list(w) for v, w in pattern.windows.items()}, period, ideal,
+                              1.0)
+    recorded = _push_contrast(windows, t, drive, 1.0 / freq)
+    # (commands shifted against the drive by less than half a period weaken the contrast;
+    # the pattern with A and B exchanged reverses it)
+    if abs(declared) < 0.2 or recorded / declared > -0.65:
         return
     other = _swapped(pattern)
     pushing = "A" if recorded > 0 else "B"

@@ -185,10 +185,12 @@ def test_bad_specs_fail_before_simulating(tmp_path, pump_exp):
     with pytest.raises(SpecError, match="no such experiment description"):
         load_spec(spec('"air.pipe_A" = { guess = 0.01, min = 0.001, max = 0.1 }',
                        exp=str(tmp_path / "missing.toml")))
-    other = tmp_path / "other.toml"
+    other = tmp_path / "other.toml"  # (its header names its rig too)
+    (tmp_path / "other.csv").write_text((pump_exp.parent / "p.csv").read_text().replace(
+        "# rig: nasser2000-double-ended", "# rig: nasser2000-single-ended"))
     other.write_text(pump_exp.read_text().replace('rig = "nasser2000-double-ended"',
                                                   'rig = "nasser2000-single-ended"')
-                     .replace('csv = "p.csv"', f'csv = "{pump_exp.parent / "p.csv"}"'))
+                     .replace('csv = "p.csv"', 'csv = "other.csv"'))
     with pytest.raises(SpecError, match="one fit is one rig"):
         load_spec(spec('"air.pipe_A" = { guess = 0.01, min = 0.001, max = 0.1 }', exp=other))
 
