@@ -390,7 +390,8 @@ def test_a_non_finite_frequency_is_refused_at_the_flag(capsys):
     with pytest.raises(SystemExit) as ex:
         main(["simulate", "--freq", "nan"])
     assert ex.value.code == 2
-    assert "--freq: 'nan': give a frequency > 0 in Hz" in capsys.readouterr().err
+    assert "--freq: 'nan': give a drive frequency from 0.001 to 100000 Hz" in \
+        capsys.readouterr().err
 
 
 def test_folders_where_files_belong_and_unwritable_outputs_are_one_line(tmp_path, capsys):
@@ -401,7 +402,7 @@ def test_folders_where_files_belong_and_unwritable_outputs_are_one_line(tmp_path
         (["rig", "show", "--rig", str(tmp_path)], "is a folder; give a rig TOML file"),
         (["inspect", str(tmp_path)], "is a folder; give the experiment description"),
         (["simulate", "--cycles", "1", "--out", str(tmp_path / "afile" / "x.csv")],
-         "cannot write in"),
+         "afile is a file, not a folder"),
         (["simulate", "--cycles", "1", "--plot", str(tmp_path)], "--plot " + str(tmp_path)),
     ]
     for args, want in cases:
