@@ -723,10 +723,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print(f"  warning: {w}")
     x = e.xc_um
     print("  metrics:")
-    if e.freq and (e.t[-1] - e.t[0]) * e.freq < 1.0:
-        print(f"    {e.source}: the record ({e.t[-1] - e.t[0]:.4g} s) is shorter than one "
-              f"period at {e.freq:g} Hz: no metrics per cycle")
-    elif e.freq:
+    if e.freq:  # (a record shorter than a period is refused by load_experiment)
         h = harmonics(e.t, x, e.freq, orders=(1, 2, 3, 5))
         print("    harmonics [um]: " + ", ".join(f"{k}f {v:.3f}" for k, v in h.items()))
         n = int(round(e.rate / e.freq))
