@@ -13,3 +13,8 @@ from __future__ import annotations
 
 class InputError(ValueError):
     """Bad input; the message names where it came from and how to fix it."""
+
+
+class ExperimentError(InputError):
+    """An experiment description or its recording is not usable; the message says where and
+    how."""

@@ -51,7 +51,6 @@ from __future__ import annotations
 import hashlib
 import io as _io
 import math
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -60,8 +59,9 @@ import numpy as np
 import pandas as pd
 
 from pzh import conditioning as cond
+from pzh import consistency
 from pzh.csvfile import CsvError, CsvFormat, read_columns, sniff, time_quantum
-from pzh.errors import InputError
+from pzh.errors import ExperimentError
 from pzh.recordings import (
     TIME_FROM_WAVEFORM,
     RecordingError,
@@ -87,16 +87,11 @@ ROLES = {  # role: (dimension, required, plausible absolute bound in SI)
     "displacement": ("length", True, 1.0),
 }
 PRESSURE_PREFIX = "pressure_"  # pressure_<node> roles, dimension pressure
-SAMPLES_PER_PERIOD = 8
-"""The fewest samples a drive period may have on the recorded or resampled time axis: fewer
-cannot carry the drive's waveform, and on a recorded axis say a time unit declared wrong."""
 MEMORY_BUDGET = 2e9
 """Bytes a conditioning step may allocate for the signals (a resample to 1 GHz is refused
 with the size it would need, not a MemoryError)."""
 
 
-class ExperimentError(InputError):
-    """An experiment description or its CSV is not usable; the message says where and how."""
 
 
 @dataclass(frozen=True)
@@ -260,346 +255,6 @@ def read_csv_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None
 
 
 # ------------------------------------------------------------------------ description
-
-
-def _sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
-                        recording: Path) -> None:
-    """A sample rate the recording's header states (``sample_rate_Hz``) against the one its
-    time column gives as declared: more than a factor of 2 apart, the time column's unit is
-    wrong (ms declared for s reads 1000x off), and the file is refused."""
-    if "sample_rate_Hz" not in meta or t.size < 3:
-        return
-    try:
-        stated = float(meta["sample_rate_Hz"])
-    except ValueError:
-        return
-    rate = 1.0 / float(np.median(np.diff(t)))
-    if stated > 0 and np.isfinite(rate) and not 0.5 < rate / stated < 2.0:
-        raise ExperimentError(f"{src}: columns.time.unit: the time column reads {rate:.4g} "
-                              f"samples a second, the header of {recording.name} says "
-                              f"sample_rate_Hz = {meta['sample_rate_Hz']}; fix the time "
-                              "column's unit")
-
-
-def _time_axis_fits(t: np.ndarray, freq: float | None, recording: Path, column: str,
-                    unit: Any) -> None:
-    """The recorded time axis against the drive's frequency: a record shorter than one drive
-    period, or sampled fewer than :data:`SAMPLES_PER_PERIOD` times a period, cannot be what
-    was recorded. Either says a time unit declared wrong (ms written under a column declared
-    s reads 1000 times slow; a TDMS ``wf_increment`` of 1 s on kHz data) or a record cut
-    short; it is refused with what the time axis says, before anything is computed on it."""
-    if not freq or t.size < 2:
-        return
-    duration = float(t[-1] - t[0])
-    rate = (t.size - 1) / duration
-    if column == TIME_FROM_WAVEFORM:
-        what = "the time base (the channels' wf_increment)"
-        fix = ("fix the channels' wf_increment (the sample interval in s) or map a time "
-               "channel as columns.time")
-    else:
-        what = f"column {column!r} read in {unit!r}" if unit else f"column {column!r}"
-        fix = ("declare the unit the time column is written in (columns.time.unit, e.g. "
-               "\"s\" or \"ms\")")
-    says = (f"{what} gives {t.size} samples over {duration:.4g} s ({rate:.6g} samples a "
-            "second)")
-    if rate < SAMPLES_PER_PERIOD * freq:
-        raise ExperimentError(
-            f"{recording}: {says}, {rate / freq:.3g} a period of the {freq:g} Hz drive "
-            f"(experiment.frequency; at least {SAMPLES_PER_PERIOD} needed); {fix}")
-    if duration * freq < 1.0:
-        raise ExperimentError(
-            f"{recording}: {says}: the record holds {duration:.4g} s, less than one period "
-            f"({1.0 / freq:.4g} s) of the {freq:g} Hz drive (experiment.frequency); record at "
-            f"least one full cycle, or {fix}")
-
-
-def _resample_fits(n: int, duration: float, freq: float | None, rate: float, requested: Any,
-                   step: float, src: Path) -> None:
-    """A resample rate that leaves fewer than :data:`SAMPLES_PER_PERIOD` samples a drive
-    period (or, without a frequency, fewer than 4 samples) is refused with the lowest usable
-    rate."""
-    lowest = SAMPLES_PER_PERIOD * freq if freq else 4.0 / duration
-    if (freq and rate < lowest) or n < 4:
-        per = f"{rate / freq:.3g} samples a period of the {freq:g} Hz drive" if freq else \
-            f"{n} samples of the {duration:.4g} s record"
-        raise ExperimentError(
-            f"{src}: conditioning.resample = {requested!r} gives {per}; give at least "
-            f"{lowest:.4g} Hz" + (f" ({SAMPLES_PER_PERIOD} samples a period)" if freq else "")
-            + f", e.g. the recording's own rate, \"{1.0 / step:.6g} Hz\"")
-
-
-def _plausibility(rig: Any, t: np.ndarray, sig: dict[str, np.ndarray],
-                  charge: np.ndarray | None, freq: float | None,
-                  meta: dict[str, str]) -> list[str]:
-    """Warnings (not errors) against the rig (a :class:`pzh.rig.Rig`): a charge swing beyond
-    twice what the stack holds at the amplifier's voltage limit (a current in A declared as
-    mA, or the reverse), and a declared frequency that the header's ``frequency_Hz`` or the
-    drive's own spectrum contradicts."""
-    out = []
-    stack = rig.stack
-    room = stack.max_voltage - stack.min_voltage
-    rated = stack.capacitance * room
-    if charge is not None and np.ptp(charge) > 2 * rated:
-        out.append(f"the charge spans {np.ptp(charge) * 1e3:.4g} mC, {np.ptp(charge) / rated:.3g}"
-                   f" times what the stack holds over its {room:g} V range "
-                   f"({rated * 1e3:.3g} mC): check the current's or charge's unit")
-    elif charge is not None and np.ptp(charge) < rated / 100:
-        out.append(f"the charge spans {np.ptp(charge) * 1e3:.4g} mC, under a hundredth of what "
-                   f"the stack holds over its {room:g} V range ({rated * 1e3:.3g} mC): check "
-                   "the current's or charge's unit (a current in A declared as mA reads 1000x "
-                   "small)")
-    if freq:
-        for key in ("frequency_Hz", "frequency"):
-            if key in meta:
-                try:
-                    f_head = parse_quantity(meta[key] if key == "frequency" else
-                                            f"{meta[key]} Hz", "frequency", key)
-                except UnitError:
-                    continue
-                if abs(f_head - freq) > 1e-3 * freq:
-                    out.append(f"experiment.frequency = {freq:g} Hz but the file's header says "
-                               f"{key}: {meta[key]}")
-                break
-        ref = next((sig[k] for k in ("current", "charge", "voltage", "displacement")
-                    if k in sig), None)
-        if ref is not None and t.size >= 16 and np.ptp(t) > 0:
-            n = t.size
-            tn = (t - t[0]) / np.ptp(t)  # (a least-squares line on raw times may not converge)
-            y = ref - np.polyval(np.polyfit(tn, ref, 1), tn)
-            spec = np.abs(np.fft.rfft(y * np.hanning(n)))
-            f = np.fft.rfftfreq(n, d=(t[-1] - t[0]) / (n - 1))
-            # mains pickup on the shunt (50/60 Hz and harmonics) is not the drive: its
-            # bands are left out unless the declared frequency is in one
-            for fm in (50.0, 60.0):
-                for h in (1, 2, 3):
-                    band = np.abs(f - h * fm) <= max(0.02 * h * fm, 2 * f[1])
-                    if abs(h * fm - freq) > 0.05 * freq:
-                        spec[band] = 0.0
-            if spec.size > 2:
-                peak = f[1 + int(np.argmax(spec[1:]))]
-                df = f[1]
-                if abs(peak - freq) > max(0.05 * freq, 2 * df):
-                    out.append(f"experiment.frequency = {freq:g} Hz but the drive's spectrum "
-                               f"peaks at {peak:.3g} Hz: check the declared frequency")
-    return out
-
-
-def _noise(x: np.ndarray) -> float:
-    """A robust standard deviation of a signal's sample-to-sample noise (the median absolute
-    step, scaled for Gaussian noise; a slope or a rare jump adds little)."""
-    if x.size < 3:
-        return 0.0
-    return float(1.4826 * np.median(np.abs(np.diff(x))) / math.sqrt(2.0))
-
-
-def travel_bounds(rig: Any) -> tuple[float, float] | None:
-    """What a rig's output piston can travel: ``(per_stroke, travel)`` [m]. ``per_stroke``
-    is the stack's free stroke over its whole voltage range (``min_voltage`` to
-    ``max_voltage``) times the area ratio of the pump piston to the smaller cylinder face,
-    the most one push of the pump can move the piston; ``travel`` is the length of the two
-    chambers at the cylinder's faces, from one end stop to the other. None for a rig
-    without a pump and a cylinder (a rig of lines alone)."""
-    from pzh.network import build_network
-
-    net = build_network(rig)
-    faces = [k for k in ("cylinder.A", "cylinder.B") if k in net.pistons]
-    if "pump" not in net.pistons or not faces:
-        return None
-
-    def chamber(face: str) -> float:
-        lp = net.lumps[net.nodes[net.pistons[face]].lumps[0]]
-        return sum(o.length for o in net.lumps
-                   if (o.path, o.component, o.segment) == (lp.path, lp.component, lp.segment))
-
-    st = rig.stack
-    stroke = st.free_stroke * (st.max_voltage - st.min_voltage) / st.rated_voltage
-    per_stroke = stroke * net.piston_area("pump") / min(net.piston_area(k) for k in faces)
-    return per_stroke, sum(chamber(k) for k in faces)
-
-
-def _displacement_fits(x_raw: np.ndarray, x: np.ndarray, half_range: float | None,
-                       half_text: Any, rig: Any, kind: str, freq: float | None,
-                       duration: float, recording: Path, column: str, unit: Any) -> None:
-    """The displacement against its instrument and the rig. A recorded signal beyond the
-    vibrometer's declared half range (by more than 5 % and five times its noise) cannot have
-    come from it. A displacement whose peak-to-peak exceeds what the rig's piston can travel
-    (:func:`travel_bounds`; an oscillation test: twice one pump stroke; a pumping test:
-    twice one stroke a period, at most 1.1 times the cylinder's travel; plus ten times the
-    noise) is in another unit than declared (um data declared mm read 1000 times large)."""
-    sigma = _noise(x_raw)
-    if half_range is not None:
-        peak = float(np.max(np.abs(x_raw)))
-        if peak > 1.05 * half_range + 5.0 * sigma:
-            raise ExperimentError(
-                f"{recording}, column {column!r}: the displacement reaches {peak * 1e6:.4g} um, "
-                f"beyond conditioning.vibrometer_half_range = {half_text!r} (+-"
-                f"{half_range * 1e6:.4g} um; the noise is {sigma * 1e6:.2g} um): a recording "
-                "cannot exceed its instrument's range; set the half range the vibrometer was "
-                f"set to, or check columns.displacement.unit ({unit!r})")
-    bounds = travel_bounds(rig)
-    if bounds is None:
-        return
-    per_stroke, travel = bounds
-    span = float(np.ptp(x))
-    st = rig.stack
-    why_stroke = (f"the stack's {st.free_stroke * 1e6:.4g} um free stroke over its "
-                  f"{st.min_voltage:g} to {st.max_voltage:g} V range times the pump-to-cylinder "
-                  f"area ratio, {per_stroke * 1e6:.3g} um a stroke")
-    if kind == "oscillation":
-        limit, why = 2.0 * per_stroke, f"twice {why_stroke}"
-    else:
-        limit, why = 1.1 * travel, f"1.1 times the cylinder's travel of {travel * 1e3:.4g} mm"
-        cycles = math.ceil(duration * freq) + 1 if freq else 0
-        if cycles and 2.0 * per_stroke * cycles < limit:
-            limit, why = 2.0 * per_stroke * cycles, f"twice {why_stroke}, over {cycles} periods"
-    if span > limit + 10.0 * sigma:
-        raise ExperimentError(
-            f"{recording}, column {column!r}: the displacement spans {span * 1e3:.4g} mm peak "
-            f"to peak read in {unit!r}, beyond what rig {rig.name} can travel in this {kind} "
-            f"test ({limit * 1e3:.3g} mm: {why}); check columns.displacement.unit (the numbers "
-            "may be in um)" + (", or experiment.kind if it is a pumping test"
-                               if kind == "oscillation" else ""))
-
-
-def _valve_state(windows: list[tuple[float, float]], t0: float, t1: float) -> str:
-    """What a valve's thresholded command does over a record ``[t0, t1]``: ``"switching"``
-    (it opens and closes inside the record, two edges or more; or one edge between states
-    it holds for 10 % of the record at least, as in a pumping record of one period), else
-    ``"open"`` (open for most of it) or ``"closed"``."""
-    edges = sum(a > t0 for a, _ in windows) + sum(b < t1 for _, b in windows)
-    held = sum(max(0.0, min(b, t1) - max(a, t0)) for a, b in windows) / (t1 - t0)
-    if edges >= 2 or (edges == 1 and 0.1 < held < 0.9):
-        return "switching"
-    return "open" if held >= 0.5 else "closed"
-
-
-def _swapped(pattern: Pattern) -> str:
-    """The name of a pattern with valves A and B exchanged (offset25-BA: offset25-AB)."""
-    n = pattern.name
-    if n.startswith("one-sided-"):
-        return "one-sided-" + ("B" if n.endswith("A") else "A")
-    if n.startswith("duty:"):
-        return n.translate(str.maketrans("AB", "BA"))
-    if n[-3:] in ("-BA", "-AB"):
-        return n[:-3] + ("-AB" if n.endswith("-BA") else "-BA")
-    return n
-
-
-def _push_contrast(windows: dict[str, list[tuple[float, float]]], t: np.ndarray,
-                   drive: np.ndarray, period: float) -> float:
-    """How much more the drive rises while valve A is open than while B is (the mean change
-    of the drive over each valve's windows, A's less B's, over its median peak-to-peak in a
-    ``period``): about +1 where A is open while the stack pushes and B while it pulls (an
-    offset25-AB pattern), -1 the other way. Noise on a current integrated to charge
-    averages out."""
-    n = max(1, int((t[-1] - t[0]) / period))
-    spans = [np.ptp(drive[(t >= t[0] + k * period) & (t <= t[0] + (k + 1) * period)])
-             for k in range(n)]
-    span = float(np.median(spans)) or 1.0
-    mean = {}
-    for v in ("A", "B"):
-        rises = [np.interp(min(b, t[-1]), t, drive) - np.interp(max(a, t[0]), t, drive)
-                 for a, b in windows.get(v, [])]
-        mean[v] = float(np.mean(rises)) / span if rises else 0.0
-    return mean["A"] - mean["B"]
-
-
-def _commands_fit(windows: dict[str, list[tuple[float, float]]], t: np.ndarray, kind: str,
-                  pattern: Pattern | None, freq: float | None, drive: np.ndarray | None,
-                  x: np.ndarray, columns: dict[str, str], src: Path) -> None:
-    """The recorded valve commands (thresholded) against the declared kind and pattern: an
-    oscillation test holds the pattern's valve open and the other closed, a pumping test
-    switches both, and the valve open while the stack pushes (the drive rising) is the one
-    the pattern opens then (B for an -BA pattern). A contradiction is refused with what the
-    commands show; valve columns mapped the wrong way round show the pattern with A and B
-    exchanged, and where the displacement moves as the declared pattern would, that is
-    named as the cause."""
-    t0, t1 = float(t[0]), float(t[-1])
-    state = {v: _valve_state(windows[v], t0, t1) for v in ("A", "B")}
-    col = {v: f"{columns[v]!r} (valve_{v})" for v in ("A", "B")}
-    said = {"switching": "switching", "open": "held open", "closed": "held closed"}
-    hold = f"{col['A']} {said[state['A']]} and {col['B']} {said[state['B']]}"
-    shown = {("open", "closed"): "one-sided-A", ("closed", "open"): "one-sided-B",
-             ("switching", "switching"): "pumping"}.get((state["A"], state["B"]))
-    check_cols = ("check the valve columns ([columns] valve_A and valve_B) and "
-                  "conditioning.open_level and closed_level")
-    if kind == "oscillation":
-        if shown == "pumping":
-            raise ExperimentError(
-                f"{src}: experiment.kind = 'oscillation', but the valve commands switch "
-                f"({col['A']} {len(windows['A'])} open windows, {col['B']} "
-                f"{len(windows['B'])}): a pumping recording; set experiment.kind = \"pumping\" "
-                "and its pattern (e.g. \"offset25-BA\")")
-        name = pattern.name if pattern is not None else None
-        if shown is None:
-            raise ExperimentError(
-                f"{src}: the valve commands show {hold}"
-                + (f", not {name}" if name else "") + ": an oscillation test holds one valve "
-                f"open and the other closed; {check_cols}")
-        if name is not None and name != shown:
-            raise ExperimentError(
-                f"{src}: experiment.pattern = {name!r}, but the valve commands show {hold}: "
-                f"{shown}; set experiment.pattern = \"{shown}\", or swap the mapping of "
-                "valve_A and valve_B in [columns] if the columns are the wrong way round")
-        return
-    if shown != "pumping":
-        raise ExperimentError(
-            f"{src}: experiment.kind = 'pumping', but the valve commands show {hold}"
-            + (f" ({shown})" if shown else "") + ": a pumping test switches both valves every "
-            "period; set experiment.kind = \"oscillation\""
-            + (f" and pattern = \"{shown}\"" if shown else "") + f", or {check_cols}")
-    if pattern is None or drive is None or not freq:
-        return
-    period = np.linspace(0.0, 1.0, 2001)
-    ideal = cond.triangle(period)
-    declared = _push_contrast({v: list(w) for v, w in pattern.windows.items()}, period, ideal,
-                              1.0)
-    recorded = _push_contrast(windows, t, drive, 1.0 / freq)
-    # (commands shifted against the drive by less than half a period weaken the contrast;
-    # the pattern with A and B exchanged reverses it)
-    if abs(declared) < 0.2 or recorded / declared > -0.65:
-        return
-    other = _swapped(pattern)
-    pushing = "A" if recorded > 0 else "B"
-    moved = float(x[-1] - x[0])
-    as_declared = abs(moved) > 5.0 * _noise(x) and (moved > 0) == (pattern.direction == "BA")
-    swap = (f"swap the mapping: valve_A = {{ column = \"{columns['B']}\" }} and valve_B = "
-            f"{{ column = \"{columns['A']}\" }}")
-    head = (f"{src}: experiment.pattern = {pattern.name!r}, but the valve commands open "
-            f"{col[pushing]} while the stack pushes (the drive rising): {other}")
-    if as_declared:
-        raise ExperimentError(f"{head}, while the displacement moves as {pattern.name} does: "
-                              f"the valve columns are swapped; {swap}")
-    raise ExperimentError(f"{head}, and the displacement moves as {other} does; set "
-                          f"experiment.pattern = \"{other}\" (or, if the columns are the "
-                          f"wrong way round, {swap})")
-
-
-def _rig_agrees(meta: dict[str, str], rig_ref: str, rig_name: str, src: Path,
-                recording: Path) -> None:
-    """The rig a recording's metadata names (``rig``: a CSV's ``# rig:`` line, a TDMS or
-    MAT property) against ``experiment.rig`` (``rig_name``: the loaded rig's name). Two
-    different built-in rigs are a contradiction and refused; a rig file whose name (or file
-    name) is not the stated one is warned of, as the file may be derived from it."""
-    from pzh.rig import builtin_rigs
-
-    stated = str(meta.get("rig", "")).strip()
-    if not stated:
-        return
-    builtin = builtin_rigs()
-    if rig_ref in builtin:
-        if stated == rig_ref:
-            return
-        if stated in builtin:
-            raise ExperimentError(
-                f"{src}: experiment.rig = {rig_ref!r}, but the header of {recording.name} "
-                f"says rig: {stated}; set experiment.rig = \"{stated}\" if the recording was "
-                "made on it, or correct the file's header")
-    elif stated in (rig_name, Path(rig_ref).stem, Path(rig_ref).name):
-        return
-    warnings.warn(f"{src}: experiment.rig = {rig_ref!r}, but the header of {recording.name} "
-                  f"says rig: {stated}; check that the recording was made on this rig",
-                  stacklevel=3)
 
 
 def _pattern(name: Any, kind: str, src: Path) -> Pattern | None:
@@ -776,7 +431,7 @@ def load_experiment(path: str | Path) -> Experiment:
         rig_obj = load_rig(rig)
     except RigError as exc:
         raise ExperimentError(f"{src}: experiment.rig: {exc}") from None
-    _rig_agrees(meta, rig, rig_obj.name, src, csv)
+    consistency.rig_agrees(meta, rig, rig_obj.name, src, csv)
 
     # gaps
     gaps = conf.get("gaps", "error")
@@ -824,7 +479,7 @@ def load_experiment(path: str | Path) -> Experiment:
     if med < 1e-9:
         raise ExperimentError(f"{csv}, column {roles['time'][0]!r}: a sample every {med:.3g} s "
                               "(faster than 1 GHz); check the time column's unit")
-    _sample_rate_agrees(t, meta, src, recording)
+    consistency.sample_rate_agrees(t, meta, src, recording)
     # a uniform grid printed with few digits varies its steps by up to two print quanta
     # from their median
     quantum = time_quantum(csv, roles["time"][0], fmt) * roles["time"][1] if fmt else 0.0
@@ -847,7 +502,7 @@ def load_experiment(path: str | Path) -> Experiment:
         raise ExperimentError(f"{csv}: time is not uniformly sampled (steps from {dt.min():.3g} "
                               f"to {dt.max():.3g} s); set conditioning.resample = \"10 kHz\" "
                               "(or the DAQ's rate)")
-    _time_axis_fits(t, freq, csv, roles["time"][0], cols.get("time", {}).get("unit"))
+    consistency.time_axis_fits(t, freq, csv, roles["time"][0], cols.get("time", {}).get("unit"))
     if rate_req is not None:
         rate = _q(rate_req, "frequency", "conditioning.resample", src, positive=True)
         need = 8.0 * (t[-1] - t[0]) * rate * (len(sig) + 2)
@@ -857,7 +512,7 @@ def load_experiment(path: str | Path) -> Experiment:
                 f"{t[-1] - t[0]:.4g} s of {len(sig)} columns (the budget is "
                 f"{MEMORY_BUDGET / 1e9:g} GB); give the DAQ's rate, e.g. \"{1 / med:.4g} Hz\"")
         n_new = int(np.floor((t[-1] - t[0]) * rate + 1e-9)) + 1
-        _resample_fits(n_new, float(t[-1] - t[0]), freq, rate, rate_req, med, src)
+        consistency.resample_fits(n_new, float(t[-1] - t[0]), freq, rate, rate_req, med, src)
         t, sig2 = cond.resample(t, {k: v for k, v in sig.items() if k != "time"}, rate)
         sig = {"time": t, **sig2}
         report.append(f"resampled to {rate:g} Hz (linear interpolation)")
@@ -916,8 +571,9 @@ def load_experiment(path: str | Path) -> Experiment:
             windows[v] = schedule_from_commands(t, sig[f"valve_{v}"], hi, lo, deb)
             if kind == "oscillation":  # one-sided: a valve open at the start was open before
                 windows[v] = [(-np.inf if a <= t[0] else a, b) for a, b in windows[v]]
-        _commands_fit(windows, t, kind, pattern, freq, charge if charge is not None else voltage,
-                      x, {v: roles[f"valve_{v}"][0] for v in ("A", "B")}, src)
+        consistency.commands_fit(windows, t, kind, pattern, freq,
+                                 charge if charge is not None else voltage,
+                                 x, {v: roles[f"valve_{v}"][0] for v in ("A", "B")}, src)
         report.append(f"valve commands thresholded ({hi:g} V open, {lo:g} V closed, "
                       f"debounce {deb * 1e3:g} ms): A {len(windows['A'])} and B "
                       f"{len(windows['B'])} open window(s)")
@@ -931,9 +587,10 @@ def load_experiment(path: str | Path) -> Experiment:
                       "experiment.pattern, the first sample taken as the start of a drive "
                       "period (the stack's push)")
     # (after the commands: the rig's travel in a test depends on its kind)
-    _displacement_fits(sig["displacement"], x_unwrapped, hr, conf.get("vibrometer_half_range"),
-                       rig_obj, kind, freq, float(t[-1] - t[0]), csv, roles["displacement"][0],
-                       cols["displacement"].get("unit"))
+    consistency.displacement_fits(sig["displacement"], x_unwrapped, hr,
+                                  conf.get("vibrometer_half_range"), rig_obj, kind, freq,
+                                  float(t[-1] - t[0]), csv, roles["displacement"][0],
+                                  cols["displacement"].get("unit"))
     pressures = {k[len(PRESSURE_PREFIX):]: v for k, v in sig.items()
                  if k.startswith(PRESSURE_PREFIX)}
     commanded = _commanded_drive(spec.get("drive"), freq, src)
@@ -942,7 +599,7 @@ def load_experiment(path: str | Path) -> Experiment:
                       f"mC p-p +- {commanded.tolerance * 100:.3g} % (phase: "
                       f"{commanded.phase})")
     check(ExperimentFile, spec, str(src), ExperimentError)
-    warns = _plausibility(rig_obj, t, sig, charge, freq, meta)
+    warns = consistency.plausibility_warnings(rig_obj, t, sig, charge, freq, meta)
     report.extend(f"warning: {w}" for w in warns)
     return Experiment(
         warnings=warns,
