@@ -412,6 +412,7 @@ def test_folders_where_files_belong_and_unwritable_outputs_are_one_line(tmp_path
 
 def test_an_integrator_failure_is_one_line(monkeypatch, tmp_path, capsys):
     import pzh.simulate
+    import pzh.twostage  # noqa: F401 - imported before the patch: it binds simulate at import
     from pzh.simulate import SimulationError
 
     def fail(*args, **kwargs):
