@@ -830,7 +830,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
         print(f"  {name}: {est.describe()}")
     for note in spec.notes:
         print(f"  {note}")
-    result = fit(spec, progress=not args.quiet, jobs=args.jobs)
+    if args.scheduler is not None:
+        _scheduler_answers(args.scheduler)
+    result = fit(spec, progress=not args.quiet, jobs=args.jobs, scheduler=args.scheduler)
     out = Path(args.out or f"out/fit-{spec.name}")
     path = write_result(result, out)
     rep = write_report(path)
@@ -1182,6 +1184,10 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--jobs", type=_whole(0, MAX_JOBS, 2), default=0,
                     help="worker processes simulating experiments in parallel (default 0: "
                          "all cores; 1: serial, in this process)")
+    ft.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="address of a running dask scheduler: the experiments of each "
+                         "evaluation run on its workers (which must see the recordings at "
+                         "the same paths); --jobs is then unused")
     ft.add_argument("--quiet", action="store_true", help="no progress lines")
     ft.set_defaults(func=cmd_fit)
 

@@ -740,3 +740,47 @@ def test_a_stated_time_constant_and_mains_are_held(tmp_path):
     csv.write_text("\n".join(head) + "\n" + df.to_csv(index=False))
     with pytest.raises(SpecError, match="u.toml: the current is constant"):
         load_spec(spec)
+
+
+CLUSTER_SPEC = """
+[fit]
+rig = "nasser2000-double-ended"
+[[experiments]]
+file = "b30.toml"
+points_per_cycle = 40
+[[experiments]]
+file = "a50.toml"
+points_per_cycle = 40
+[parameters]
+"air.pipe_A" = { guess = 0.01, min = 1e-6, max = 0.2 }
+"air.pipe_B" = { guess = 0.002, min = 1e-6, max = 0.2 }
+[solver]
+max_nfev = 2
+"""
+
+
+def test_a_fit_on_a_dask_cluster_equals_the_fit_on_worker_processes(tmp_path):
+    """pzh fit --scheduler: the experiments of each evaluation on the workers of a dask
+    LocalCluster (two processes) give the estimates and cost of --jobs 2 within 1e-6
+    relative; the spec reaches each worker once."""
+    from dask.distributed import LocalCluster
+
+    from pzh.identify import fit
+
+    for name, pat, f in (("b30", "one-sided-B", 30.0), ("a50", "one-sided-A", 50.0)):
+        synthesize(tmp_path, name, pattern=pat, freq=f, cycles=3,
+                   params={"air.pipe_A": 0.004, "air.pipe_B": 0.006},
+                   settings=SynthSettings(rate=4e3, seed=5, current_noise=0.0))
+    (tmp_path / "spec.toml").write_text(CLUSTER_SPEC)
+    spec = load_spec(tmp_path / "spec.toml")
+    local = fit(spec, progress=False, jobs=2)
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    try:
+        remote = fit(spec, progress=False, scheduler=cluster.scheduler_address)
+    finally:
+        cluster.close()
+    assert remote.nfev == local.nfev
+    assert abs(remote.cost - local.cost) <= 1e-6 * local.cost
+    for n in local.names:
+        assert abs(remote.estimate[n] - local.estimate[n]) <= 1e-6 * abs(local.estimate[n]), n

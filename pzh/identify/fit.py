@@ -51,17 +51,49 @@ def _worker_evaluate(i: int, names: list[str], vals: dict[str, float],
     return out, time.perf_counter() - t0
 
 
-class _Evaluator:
-    """Simulates every experiment with sensitivities, in this process or in ``jobs`` worker
-    processes (each builds its models once; experiments are independent, so they run in
-    parallel and come back in order). The longest experiments of the last evaluation are
-    submitted first, so that the short ones fill the gaps (longest-processing-time order)."""
+_DASK_WORKER: dict[str, tuple] = {}
+"""In a dask worker: the prepared experiments and models of each fit it has served, by the
+fit's key (a worker process may serve more than one fit in its life)."""
 
-    def __init__(self, spec: FitSpec, exps, jobs: int) -> None:
+
+def _dask_evaluate(key: str, spec: FitSpec, i: int, names: list[str], vals: dict[str, float],
+                   solver: SolverOptions) -> tuple[tuple[np.ndarray, np.ndarray], float]:
+    """:func:`_worker_evaluate` on a dask worker, its experiments and models built at the
+    first task of fit ``key`` and kept for the rest (``spec`` arrives once per worker: it is
+    scattered, and dask resolves it to the worker's copy)."""
+    t0 = time.perf_counter()
+    if key not in _DASK_WORKER:
+        import warnings
+
+        with warnings.catch_warnings():  # (the coordinator has shown the load's warnings)
+            warnings.simplefilter("ignore")
+            _DASK_WORKER[key] = _load_experiments(spec)
+    exps, models = _DASK_WORKER[key]
+    out = _evaluate_experiment(exps, models, i, names, vals, solver)
+    return out, time.perf_counter() - t0
+
+
+class _Evaluator:
+    """Simulates every experiment with sensitivities, in this process, in ``jobs`` worker
+    processes, or on the workers of a dask scheduler at ``scheduler`` (each builds its
+    models once; experiments are independent, so they run in parallel and come back in
+    order). The longest experiments of the last evaluation are submitted first, so that the
+    short ones fill the gaps (longest-processing-time order)."""
+
+    def __init__(self, spec: FitSpec, exps, jobs: int, scheduler: str | None = None) -> None:
         self.exps, self.models = exps, {}
         self.seconds = [0.0] * len(exps)
         self.pool = None
-        if not (jobs > 1 and len(exps) > 1):
+        self.client = None
+        if scheduler is not None:
+            import uuid
+
+            from dask.distributed import Client
+
+            self.client = Client(scheduler, timeout="10s")
+            self.key = f"pzh-fit-{uuid.uuid4().hex[:12]}"
+            self.spec_future = self.client.scatter(spec, broadcast=True, hash=False)
+        elif not (jobs > 1 and len(exps) > 1):
             self.models = _models(spec, exps)  # workers build their own otherwise
         else:
             import multiprocessing as mp
@@ -74,6 +106,8 @@ class _Evaluator:
     def __call__(self, names, vals, solver) -> list[tuple[np.ndarray, np.ndarray] | Exception]:
         """``(y, J)`` per experiment, or the exception its integration raised."""
         out: list = []
+        if self.client is not None:
+            return self._on_dask(names, vals, solver)
         if self.pool is None:
             for i in range(len(self.exps)):
                 try:
@@ -103,9 +137,24 @@ class _Evaluator:
                 "workers need); rerun with jobs=1 (--jobs 1) to see the cause") from None
         return out
 
+    def _on_dask(self, names, vals, solver) -> list:
+        order = sorted(range(len(self.exps)), key=lambda i: -self.seconds[i])
+        futs = {i: self.client.submit(_dask_evaluate, self.key, self.spec_future, i, names,
+                                      vals, solver, pure=False) for i in order}
+        out: list = []
+        for i in range(len(self.exps)):
+            try:
+                result, self.seconds[i] = futs[i].result()
+                out.append(result)
+            except RuntimeError as exc:
+                out.append(exc)
+        return out
+
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown(wait=False, cancel_futures=True)
+        if self.client is not None:
+            self.client.close()
 
 
 
@@ -238,13 +287,19 @@ class _Objective:
 
 
 def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = True,
-        jobs: int = 1) -> FitResult:
-    """Run the fit of ``spec``; interruptible with Ctrl-C (keeps the best point so far)."""
+        jobs: int = 1, scheduler: str | None = None) -> FitResult:
+    """Run the fit of ``spec``; interruptible with Ctrl-C (keeps the best point so far).
+
+    The experiments of each evaluation run in this process (``jobs = 1``), in ``jobs``
+    worker processes (0: one per core), or with ``scheduler`` (the address of a running
+    dask scheduler, e.g. ``tcp://10.0.0.5:8786``) on its workers, each of which loads the
+    experiments and builds the models once per fit. The result does not depend on where
+    the experiments ran."""
     solver = solver or SolverOptions()
     t_start = time.perf_counter()
     exps = _prepared(spec)
     jobs = jobs if jobs > 0 else (os.cpu_count() or 1)
-    simulate_all = _Evaluator(spec, exps, jobs)
+    simulate_all = _Evaluator(spec, exps, jobs, scheduler)
     objective = _Objective(spec, exps, simulate_all, solver, progress, t_start)
     names = objective.names
     lo = np.array([p.to_phi(p.lower) for p in spec.free])
