@@ -810,6 +810,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     from pzh.identify import SpecError, fit, load_spec, write_report, write_result
     from pzh.schema import check_fit_option
 
+    if args.scheduler is not None:  # before the spec's experiments are loaded
+        _scheduler_answers(args.scheduler)
     spec_path = Path(args.spec) if args.spec else _default_spec()
     try:
         spec = load_spec(spec_path)
@@ -830,8 +832,6 @@ def cmd_fit(args: argparse.Namespace) -> int:
         print(f"  {name}: {est.describe()}")
     for note in spec.notes:
         print(f"  {note}")
-    if args.scheduler is not None:
-        _scheduler_answers(args.scheduler)
     result = fit(spec, progress=not args.quiet, jobs=args.jobs, scheduler=args.scheduler)
     out = Path(args.out or f"out/fit-{spec.name}")
     path = write_result(result, out)

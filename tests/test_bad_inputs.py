@@ -625,6 +625,7 @@ def _command_cases(tmp: Path) -> list[Case]:
                     "tcp://:8786"):
         flag(("sweep", str(sweep), "--out", str(tmp / "sw"), "--scheduler", address),
              "--scheduler")
+        flag(("fit", "--out", str(tmp / "fit"), "--scheduler", address), "--scheduler")
 
     good = json.loads((ROOT / "identification" / "results" / "lab" / "result.json").read_text())
     good["rig"] = str((ROOT / "identification" / "results" / "lab" / good["rig"]).resolve()) \
