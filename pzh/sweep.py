@@ -289,7 +289,7 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
     _check_run_count(src, method, params, samples, len(pats) * len(freqs))
     cycles = int(raw.get("cycles", 3))
     amplitude = _checked("amplitude", raw.get("amplitude", 6.5e-3), src, rig)
-    _check_drives(src, rig, patterns, freqs, cycles, amplitude, params)
+    _check_drives(src, rig, freqs, cycles, amplitude, params)
     return SweepSpec(
         rig=rig, method=method, parameters=params, log=log,
         operating=[{"pattern": p, "freq_hz": float(f)} for p in pats for f in freqs],
@@ -323,10 +323,13 @@ def _check_run_count(src: str, method: str, params: dict[str, list[float]], samp
                          f"more than {MAX_RUNS}; give {fix}")
 
 
-def _check_drives(src: str, rig: str, patterns: list, freqs: list[float], cycles: int,
-                  amplitude: float, params: dict[str, list[float]]) -> None:
+def _check_drives(src: str, rig: str, freqs: list[float], cycles: int, amplitude: float,
+                  params: dict[str, list[float]]) -> None:
     """The drive of every operating point through :func:`pzh.drives.check_request`, at the
-    largest amplitude and transition time the sweep runs, before any run."""
+    largest amplitude the sweep runs, before any run. (A transition time too long for an
+    operating point's half period is not refused: that point's row says the valves cannot
+    follow, as ``pzh predict`` does; the swept values themselves are checked as
+    parameters.)"""
     from pzh.drives import check_request
     from pzh.rig import RigError
 
@@ -336,22 +339,14 @@ def _check_drives(src: str, rig: str, patterns: list, freqs: list[float], cycles
         raise SweepError(f"{src}: rig: {exc}") from None
     amp_key = "parameters.amplitude (largest)" if "amplitude" in params else "amplitude"
     amp = max(params["amplitude"]) if "amplitude" in params else amplitude
-    tt = "valves.transition_time"
-    t_tr = max(params[tt]) if tt in params else base.valves.transition_time
-    for pat in patterns:
-        for f in freqs:
-            keys = {"amplitude": f"{src}: {amp_key}", "freq": f"{src}: operating.freq_hz",
-                    "cycles": f"{src}: cycles",
-                    "points_per_cycle": f"{src}: points per cycle",
-                    "transition_time": (f"{src}: parameters.{tt} (largest)" if tt in params
-                                        else f"{src}: operating.freq_hz = {f:g} with the "
-                                             f"rig's {tt}")}
-            try:
-                check_request(base.stack, amp, float(f), cycles=cycles,
-                              points_per_cycle=POINTS_PER_CYCLE, name=keys.__getitem__,
-                              transition_time=t_tr if pat.is_pumping else None)
-            except InputError as exc:
-                raise SweepError(str(exc)) from None
+    for f in freqs:
+        keys = {"amplitude": f"{src}: {amp_key}", "freq": f"{src}: operating.freq_hz",
+                "cycles": f"{src}: cycles", "points_per_cycle": f"{src}: points per cycle"}
+        try:
+            check_request(base.stack, amp, float(f), cycles=cycles,
+                          points_per_cycle=POINTS_PER_CYCLE, name=keys.__getitem__)
+        except InputError as exc:
+            raise SweepError(str(exc)) from None
 
 
 def load_sweep(path: str | Path) -> SweepSpec:

@@ -123,15 +123,14 @@ def _sweep_cases(tmp: Path) -> list[Case]:
     # cycles: a whole number in [1, MAX_CYCLES]
     for v in ("1000000000", str(int(MAX_CYCLES) + 1), "1.5", "true", '"3"', "0", "-2"):
         add(("cycles",), cycles=v)
-    # the drive: the stack's charge, the valves within half a period
+    # the drive: the stack's charge; transition times of a valve
     for v in ('"65 C"', '"1 C"', '"70 mC"'):
         add(("amplitude",), extra=f"amplitude = {v}")
     for v in ('["6.5 mC", "100 mC"]', '["1 C"]'):
         add(("parameters.amplitude",), params=f"amplitude = {v}")
-    for v in ('["30 ms", "1 h"]', '["0.5 s"]', '["30 ms", "120 ms"]'):
+    for v in ('["30 ms", "1 h"]', '["2 s"]', '["30 ms", "-5 ms"]'):
         add(("parameters.valves.transition_time",),
             params=f'"valves.transition_time" = {v}')
-    add(("operating.freq_hz",), freq="[5.0, 20.0]")  # the rig's 50 ms at 20 Hz
     add(("operating.freq_hz",), freq="1e6")
     add(("operating.freq_hz",), freq="[3.0, 2e6]")
     # too many runs
@@ -306,10 +305,11 @@ def test_the_largest_allowed_sweep_drive_loads(tmp_path):
     assert spec.amplitude == pytest.approx(amp) and spec.cycles == MAX_CYCLES
     spec = _sweep(tmp_path, params=f"amplitude = [0.001, {amp!r}]")
     assert max(spec.parameters["amplitude"]) == pytest.approx(amp)
-    # the valves within a half period: 99 ms at 5 Hz; the rig's 50 ms at 9.9 Hz
-    spec = _sweep(tmp_path, params='"valves.transition_time" = ["30 ms", "99 ms"]')
-    assert max(spec.parameters["valves.transition_time"]) == pytest.approx(0.099)
-    assert _sweep(tmp_path, freq="[5.0, 9.9]").operating[-1]["freq_hz"] == 9.9
+    # a transition time past an operating point's half period loads: that point's row
+    # says the valves cannot follow (120 ms at 5 Hz; the rig's 50 ms at 20 Hz)
+    spec = _sweep(tmp_path, params='"valves.transition_time" = ["30 ms", "120 ms"]')
+    assert max(spec.parameters["valves.transition_time"]) == pytest.approx(0.12)
+    assert _sweep(tmp_path, freq="[5.0, 20.0]").operating[-1]["freq_hz"] == 20.0
     # a one-sided pattern may run at any frequency with fixed valves, on their outputs
     spec = _sweep(tmp_path, pattern='"one-sided-B"', freq="[50.0, 200.0]",
                   extra='outputs = ["max_voltage_V", "min_pressure_kPa"]')
