@@ -53,7 +53,8 @@ def sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
 def time_axis_fits(t: np.ndarray, freq: float | None, recording: Path, column: str,
                     unit: Any) -> None:
     """The recorded time axis against the drive's frequency: a record shorter than one drive
-    period, or sampled fewer than :data:`SAMPLES_PER_PERIOD` times a period, cannot be what
+    period (by more than a sample and a half: N samples of one period span N - 1
+    intervals), or sampled fewer than :data:`SAMPLES_PER_PERIOD` times a period, cannot be what
     was recorded. Either says a time unit declared wrong (ms written under a column declared
     s reads 1000 times slow; a TDMS ``wf_increment`` of 1 s on kHz data) or a record cut
     short; it is refused with what the time axis says, before anything is computed on it."""
@@ -75,7 +76,7 @@ def time_axis_fits(t: np.ndarray, freq: float | None, recording: Path, column: s
         raise ExperimentError(
             f"{recording}: {says}, {rate / freq:.3g} a period of the {freq:g} Hz drive "
             f"(experiment.frequency; at least {SAMPLES_PER_PERIOD} needed); {fix}")
-    if duration * freq < 1.0:
+    if (duration + 1.5 * duration / (t.size - 1)) * freq < 1.0:  # a sample's slack and a half
         raise ExperimentError(
             f"{recording}: {says}: the record holds {duration:.4g} s, less than one period "
             f"({1.0 / freq:.4g} s) of the {freq:g} Hz drive (experiment.frequency); record at "

@@ -446,3 +446,15 @@ def test_every_bundled_experiment_description_loads():
         except Exception as exc:  # noqa: BLE001
             bad.append(f"{f.relative_to(ROOT)}: {exc}")
     assert not bad, "\n".join(bad)
+
+
+def test_a_record_of_exactly_one_period_loads(tmp_path):
+    """One period sampled at a rate that does not divide it (3 Hz at 10 kHz: N samples span
+    N - 1 intervals, a fraction of a sample short of the period) is one period, not less."""
+    from pzh.synth import SynthSettings, synthesize
+
+    p = synthesize(tmp_path, "one", pattern="offset25-BA", freq=3.0, cycles=1,
+                   amplitude=6.0e-3, transition_time=0.03,
+                   settings=SynthSettings(rate=1e4, seed=1, current_noise=0.45))
+    e = load_experiment(p["toml"])
+    assert (e.t[-1] - e.t[0]) * 3.0 < 1.0 < (e.t[-1] - e.t[0] + 2 / e.rate) * 3.0
