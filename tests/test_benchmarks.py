@@ -221,7 +221,28 @@ def _check_identify(lines):
         assert float(costs[2]) == pytest.approx(c_pzh, rel=1e-3)
 
 
-CHECKS = {"simulate.py": _check_simulate, "fixed_point.py": _check_fixed_point,
+def _check_evaluation(lines):
+    rows = _after(lines, "test ")
+    assert lines[lines.index(rows[0]) - 1].split() == ["test", "cycles", "samples",
+                                                      "evaluation", "s", "ratio", "to", "1x",
+                                                      "s", "per", "cycle"]
+    tests: dict[str, list] = {}
+    for ln in rows:
+        w = ln.split()
+        tests.setdefault(w[0], []).append((int(w[1]), int(w[2]), *map(float, w[3:])))
+    assert list(tests) == ["one-sided-B", "offset25-BA"]
+    for name, rs in tests.items():
+        assert len(rs) == 2 and rs[1][0] == 2 * rs[0][0], name  # --quick: 1x and 2x
+        assert rs[1][1] > 1.9 * rs[0][1]  # twice the cycles: about twice the samples
+        t1 = rs[0][2]
+        for cycles, _, t, ratio, per_cycle in rs:
+            _positive(t, ratio, per_cycle)
+            assert ratio == pytest.approx(t / t1, rel=0.01, abs=0.006)
+            assert per_cycle == pytest.approx(t / cycles, rel=0.01, abs=6e-5)
+
+
+CHECKS = {"simulate.py": _check_simulate, "evaluation.py": _check_evaluation,
+          "fixed_point.py": _check_fixed_point,
           "linear.py": _check_linear, "io.py": _check_io, "sweep.py": _check_sweep,
           "identify.py": _check_identify}
 
