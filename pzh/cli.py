@@ -129,7 +129,11 @@ def cmd_rig_show(args: argparse.Namespace) -> int:
 
     from pzh.network import build_network, lump_table
 
-    rig = load_rig(args.rig_name or args.rig or DEFAULT_RIG, parse_set(args.overrides))
+    if args.rig_name and args.rig:
+        raise RigError(f"pzh rig show {args.rig_name} --rig {args.rig}: two rigs named; give "
+                       "one, as RIG or as --rig")
+    args.rig = args.rig_name or args.rig
+    rig = _rig(args)
     net = build_network(rig)
     print(f"rig {rig.name}: {rig.description}")
     if rig.reference:
@@ -294,7 +298,10 @@ def _params_file(path: str) -> dict[str, float]:
     from pzh.parameters import check_parameters
     from pzh.predict import params_from_result
 
-    if Path(path).is_dir() or not Path(path).exists():
+    if Path(path).is_dir():
+        raise RigError(f"--params {path}: is a folder; give the result.json in it "
+                       f"({Path(path) / 'result.json'}) or a TOML file of NAME = VALUE")
+    if not Path(path).exists():
         raise RigError(f"--params {path}: no such file; give the result.json written by "
                        "pzh fit or a TOML file of NAME = VALUE")
     if Path(path).suffix.lower() == ".toml":
@@ -319,8 +326,13 @@ def _params_file(path: str) -> dict[str, float]:
 
 def _rig(args: argparse.Namespace) -> Rig:
     """The rig a command runs on (:func:`_rig_source`), ``--set`` overrides applied."""
-    overrides = parse_set(getattr(args, "overrides", []))
-    source = _rig_source(args)
+    return _with_set(_rig_source(args), getattr(args, "overrides", []))
+
+
+def _with_set(source: str, items: list[str]) -> Rig:
+    """The rig ``source`` with the ``--set`` items applied; a refusal that only the
+    overrides cause names ``--set``."""
+    overrides = parse_set(items)
     try:
         return load_rig(source, overrides)
     except RigError as exc:
@@ -450,6 +462,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
         if args.model == "two-stage":
+            if args.solver != "auto":
+                raise RigError(f"--solver {args.solver} is for the DAE model; the two-stage "
+                               "model has its own integration: remove --solver")
             if not schedule.is_pumping:
                 raise RigError("--model two-stage needs a pumping pattern "
                                "(onset50, offset25, their -AB forms or duty:...)")
@@ -579,10 +594,21 @@ def cmd_convergence(args: argparse.Namespace) -> int:
     from pzh.files import write_csv
     from pzh.linear import TABLE_3_3, chain_convergence, first_converged, rig_convergence
 
+    rig_flags = [flag for flag, given in (("--max-factor", args.max_factor is not None),
+                                          ("--valves", args.valves is not None),
+                                          ("--band", args.band is not None),
+                                          ("--rig", args.rig is not None),
+                                          ("--set", bool(args.overrides))) if given]
+    if args.chain and rig_flags:
+        raise RigError(f"{rig_flags[0]} is used only for a rig, not with --chain; remove "
+                       f"{rig_flags[0]} or --chain")
+    if not args.chain and args.max_lumps is not None:
+        raise RigError("--max-lumps is used only with --chain; remove it, or give "
+                       "--chain thesis-table-3.3")
     if args.chain:
         if args.chain != "thesis-table-3.3":
             raise RigError(f"--chain {args.chain!r}: the only chain is thesis-table-3.3")
-        rows = chain_convergence(args.max_lumps)
+        rows = chain_convergence(args.max_lumps or 20)
         c = TABLE_3_3
         print(f"generic chain of sec. 3.6.3 (table 3.3: k_o {c['k_o']:g} N/m, b_o "
               f"{c['b_o']:g} kg/s, m_o {c['m_o']:g} kg, k_in {c['k_in']:g} N/m)")
@@ -593,6 +619,9 @@ def cmd_convergence(args: argparse.Namespace) -> int:
         print(f"  first lump count with a change under 1 %: {n1}")
     else:
         rig = _rig(args)
+        args.max_factor = args.max_factor or 6
+        args.valves = args.valves or "B-open"
+        args.band = args.band or 200.0
         rows = rig_convergence(rig, factors=tuple(range(1, args.max_factor + 1)),
                                valves=args.valves, band_hz=args.band)
         print(f"{rig.name}, valves {args.valves}: every segment's lumps multiplied")
@@ -653,11 +682,13 @@ def cmd_synth(args: argparse.Namespace) -> int:
     for flag, v, ok, fix in (
             ("--rate", rate, rate >= 8 * args.freq, f"at least 8 samples a period, "
                                                     f"{8 * args.freq:g} Hz"),
-            ("--current-noise", noise, noise >= 0, "a current >= 0"),
-            ("--current-offset", offset, True, "a current"),
+            ("--current-noise", noise, 0 <= noise <= 10.0, "a current from 0 to 10 A"),
+            ("--current-offset", offset, abs(offset) <= 10.0, "a current within +-10 A"),
+            ("--mains-amplitude", mains_a, mains_a <= 10.0, "a current from 0 to 10 A"),
             ("--displacement-noise", args.displacement_noise, args.displacement_noise >= 0,
              "um >= 0"),
-            ("--vibrometer-range", half, half > 0, "a length > 0"),
+            ("--vibrometer-range", half, 0 < half <= 0.1, "a half range above 0 and at "
+                                                          "most 100 mm"),
             ("--amplitude", amplitude, amplitude > 0, "a charge > 0"),
             ("--cycles", args.cycles, 0 < args.cycles <= 1e4, "between 0 and 10 000")):
         if not (np.isfinite(v) and ok):
@@ -760,7 +791,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
         from pzh.identify.experiments import predict_test
 
-        rig = load_rig(e.rig, parse_set(args.overrides))
+        rig = _with_set(e.rig, args.overrides)
         result = _result_rig(args.params) if args.params else None
         if result is not None:
             from pzh.rig import rig_identity
@@ -874,10 +905,15 @@ def cmd_fit(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from pzh.identify import write_report
 
-    path = Path(args.dir) / "result.json"
+    given = Path(args.dir)
+    path = given if given.is_file() and given.name == "result.json" else given / "result.json"
+    args.dir = str(path.parent)
     if not path.exists():
-        raise RigError(f"{path}: no result.json in {args.dir}; run pzh fit --out {args.dir}")
+        raise RigError(f"{path}: no result.json in {args.dir}; give the folder pzh fit --out "
+                       "wrote, or run pzh fit --out FOLDER")
     import json
+
+    from pzh.predict import params_from_result
 
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -887,6 +923,11 @@ def cmd_report(args: argparse.Namespace) -> int:
     if not isinstance(doc, dict) or "parameters" not in doc:
         raise RigError(f"{path}: not a result.json of pzh fit (no parameters); run pzh fit "
                        f"--out {args.dir} again")
+    try:  # the checks --params makes: a status, estimates and fixed values pzh fit writes
+        params_from_result(path)
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise RigError(f"{path}: not a result.json of pzh fit ({exc!s:.80}); run pzh fit "
+                       f"--out {args.dir} again") from None
     try:
         written = write_report(path)
     except (KeyError, TypeError, ValueError, IndexError) as exc:
@@ -922,6 +963,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         cols[3:3] = ["speed_mm_s_lo", "speed_mm_s_hi"]
     else:
         params = _param_values(args) or None
+        _valves_follow(rig, params, freqs)
         df = performance_curve(rig, patterns, freqs, params, cycles=args.cycles)
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     flagged = df[df.limits_exceeded.astype(str) != ""]
@@ -951,12 +993,32 @@ def cmd_timing(args: argparse.Namespace) -> int:
                        f"shorter than half the period, {500 / args.freq:.4g} ms at "
                        f"{args.freq:g} Hz")
     params = _param_values(args) or None
+    _valves_follow(rig, params, [args.freq], t_tr)
+    if t_tr is None and params and "valves.transition_time" in params:
+        t_tr = params["valves.transition_time"]  # a fitted value applies here too
     opt = optimise_timing(rig, args.freq, t_tr, params, direction=args.direction)
     print(f"best symmetric timing at {opt.freq_hz:g} Hz, transition time "
           f"{opt.transition_time_s * 1e3:.1f} ms ({opt.evaluations} simulations):")
     print(f"  phase {opt.phase:.3f} T, duty {opt.duty:.3f} T -> {opt.speed_mm_s:.4g} mm/s")
     print(f"  pattern: {opt.pattern}")
     return 0
+
+
+def _valves_follow(rig: Rig, params: dict | None, freqs, t_tr: float | None = None) -> None:
+    """A transition time (``t_tr``, else ``--param``/``--params``', else the rig's) shorter
+    than half the period at one frequency at least: at none, no pumping pattern can run and
+    every result would be empty."""
+    source = "--transition-time" if t_tr is not None else None
+    if t_tr is None and params and "valves.transition_time" in params:
+        t_tr, source = params["valves.transition_time"], "--param/--params valves.transition_time"
+    if t_tr is None:
+        t_tr, source = rig.valves.transition_time, f"rig {rig.name}'s valves.transition_time"
+    lowest = float(min(freqs))
+    if t_tr >= 0.5 / lowest:
+        raise RigError(f"{source} = {t_tr * 1e3:.4g} ms: not shorter than half the period at "
+                       f"any frequency asked for ({500 / lowest:.4g} ms at {lowest:g} Hz), so "
+                       "the valves cannot follow a pumping pattern; give a shorter transition "
+                       "time or a lower frequency")
 
 
 def _pumping_pattern(name: str) -> None:
@@ -979,6 +1041,7 @@ def cmd_force(args: argparse.Namespace) -> int:
     _pumping_pattern(args.pattern)
     rig = _rig(args)
     params = _param_values(args) or None
+    _valves_follow(rig, params, [args.freq])
     forces = _range(args.forces, "--forces")
     stack_force = rig.stack.stiffness * rig.stack.free_stroke  # the stack's blocked force
     if forces.max() > 100 * stack_force:
@@ -1118,13 +1181,14 @@ def build_parser() -> argparse.ArgumentParser:
     conv = sub.add_parser("convergence", help="lump convergence (thesis chain or a rig)")
     _add_rig_args(conv)
     conv.add_argument("--chain", default=None, help="thesis-table-3.3: the chain of sec. 3.6.3")
-    conv.add_argument("--max-lumps", type=_whole(1, 200, 20), default=20,
-                      help="chain: up to this many lumps")
-    conv.add_argument("--max-factor", type=_whole(1, 20, 6), default=6,
-                      help="rig: lump factors 1..N")
-    conv.add_argument("--valves", default="B-open", choices=["B-open", "A-open", "both", "none"])
-    conv.add_argument("--band", type=_number(0, 1e6, " Hz", "200"), default=200.0,
-                      help="rig: bandwidth of interest [Hz] for the recommendation")
+    conv.add_argument("--max-lumps", type=_whole(1, 200, 20), default=None,
+                      help="chain: up to this many lumps (20)")
+    conv.add_argument("--max-factor", type=_whole(1, 20, 6), default=None,
+                      help="rig: lump factors 1..N (6)")
+    conv.add_argument("--valves", default=None, choices=["B-open", "A-open", "both", "none"],
+                      help="rig: the valve state (B-open)")
+    conv.add_argument("--band", type=_number(0, 1e6, " Hz", "200"), default=None,
+                      help="rig: bandwidth of interest [Hz] for the recommendation (200)")
     conv.add_argument("--out", default=None, help="CSV (lumps, slowest_pole_hz, change_pct)")
     conv.set_defaults(func=cmd_convergence)
 

@@ -26,13 +26,16 @@ from pzh.recordings import TIME_FROM_WAVEFORM
 from pzh.units import UnitError, parse_quantity
 from pzh.valves import Pattern
 
+FLAT_DISPLACEMENT = 0.1e-6
+"""[m] A recorded displacement with a smaller peak-to-peak is refused as flat: the smallest
+drive a test uses moves the piston some micrometres (thesis fig. 5.3-5.5: tens of um)."""
 SAMPLES_PER_PERIOD = 8
 """The fewest samples a drive period may have on the recorded or resampled time axis: fewer
 cannot carry the drive's waveform, and on a recorded axis say a time unit declared wrong."""
 
 
 def sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
-                        recording: Path) -> None:
+                       recording: Path, column: str = "") -> None:
     """A sample rate the recording's header states (``sample_rate_Hz``) against the one its
     time column gives as declared: more than a factor of 2 apart, the time column's unit is
     wrong (ms declared for s reads 1000x off), and the file is refused."""
@@ -44,6 +47,12 @@ def sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
         return
     rate = 1.0 / float(np.median(np.diff(t)))
     if stated > 0 and np.isfinite(rate) and not 0.5 < rate / stated < 2.0:
+        if column == TIME_FROM_WAVEFORM:
+            raise ExperimentError(f"{recording}: the channels' wf_increment gives {rate:.4g} "
+                                  "samples a second, the file's sample_rate_Hz says "
+                                  f"{meta['sample_rate_Hz']}; fix the channels' wf_increment "
+                                  "(the sample interval in s) or map a time channel as "
+                                  "columns.time")
         raise ExperimentError(f"{src}: columns.time.unit: the time column reads {rate:.4g} "
                               f"samples a second, the header of {recording.name} says "
                               f"sample_rate_Hz = {meta['sample_rate_Hz']}; fix the time "
@@ -195,7 +204,9 @@ def displacement_fits(x_raw: np.ndarray, x: np.ndarray, half_range: float | None
     come from it. A displacement whose peak-to-peak exceeds what the rig's piston can travel
     (:func:`travel_bounds`; an oscillation test: twice one pump stroke; a pumping test:
     twice one stroke a period, at most 1.1 times the cylinder's travel; plus ten times the
-    noise) is in another unit than declared (um data declared mm read 1000 times large)."""
+    noise, at most the bound again) is in another unit than declared (um data declared mm
+    read 1000 times large). One below :data:`FLAT_DISPLACEMENT` recorded nothing, or is
+    declared too small (nm for um)."""
     sigma = _noise(x_raw)
     if half_range is not None:
         peak = float(np.max(np.abs(x_raw)))
@@ -206,11 +217,18 @@ def displacement_fits(x_raw: np.ndarray, x: np.ndarray, half_range: float | None
                 f"{half_range * 1e6:.4g} um; the noise is {sigma * 1e6:.2g} um): a recording "
                 "cannot exceed its instrument's range; set the half range the vibrometer was "
                 f"set to, or check columns.displacement.unit ({unit!r})")
+    span = float(np.ptp(x))
+    if span < FLAT_DISPLACEMENT:
+        raise ExperimentError(
+            f"{recording}, column {column!r}: the displacement spans {span * 1e9:.3g} nm peak "
+            f"to peak read in {unit!r}, less than {FLAT_DISPLACEMENT * 1e9:.0f} nm: a driven "
+            "unit moves far more, so the vibrometer recorded nothing (unplugged, or out of "
+            "focus) or columns.displacement.unit is declared too small (nm for um); check "
+            "the recording and the unit")
     bounds = travel_bounds(rig)
     if bounds is None:
         return
     per_stroke, travel = bounds
-    span = float(np.ptp(x))
     st = rig.stack
     why_stroke = (f"the stack's {st.free_stroke * 1e6:.4g} um free stroke over its "
                   f"{st.min_voltage:g} to {st.max_voltage:g} V range times the pump-to-cylinder "
@@ -222,7 +240,7 @@ def displacement_fits(x_raw: np.ndarray, x: np.ndarray, half_range: float | None
         cycles = math.ceil(duration * freq) + 1 if freq else 0
         if cycles and 2.0 * per_stroke * cycles < limit:
             limit, why = 2.0 * per_stroke * cycles, f"twice {why_stroke}, over {cycles} periods"
-    if span > limit + 10.0 * sigma:
+    if span > limit + min(10.0 * sigma, limit):  # (a noisy signal's margin is capped)
         raise ExperimentError(
             f"{recording}, column {column!r}: the displacement spans {span * 1e3:.4g} mm peak "
             f"to peak read in {unit!r}, beyond what rig {rig.name} can travel in this {kind} "

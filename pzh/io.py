@@ -479,7 +479,7 @@ def load_experiment(path: str | Path) -> Experiment:
     if med < 1e-9:
         raise ExperimentError(f"{csv}, column {roles['time'][0]!r}: a sample every {med:.3g} s "
                               "(faster than 1 GHz); check the time column's unit")
-    consistency.sample_rate_agrees(t, meta, src, recording)
+    consistency.sample_rate_agrees(t, meta, src, recording, roles["time"][0])
     # a uniform grid printed with few digits varies its steps by up to two print quanta
     # from their median
     quantum = time_quantum(csv, roles["time"][0], fmt) * roles["time"][1] if fmt else 0.0

@@ -107,16 +107,18 @@ def check_parameter(name: str, value: Any, source: str) -> float:
     """``value`` of parameter ``name`` in SI units, checked against the rig schema's type;
     ``source`` names where it came from (``--param``, a file and key) for the message.
     A name pzh does not know is passed through (the model refuses it with its list)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-        raise ParameterError(f"{source}: {name} = {value!r} is not a number; give "
-                             f"{_what(name)} in SI units")
     try:
         adapter, dim, what = _kind(name)
     except KeyError:
-        if isinstance(value, str):
-            raise ParameterError(f"{source}: {name} = {value!r}: give a number in SI units") \
-                from None
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise ParameterError(f"{source}: {name} is not a model parameter (a rig value "
+                                 "that is not one is set with --set KEY=VALUE); use a "
+                                 "parameter name as fit specs do, e.g. air.pipe_A, "
+                                 "fluid.viscosity, valves.transition_time") from None
         return _finite(name, float(value), source, "a finite number")
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise ParameterError(f"{source}: {name} = {value!r} is not a number; give "
+                             f"{_what(name)} in SI units")
     if isinstance(value, str):
         if dim is None:
             try:

@@ -698,5 +698,7 @@ def parse_set(items: Iterable[str]) -> dict[str, str]:
             raise RigError(f"--set {item!r}: write KEY=VALUE, "
                            "e.g. --set fluid.viscosity='0.03 Pa*s'")
         k, v = item.split("=", 1)
+        if k.strip() in out:
+            raise RigError(f"--set {k.strip()}: given twice; give each key once")
         out[k.strip()] = v.strip()
     return out

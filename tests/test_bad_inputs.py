@@ -627,6 +627,31 @@ def _command_cases(tmp: Path) -> list[Case]:
              "--scheduler")
         flag(("fit", "--out", str(tmp / "fit"), "--scheduler", address), "--scheduler")
 
+    for cmd in (("timing", "--freq", "7"), ("force", "--freq", "3", "--forces", "0:10:2"),
+                ("predict", "--freqs", "3:3:1", "--pattern", "offset25")):
+        for v in ("0.2", "0.4", "1.0"):
+            flag((*cmd, "--param", f"valves.transition_time={v}"), "valves.transition_time")
+    for extra in (("--max-factor", "3"), ("--band", "100"), ("--valves", "A-open"),
+                  ("--rig", "nasser2000-single-ended"), ("--set", "fluid.viscosity=1 Pa*s")):
+        flag(("convergence", "--chain", "thesis-table-3.3", *extra), extra[0])
+    flag(("convergence", "--max-lumps", "3"), "--max-lumps")
+    flag(("simulate", "--model", "two-stage", "--solver", "idas", "--pattern", "offset25",
+          "--cycles", "1"), "--solver")
+    flag(("rig", "show", "nasser2000-single-ended", "--rig", "nasser2000-double-ended"),
+         "--rig")
+    for cmd in (("poles",), ("bode",), ("rig", "show")):
+        flag((*cmd, "--set", "stack.max_voltage=150 V", "--set", "stack.max_voltage=160 V"),
+             "--set")
+    for cmd in (("rig", "show"), ("inspect", exp, "--simulate")):
+        flag((*cmd, "--set", "fluid.viscosity=0.38"), "--set")
+    for name, v in (("--current-noise", "1e9A"), ("--current-offset", "1e6A"),
+                    ("--mains-amplitude", "1e6A"), ("--vibrometer-range", "1e9m")):
+        flag(("synth", "--out", str(tmp / "syn"), name, v), name)
+    for v in ("fluid.vapour_pressure=1 MPa", "fluid.vapour_pressure=2 kPa",
+              "stack.control=voltage"):
+        flag(("poles", "--param", v), v.split("=")[0])
+    flag(("poles", "--params", str(tmp)), "--params")
+
     good = json.loads((ROOT / "identification" / "results" / "lab" / "result.json").read_text())
     good["rig"] = str((ROOT / "identification" / "results" / "lab" / good["rig"]).resolve()) \
         if good["rig"].endswith(".toml") else good["rig"]
@@ -660,6 +685,11 @@ def _command_cases(tmp: Path) -> list[Case]:
         f = result(name, change)
         out.append(Case("--params result.json", (*bands, f), (Path(f).name,)))
 
+    for name in ("failed", "lagnan", "noparams"):
+        folder = tmp / f"report-{name}"
+        folder.mkdir()
+        shutil.copy(tmp / f"{name}.json", folder / "result.json")
+        out.append(Case("output path", ("report", str(folder)), ("result.json",)))
     for cmd in (("simulate", "--cycles", "1"), ("bode",), ("predict", "--freqs", "3:3:1"),
                 ("convergence", "--chain", "thesis-table-3.3"),
                 ("force", "--forces", "0:10:2")):

@@ -668,16 +668,18 @@ def test_a_stated_encoding_the_file_contradicts_is_one_line(tmp_path, capsys, da
 
 
 
-def _tdms_with_units(tmp_path: Path, units: dict[str, str], declared: str | None) -> Path:
+def _tdms_with_units(tmp_path: Path, units: dict[str, str], declared: str | None,
+                     x_scale: float = 1.0) -> Path:
     """The bundled TDMS recording written again with ``units`` as its channels'
-    unit_string, and its description with ``declared`` as the displacement's unit."""
+    unit_string (its displacement multiplied by ``x_scale``), and its description with
+    ``declared`` as the displacement's unit."""
     from nptdms import TdmsFile
 
     from pzh.recordings import write_tdms
 
     src = TdmsFile.read(FORMATS / "tdms" / "osc-B-50Hz.tdms")
     group = src.groups()[0]
-    cols = {c.name: c[:] for c in group.channels()}
+    cols = {c.name: c[:] * (x_scale if c.name == "x_um" else 1.0) for c in group.channels()}
     have = {c.name: c.properties["unit_string"] for c in group.channels()}
     rate = 1.0 / group.channels()[0].properties["wf_increment"]
     write_tdms(tmp_path / "rec.tdms", cols, {**have, **units}, rate,
@@ -724,8 +726,9 @@ def test_a_tdms_unit_that_contradicts_the_declared_one_is_refused(tmp_path, caps
 
 def test_a_tdms_unit_is_used_where_none_is_declared(tmp_path):
     ref = load_experiment(FORMATS / "tdms" / "osc-B-50Hz.toml")
-    e = load_experiment(_tdms_with_units(tmp_path / "", {"x_um": "nm"}, None))
-    np.testing.assert_allclose(e.xc_um, 1e-3 * ref.xc_um, rtol=1e-12)  # (mm: beyond the rig)
+    # the numbers written in nm: read as the file's unit says, not as the column's name
+    e = load_experiment(_tdms_with_units(tmp_path / "", {"x_um": "nm"}, None, x_scale=1e3))
+    np.testing.assert_allclose(e.xc_um, ref.xc_um, rtol=1e-12)
     e = load_experiment(_tdms_with_units(tmp_path, {}, None))  # the file's "um"
     np.testing.assert_allclose(e.xc_um, ref.xc_um, rtol=1e-12)
 
