@@ -401,6 +401,14 @@ def load_experiment(path: str | Path) -> Experiment:
     csv = recording
     names = [c for c, *_ in roles.values()]
     if len(set(names)) != len(names):
+        seen: dict[str, str] = {}
+        for role, (c, *_) in roles.items():
+            if c in seen:
+                raise ExperimentError(
+                    f"{src}: columns.{seen[c]} and columns.{role} both map to column {c!r}; "
+                    "each role needs its own column: check the [columns] table against the "
+                    "recording's header")
+            seen[c] = role
         raise ExperimentError(f"{src}: two roles map to the same CSV column; each role needs "
                               "its own column")
     key = "file" if "file" in exp else "csv"

@@ -651,6 +651,19 @@ def _command_cases(tmp: Path) -> list[Case]:
               "stack.control=voltage"):
         flag(("poles", "--param", v), v.split("=")[0])
     flag(("poles", "--params", str(tmp)), "--params")
+    for extra in ("samples = 8", "levels = 4"):
+        f = tmp / f"grid-{extra[:3]}.toml"
+        f.write_text(SWEEP.format(method="grid", extra=extra, params='"air.pipe_A" = [0.01]'))
+        out.append(Case("sweep spec", ("sweep", str(f), "--out", str(tmp / "sw")),
+                        (extra.split()[0],)))
+    src = FORMATS / "csv"
+    shutil.copy(src / "osc-B-50Hz.csv", tmp / "osc-B-50Hz.csv")
+    base = (src / "osc-B-50Hz.toml").read_text()
+    for old, new in (('column = "x_um"', 'column = "current_mA"'),
+                     ('column = "time_s"', 'column = "current_mA"')):
+        f = tmp / f"two-roles-{len(out)}.toml"
+        f.write_text(base.replace(old, new, 1))
+        out.append(Case("experiment file", ("inspect", str(f)), ("columns.",)))
 
     good = json.loads((ROOT / "identification" / "results" / "lab" / "result.json").read_text())
     good["rig"] = str((ROOT / "identification" / "results" / "lab" / good["rig"]).resolve()) \
