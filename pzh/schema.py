@@ -250,7 +250,19 @@ def check(model: type[BaseModel], data: Any, source: str,
         if only_unknown:
             errors = [e for e in errors if e["type"] == "extra_forbidden"]
         if errors:
-            raise error(f"{source}: {describe(model, errors[0])}") from None
+            raise error(f"{source}: {describe(model, _most_specific(errors))}") from None
+
+
+def _most_specific(errors: list[dict]) -> dict:
+    """Of the errors of one key (a union: a number or a list of numbers), the one that
+    went deepest into the value (a list's entry says which entry and why), and of those one
+    about the value rather than its type (a list too short, not "a valid number"; a NaN not
+    finite, not "a valid string")."""
+    first = errors[0]
+    same = [e for e in errors if _dotted(tuple(e["loc"])).split("[")[0]
+            == _dotted(tuple(first["loc"])).split("[")[0]]
+    return max(same, key=lambda e: (sum(isinstance(part, int) for part in e["loc"]),
+                                    not e["type"].endswith(("_type", "_parsing"))))
 
 
 def describe(model: type[BaseModel], err: dict) -> str:
@@ -287,7 +299,8 @@ def _dotted(loc: tuple) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif str(part) in ("str", "float", "int", "list[str]", "list[float]", "bool"):
+        elif str(part) in ("str", "float", "int", "list[str]", "list[float]", "bool") or \
+                str(part).startswith(("constrained-", "function-", "list[")):
             continue  # pydantic's union member names
         else:
             out += ("." if out else "") + str(part)

@@ -651,6 +651,16 @@ def _command_cases(tmp: Path) -> list[Case]:
               "stack.control=voltage"):
         flag(("poles", "--param", v), v.split("=")[0])
     flag(("poles", "--params", str(tmp)), "--params")
+    for freqs, names in (("[0.0]", ("freq_hz[0]", "greater than 0")),
+                         ("[]", ("at least 1 item",)), ("[5.0, -1]", ("freq_hz[1]",))):
+        f = tmp / f"freqs-{len(out)}.toml"
+        f.write_text(SWEEP.format(method="grid", extra="", params='"air.pipe_A" = [0.01]')
+                     .replace("freq_hz = 5.0", f"freq_hz = {freqs}"))
+        out.append(Case("sweep spec", ("sweep", str(f), "--out", str(tmp / "sw")), names))
+    f = tmp / "nan-value.toml"
+    f.write_text(SWEEP.format(method="grid", extra="", params='"air.pipe_A" = [0.007, nan]'))
+    out.append(Case("sweep spec", ("sweep", str(f), "--out", str(tmp / "sw")),
+                    ("pipe_A[1]: must be a finite number",)))
     for extra in ("samples = 8", "levels = 4"):
         f = tmp / f"grid-{extra[:3]}.toml"
         f.write_text(SWEEP.format(method="grid", extra=extra, params='"air.pipe_A" = [0.01]'))
