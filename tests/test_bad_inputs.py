@@ -504,7 +504,8 @@ def _report_cases(tmp: Path) -> list[Case]:
 
 
 def _probe_cases(tmp: Path) -> list[Case]:
-    """Inputs a new user's probe found wrongly accepted or answered with a traceback."""
+    """Results, outputs and flags a new user gets subtly wrong (a result.json altered by hand,
+    an output that loops, a name that leaves its folder, sizes that would run for ever)."""
     good = json.loads((ROOT / "identification" / "results" / "lab" / "result.json").read_text())
     out = []
 
