@@ -7,6 +7,7 @@ and returned as a float in SI units. Errors name the key and say what was expect
 from __future__ import annotations
 
 import math
+import re
 from functools import lru_cache
 
 import pint
@@ -95,6 +96,9 @@ def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
         raise UnitError(
             f"{key}: {value!r} has no unit; write it with one, e.g. {example}"
         )
+    if re.match(r"^\s*[-+]?\d*,\d", value):
+        raise UnitError(f"{key}: {value!r} has a decimal comma; write the number with a point, "
+                        f"e.g. {value.strip().replace(',', '.', 1)!r}")
     ureg = registry()
     try:
         q = ureg.Quantity(value.strip())
@@ -102,6 +106,9 @@ def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
         raise UnitError(f"{key}: cannot parse {value!r} as a quantity ({exc}); "
                         f"write e.g. {example}") from None
     if not isinstance(q, pint.Quantity) or q.dimensionless:
+        if re.search(r"[A-Za-z]", re.sub(r"^\s*[-+]?[\d.]+(e[-+]?\d+)?", "", value.strip())):
+            raise UnitError(f"{key}: {value!r}: the unit is not one pzh knows as a "
+                            f"{dimension}; write it in another unit, e.g. {example}")
         if float(getattr(q, "magnitude", q)) == 0.0:
             return 0.0
         raise UnitError(f"{key}: {value!r} has no unit; write it with one, e.g. {example}")

@@ -652,6 +652,9 @@ def _command_cases(tmp: Path) -> list[Case]:
               "stack.control=voltage"):
         flag(("poles", "--param", v), v.split("=")[0])
     flag(("poles", "--params", str(tmp)), "--params")
+    for v in ("fluid.viscosity=0,38 Pa*s", "cylinder.initial_offset=1 mil",
+              "fluid.density=870,5 kg/m^3"):
+        flag(("poles", "--set", v), "decimal comma", "not one pzh knows")
     for freqs, names in (("[0.0]", ("freq_hz[0]", "greater than 0")),
                          ("[]", ("at least 1 item",)), ("[5.0, -1]", ("freq_hz[1]",))):
         f = tmp / f"freqs-{len(out)}.toml"
