@@ -255,6 +255,12 @@ def read_columns(path: str | Path, columns: list[str], fmt: CsvFormat | None = N
     missing = [c for c in columns if c not in header]
     if missing:
         hint = "fix [columns] in the experiment description, or state csv.delimiter"
+        other = [d for d in DELIMITERS if d != fmt.delimiter
+                 and all(c in [h.strip() for h in ",".join(header).split(d)] for c in columns)]
+        if other:  # the columns are there, split on another delimiter
+            hint = (f"the header splits into them on the {DELIMITERS[other[0]]}, not on the "
+                    f"{DELIMITERS.get(fmt.delimiter, repr(fmt.delimiter))} the format uses: set "
+                    f"csv.delimiter = {other[0]!r} or drop the key to let pzh find it")
         if fmt.encoding == "latin-1":
             try:
                 utf8 = [c.encode("latin-1").decode("utf-8") for c in header]

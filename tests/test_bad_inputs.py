@@ -678,6 +678,10 @@ def _command_cases(tmp: Path) -> list[Case]:
         f = tmp / f"two-roles-{len(out)}.toml"
         f.write_text(base.replace(old, new, 1))
         out.append(Case("experiment file", ("inspect", str(f)), ("columns.",)))
+    for delim in (";", "\\t"):
+        f = tmp / f"delim-{len(out)}.toml"
+        f.write_text(base + f'\n[csv]\ndelimiter = "{delim}"\n')
+        out.append(Case("CSV recording", ("inspect", str(f)), ("csv.delimiter = ','",)))
 
     good = json.loads((ROOT / "identification" / "results" / "lab" / "result.json").read_text())
     good["rig"] = str((ROOT / "identification" / "results" / "lab" / good["rig"]).resolve()) \
