@@ -24,8 +24,8 @@ them::
 
 Parameters are the model's named parameters (``pzh rig show`` lists the groups; e.g.
 ``air.<group>``, ``loss.<group>``, ``fluid.viscosity``, ``load.force``), the valve
-``valves.transition_time``, the drive ``amplitude`` [C p-p], or any key ``--set`` accepts
-(``stack.max_voltage``...), which rebuilds the model for that case. Values may carry units.
+``valves.transition_time``, the drive ``amplitude`` [C p-p], or any numeric key ``--set``
+accepts (``stack.max_voltage``...), which rebuilds the model for that case. Values may carry units.
 
 Every case is one call of :func:`pzh.predict.pumping_point`, so a sweep gives the same
 numbers as ``pzh predict``. Results are appended to ``DIR/results.jsonl`` as they arrive (one
@@ -160,6 +160,13 @@ def _checked(name: str, value: Any, src: str, rig: str) -> float:
                 if ln.strip().startswith(f"{name}:")]
         reason = said[0] if said else "; ".join(ln.strip() for ln in lines)
         raise SweepError(f"{where} = {value!r}: {reason}") from None
+    if isinstance(value, str):
+        try:
+            registry().Quantity(value)
+        except Exception:  # the rig took it: a choice such as fluid.air_law = "linear"
+            raise SweepError(f"{where}: {value!r} is a choice, not a number; a sweep varies "
+                             "numbers: run one sweep per choice, each on a rig file that "
+                             f"sets {name} (base = \"{rig}\")") from None
     return _si(value, where)
 
 

@@ -661,6 +661,12 @@ def _command_cases(tmp: Path) -> list[Case]:
         f.write_text(SWEEP.format(method="grid", extra="", params='"air.pipe_A" = [0.01]')
                      .replace("freq_hz = 5.0", f"freq_hz = {freqs}"))
         out.append(Case("sweep spec", ("sweep", str(f), "--out", str(tmp / "sw")), names))
+    for choices in ('["linear", "polytropic"]', '["unsteady"]'):
+        f = tmp / f"choice-{len(out)}.toml"
+        key = "fluid.air_law" if "linear" in choices else "fluid.line_friction"
+        f.write_text(SWEEP.format(method="grid", extra="", params=f'"{key}" = {choices}'))
+        out.append(Case("sweep spec", ("sweep", str(f), "--out", str(tmp / "sw")),
+                        ("is a choice, not a number",)))
     f = tmp / "nan-value.toml"
     f.write_text(SWEEP.format(method="grid", extra="", params='"air.pipe_A" = [0.007, nan]'))
     out.append(Case("sweep spec", ("sweep", str(f), "--out", str(tmp / "sw")),
