@@ -192,6 +192,13 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
     if not raw:
         raise SweepError(f"{src}: the file is empty; give at least [operating] or "
                          "[parameters] (see pzh.sweep)")
+    if "fit" in raw or "experiments" in raw or "summaries" in raw:
+        raise SweepError(f"{src}: this is a fit spec ([fit], [[experiments]]), not a sweep "
+                         f"spec; run pzh fit {src}, or write a sweep spec (see docs/predict.md)")
+    if "experiment" in raw or "columns" in raw:
+        raise SweepError(f"{src}: this is an experiment description ([experiment], "
+                         f"[columns]), not a sweep spec; run pzh inspect {src}, or write a "
+                         "sweep spec (see docs/predict.md)")
     check(SweepFile, raw, src, SweepError)
     known = {"rig", "method", "samples", "outputs", "cycles", "amplitude", "seed", "levels",
              "operating", "parameters", "log"}

@@ -667,6 +667,10 @@ def _command_cases(tmp: Path) -> list[Case]:
         f.write_text(SWEEP.format(method="grid", extra="", params=f'"{key}" = {choices}'))
         out.append(Case("sweep spec", ("sweep", str(f), "--out", str(tmp / "sw")),
                         ("is a choice, not a number",)))
+    for other in (ROOT / "identification" / "lab.toml", ROOT / "identification" / "caseII.toml",
+                  FORMATS / "csv" / "osc-B-50Hz.toml"):
+        out.append(Case("sweep spec", ("sweep", str(other), "--out", str(tmp / "sw")),
+                        ("not a sweep spec",)))
     f = tmp / "nan-value.toml"
     f.write_text(SWEEP.format(method="grid", extra="", params='"air.pipe_A" = [0.007, nan]'))
     out.append(Case("sweep spec", ("sweep", str(f), "--out", str(tmp / "sw")),
