@@ -402,6 +402,11 @@ class Rig(_Model):
 
     @model_validator(mode="after")
     def _topology(self) -> Rig:
+        names = [p.name for p in self.paths]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"paths: the name {twice[0]!r} is given to more than one path; "
+                             "give each path its own name")
         ends = [p.from_ for p in self.paths] + [p.to for p in self.paths]
         for t in ("pump", "cylinder.A", "cylinder.B"):
             if ends.count(t) > 1:
@@ -439,7 +444,14 @@ class Rig(_Model):
         valves = [s.valve for _, _, s in self.segments() if s.valve]
         for v in set(valves):
             if valves.count(v) > 1:
-                raise ValueError(f"valve {v!r} is marked on more than one segment")
+                raise ValueError(f"valve {v!r} is marked on more than one segment; mark it on "
+                                 "its orifice segment only")
+        if {"cylinder.A", "cylinder.B"} & set(ends):
+            missing = sorted({"A", "B"} - set(valves))
+            if missing:
+                raise ValueError(f"valve {missing[0]!r} is marked on no segment; set "
+                                 "valve = \"A\" and valve = \"B\" on the orifice segments "
+                                 "of the unit's two active valves")
         air: dict[str, float] = {}
         for _, comp, seg in self.segments():
             g = group_of(comp, seg)

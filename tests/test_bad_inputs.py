@@ -655,6 +655,14 @@ def _command_cases(tmp: Path) -> list[Case]:
     for v in ("fluid.viscosity=0,38 Pa*s", "cylinder.initial_offset=1 mil",
               "fluid.density=870,5 kg/m^3"):
         flag(("poles", "--set", v), "decimal comma", "not one pzh knows")
+    rig_text = (ROOT / "pzh" / "rigs" / "nasser2000-double-ended.toml").read_text()
+    for change, names in ((('[[paths]]\nname = "A"', '[[paths]]\nname = "B"'), ("paths",)),
+                          ((', valve = "A" }', " }"), ("valve 'A'",)),
+                          ((', valve = "A" }', ', valve = "B" }'), ("valve 'B'",))):
+        f = tmp / f"rig-{len(out)}.toml"
+        assert change[0] in rig_text, change
+        f.write_text(rig_text.replace(*change, 1))
+        out.append(Case("rig file", ("poles", "--rig", str(f)), names))
     for freqs, names in (("[0.0]", ("freq_hz[0]", "greater than 0")),
                          ("[]", ("at least 1 item",)), ("[5.0, -1]", ("freq_hz[1]",))):
         f = tmp / f"freqs-{len(out)}.toml"
