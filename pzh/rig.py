@@ -299,26 +299,79 @@ class Wall(_Model):
 
 
 class Fitting(_Model):
-    """A fitting given by geometry; its loss factor comes from the ``fluids`` library."""
+    """A fitting of a segment given by geometry; its loss factor comes from ``fluids``.
+
+    ``bend``: the segment turns by ``angle`` (degrees) on a centreline ``radius``.
+    ``contraction`` and ``expansion``: a sudden change of section between the segment's
+    diameter ``D`` and ``D2``, in the path's flow order (``from`` to ``to``): a
+    contraction narrows from ``D`` to ``D2 < D``, an expansion widens to ``D2 > D``
+    (checked by :class:`Segment`, which knows ``D``)."""
 
     kind: Literal["bend", "contraction", "expansion"]
     angle: Annotated[float | None, Field(gt=0.0, le=180.0)] = None
     radius: Length | None = None
     D2: Length | None = None
 
+    @model_validator(mode="after")
+    def _keys(self) -> Fitting:
+        if self.kind == "bend":
+            missing = [k for k in ("angle", "radius") if getattr(self, k) is None]
+            if missing:
+                raise ValueError(f"a bend needs {' and '.join(missing)}, e.g. {{kind = "
+                                 "\"bend\", angle = 90, radius = \"5 mm\"} (angle in degrees)")
+            if self.D2 is not None:
+                raise ValueError("a bend keeps its diameter: remove D2 (a change of section "
+                                 "is a fitting of its own, kind = \"contraction\" or "
+                                 "\"expansion\")")
+            return self
+        if self.D2 is None:
+            raise ValueError(f"{'a' if self.kind == 'contraction' else 'an'} {self.kind} "
+                             "needs D2, the diameter it "
+                             f"{'narrows' if self.kind == 'contraction' else 'widens'} to, "
+                             f"e.g. {{kind = \"{self.kind}\", D2 = \"1.5 mm\"}}")
+        given = [k for k in ("angle", "radius") if getattr(self, k) is not None]
+        if given:
+            raise ValueError(f"{'a' if self.kind == 'contraction' else 'an'} {self.kind} "
+                             f"has no {' or '.join(given)}: remove "
+                             f"{' and '.join(given)} (a bend is a fitting of its own, "
+                             "kind = \"bend\")")
+        return self
+
+    def section_problem(self, D: float) -> str | None:
+        """What is wrong with a contraction's or expansion's ``D2`` on a segment of
+        diameter ``D`` (a contraction to a larger diameter, an expansion to a smaller one,
+        either to the same), or None."""
+        if self.kind == "bend" or self.D2 is None:
+            return None
+        d, d2 = f"{D * 1e3:.6g} mm", f"{self.D2 * 1e3:.6g} mm"
+        if math.isclose(self.D2, D, rel_tol=1e-9):
+            return (f"D2 = D = {d}: no change of section and no loss; remove the fitting, "
+                    f"or give D2 the diameter the {self.kind} leads to")
+        if self.kind == "contraction" and self.D2 > D:
+            return (f"a contraction narrows the flow, but D2 = {d2} is larger than the "
+                    f"segment's D = {d}; use kind = \"expansion\" (the flow widens from D "
+                    f"to D2), or give D2 < D if the diameters are swapped")
+        if self.kind == "expansion" and self.D2 < D:
+            return (f"an expansion widens the flow, but D2 = {d2} is smaller than the "
+                    f"segment's D = {d}; use kind = \"contraction\" (the flow narrows from D "
+                    f"to D2), or give D2 > D if the diameters are swapped")
+        return None
+
     def loss_factor(self, D: float, re: float) -> float:
-        """Loss factor K referred to the velocity in the segment of diameter ``D``."""
+        """Loss factor K referred to the velocity in the segment of diameter ``D``. ``fluids``
+        gives a contraction's and an expansion's K referred to the velocity in the smaller
+        pipe, so a contraction's is scaled by ``(D/D2)^4`` (the same pressure loss over
+        the segment's dynamic pressure)."""
         from fluids import fittings
 
         if self.kind == "bend":
-            if self.angle is None or self.radius is None:
-                raise ValueError("a bend needs 'angle' (degrees) and 'radius'")
             return float(fittings.bend_rounded(Di=D, angle=self.angle, rc=self.radius, Re=re))
-        if self.D2 is None:
-            raise ValueError(f"a {self.kind} needs 'D2', the diameter on its other side")
+        problem = self.section_problem(D)
+        if problem:
+            raise ValueError(problem)
         if self.kind == "contraction":
-            return float(fittings.contraction_sharp(Di1=max(D, self.D2), Di2=min(D, self.D2)))
-        return float(fittings.diffuser_sharp(Di1=min(D, self.D2), Di2=max(D, self.D2)))
+            return float(fittings.contraction_sharp(Di1=D, Di2=self.D2)) * (D / self.D2) ** 4
+        return float(fittings.diffuser_sharp(Di1=D, Di2=self.D2))
 
 
 class Segment(_Model):
@@ -344,6 +397,10 @@ class Segment(_Model):
             raise ValueError("D_inner must be smaller than D (an annulus)")
         if self.D_inner is not None and self.A is not None:
             raise ValueError("give either D_inner (annulus) or A, not both")
+        for i, f in enumerate(self.fittings):
+            problem = f.section_problem(self.D)
+            if problem:
+                raise ValueError(f"fittings[{i}] ({f.kind}): {problem}")
         return self
 
     @property

@@ -565,7 +565,9 @@ def _probe_cases(tmp: Path) -> list[Case]:
 
 def _command_cases(tmp: Path) -> list[Case]:
     """Flags that duplicate a spec key or a range, flags a command does not use, values given
-    twice, results a fit cannot have written, outputs that cannot be what the command writes."""
+    twice, results a fit cannot have written, outputs that cannot be what the command writes,
+    rig files at odds with themselves (two paths of one name, a valve marked twice or on no
+    segment, a fitting whose diameters or keys contradict its kind)."""
     out = []
 
     def flag(argv: tuple[str, ...], *names: str) -> None:
@@ -656,9 +658,17 @@ def _command_cases(tmp: Path) -> list[Case]:
               "fluid.density=870,5 kg/m^3"):
         flag(("poles", "--set", v), "decimal comma", "not one pzh knows")
     rig_text = (ROOT / "pzh" / "rigs" / "nasser2000-double-ended.toml").read_text()
+    tee = '{ D = "10 mm", L = "3.5 mm", K = 0.5 }'  # CC1, the pump path's 10 mm tee
     for change, names in ((('[[paths]]\nname = "A"', '[[paths]]\nname = "B"'), ("paths",)),
                           ((', valve = "A" }', " }"), ("valve 'A'",)),
-                          ((', valve = "A" }', ', valve = "B" }'), ("valve 'B'",))):
+                          ((', valve = "A" }', ', valve = "B" }'), ("valve 'B'",)),
+                          *(((tee, tee.replace(" }", f", fittings = [{{ {fit} }}] }}")),
+                             ("components['CC1'].segments[0]", "fittings[0]"))
+                            for fit in ('kind = "contraction", D2 = "12 mm"',
+                                        'kind = "expansion", D2 = "5 mm"',
+                                        'kind = "contraction", D2 = "10 mm"',
+                                        'kind = "bend", angle = 90',
+                                        'kind = "expansion"'))):
         f = tmp / f"rig-{len(out)}.toml"
         assert change[0] in rig_text, change
         f.write_text(rig_text.replace(*change, 1))

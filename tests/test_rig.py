@@ -147,3 +147,48 @@ def test_parameter_names_without_a_model_are_the_models():
         d = parameter_defaults(rig)
         assert list(d) == m.p_names, name
         assert np.allclose(list(d.values()), m.p_default), name
+
+
+def _with_fitting(tmp_path, fitting, D="10 mm"):
+    """The default rig with one fitting on the tee CC1 (a 10 mm segment of the pump path)."""
+    data = _raw()
+    comp = next(c for c in data["paths"][0]["components"] if c["name"] == "CC1")
+    comp["segments"][0].update(D=D, K=0.0, fittings=[fitting])
+    return _write(tmp_path, data)
+
+
+def test_contraction_and_expansion_loss_factors_refer_to_the_segment(tmp_path):
+    """A contraction's K (fluids: at the narrower pipe's velocity) is scaled by (D/D2)^4 to
+    the segment's; an expansion's is at the segment's velocity already."""
+    from fluids.fittings import contraction_sharp, diffuser_sharp
+
+    f = 64 / 1800
+    rig = load_rig(_with_fitting(tmp_path, {"kind": "contraction", "D2": "5 mm"}))
+    seg = rig.paths[0].components[1].segments[0]
+    assert seg.total_ld(1800) == pytest.approx(contraction_sharp(10e-3, 5e-3) * 16 / f)
+    rig = load_rig(_with_fitting(tmp_path, {"kind": "expansion", "D2": "12 mm"}))
+    seg = rig.paths[0].components[1].segments[0]
+    assert seg.total_ld(1800) == pytest.approx(diffuser_sharp(10e-3, 12e-3) / f)
+
+
+@pytest.mark.parametrize("fitting, says", [
+    ({"kind": "contraction", "D2": "12 mm"}, 'larger than the segment\'s D = 10 mm; use kind = '
+                                             '"expansion"'),
+    ({"kind": "expansion", "D2": "5 mm"}, 'smaller than the segment\'s D = 10 mm; use kind = '
+                                          '"contraction"'),
+    ({"kind": "contraction", "D2": "10 mm"}, "no change of section and no loss; remove"),
+    ({"kind": "expansion", "D2": "0.01 m"}, "no change of section and no loss; remove"),
+    ({"kind": "bend", "angle": 90.0}, "a bend needs radius"),
+    ({"kind": "bend", "angle": 90.0, "radius": "5 mm", "D2": "5 mm"}, "remove D2"),
+    ({"kind": "expansion"}, "an expansion needs D2"),
+    ({"kind": "contraction", "D2": "5 mm", "angle": 30.0}, "remove angle"),
+])
+def test_a_fitting_at_odds_with_its_kind_is_refused(tmp_path, fitting, says):
+    """A contraction to a larger diameter, an expansion to a smaller one, either to the same
+    diameter, or a fitting missing (or given) keys its kind does (not) use, is refused when
+    the rig loads, naming the segment and the fitting."""
+    with pytest.raises(RigError) as exc:
+        load_rig(_with_fitting(tmp_path, fitting))
+    msg = str(exc.value)
+    assert "rig.toml" in msg and "paths['pump'].components['CC1'].segments[0]" in msg, msg
+    assert "fittings[0]" in msg and says in msg, msg
