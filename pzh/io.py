@@ -221,6 +221,11 @@ class Experiment:
     signals or the header contradict): said, not refused."""
     sha256: str = ""
     commanded: CommandedDrive | None = None
+    steady: bool | str = "auto"
+    """Recorded in steady operation (True), from rest (False), or decided from the recording
+    (``"auto"``): :mod:`pzh.steady`."""
+    start_position: float = 0.0
+    """The output piston's position at the first sample [m], from the rig's reference."""
 
     @property
     def rate(self) -> float:
@@ -343,6 +348,15 @@ def load_experiment(path: str | Path) -> Experiment:
         if "frequency" in exp else None
     if freq is not None and not freq > 0:
         raise ExperimentError(f"{src}: experiment.frequency must be > 0 Hz")
+    steady = exp.get("steady", "auto")
+    if steady not in (True, False, "auto"):
+        raise ExperimentError(f"{src}: experiment.steady = {steady!r}; use true (recorded in "
+                              "steady operation), false (from rest) or \"auto\"")
+    if steady is True and not freq:
+        raise ExperimentError(f"{src}: experiment.steady = true needs experiment.frequency "
+                              "(the period repeated)")
+    start = _q(exp["start_position"], "length", "experiment.start_position", src) \
+        if "start_position" in exp else 0.0
     cols = spec.get("columns")
     if not isinstance(cols, dict):
         raise ExperimentError(f"{src}: missing [columns] table mapping roles to CSV columns")
@@ -599,6 +613,12 @@ def load_experiment(path: str | Path) -> Experiment:
                                   conf.get("vibrometer_half_range"), rig_obj, kind, freq,
                                   float(t[-1] - t[0]), csv, roles["displacement"][0],
                                   cols["displacement"].get("unit"))
+    bounds = consistency.travel_bounds(rig_obj) if start else None
+    if bounds and abs(start) >= bounds[1] / 2:
+        raise ExperimentError(f"{src}: experiment.start_position = {exp['start_position']!r} "
+                              f"is beyond the cylinder's end stops (+-{bounds[1] / 2 * 1e3:.3g} "
+                              "mm from the rig's reference); give the piston's position at "
+                              "the first sample")
     pressures = {k[len(PRESSURE_PREFIX):]: v for k, v in sig.items()
                  if k.startswith(PRESSURE_PREFIX)}
     commanded = _commanded_drive(spec.get("drive"), freq, src)
@@ -616,7 +636,7 @@ def load_experiment(path: str | Path) -> Experiment:
         rig=rig, kind=kind, freq=freq,
         pattern=exp.get("pattern"), t=t, displacement=x, charge=charge, voltage=voltage,
         raw={k: v for k, v in sig.items()}, pressures=pressures, valve_windows=windows,
-        metadata=meta, report=report, sha256=sha,
+        metadata=meta, report=report, sha256=sha, steady=steady, start_position=start,
     )
 
 

@@ -107,7 +107,8 @@ class Trajectory:
 
 def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedule,
                           free: list[str], values: dict[str, float], solver: SolverOptions,
-                          directions: dict[str, np.ndarray] | None = None):
+                          directions: dict[str, np.ndarray] | None = None,
+                          x0: np.ndarray | None = None):
     """``f(theta) -> Trajectory`` of ``model`` on ``drive`` and ``schedule``, differentiated
     with respect to the ``free`` parameters (model parameters, :data:`TIMING_PARAMS`, and
     the drive's parameters whose ``directions`` ``dQ/dtheta`` on ``drive.t`` are given).
@@ -116,7 +117,8 @@ def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedul
     transition times); ``theta`` are the ``free`` parameters in SI. The drive enters as a
     function of time (linear between its samples), so IDAS restarts only at valve events.
     The sensitivities are integrated relative (``S theta``, :func:`sensitivity_dae`) and
-    returned absolute."""
+    returned absolute. The run starts from ``x0`` (scaled; default at rest, the stack at the
+    drive's first value), its sensitivities from zero."""
     timing_names = [n for n in free if n in TIMING_PARAMS]
     th_t = ca.MX.sym("th", len(timing_names))
     t_grid, U, _ = input_grid(drive, schedule, timing_symbols(timing_names, schedule, th_t)
@@ -145,7 +147,8 @@ def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedul
     dae = sensitivity_dae(model, free, (drive.t, drive.w), c, directions)
     F = idas("sens", dae, t_grid, solver)
     p = model.params({k: v for k, v in values.items() if k in model.p_names})
-    x0, _ = model.rest_state(w0=float(drive.w[0]))
+    if x0 is None:
+        x0, _ = model.rest_state(w0=float(drive.w[0]))
     s0 = np.concatenate([x0, np.zeros(model.nx * len(free))])
 
     drive_names = list(directions)

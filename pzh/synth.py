@@ -14,7 +14,7 @@ import json
 import os
 import shlex
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +69,10 @@ class SynthSettings:
     """Amplitude [A] of the mains pickup on the recorded current (the shunt's leads, not the
     stack): its fundamental; ``mains_harmonics`` scales the harmonics, random phases."""
     mains_harmonics: tuple[float, ...] = (1.0, 0.2, 0.1)
+    settle_cycles: int = 0
+    """Cycles the unit runs before the recording starts (0: recorded from rest). The
+    recording then starts at a period's start with the piston where those cycles took it,
+    which the description states (``start_position``)."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +104,7 @@ def simulate_truth(rig: str = "nasser2000-double-ended", pattern: str = "one-sid
     with other noise (the settings' rate, network and amplifier lag decide it)."""
     s = settings or SynthSettings()
     r = load_rig(rig, rig_overrides)
+    cycles = cycles + s.settle_cycles  # the settling ones are cut off below
     schedule = make_schedule(pattern, r, freq, cycles / freq, transition_time)
     model = build_model(r, ModelOptions(pumping=schedule.is_pumping,
                                         lump_factor=s.lump_factor))
@@ -125,9 +130,24 @@ def simulate_truth(rig: str = "nasser2000-double-ended", pattern: str = "one-sid
         current = np.concatenate([[rr[0]], 0.5 * (rr[:-1] + rr[1:]), [rr[-1]]])
     res = simulate(model, drive, valves=schedule, params=params,
                    solver=REFERENCE if s.lump_factor > 1 else None)
+    if s.settle_cycles:
+        t, current, res, schedule, drive = _after_settling(
+            t, current, res, schedule, drive, s.settle_cycles / freq)
     return Truth(t=t, drive=drive, current=current, result=res, schedule=schedule,
                  air_law=model.air_law,
                  params=dict(zip(model.p_names, map(float, model.params(params)), strict=True)))
+
+
+def _after_settling(t, current, res, schedule, drive, t_cut: float):
+    """The run from ``t_cut`` on (a period's start), its clock restarted there."""
+    keep = t >= t_cut - 1e-12
+    rk = res.t >= t_cut - 1e-12
+    res = replace(res, t=res.t[rk] - t_cut, y=res.y[:, rk], x=res.x[:, rk], z=res.z[:, rk])
+    dk = drive.t >= t_cut - 1e-12
+    drive = replace(drive, t=drive.t[dk] - t_cut, w=drive.w[dk])
+    windows = {v: [(a - t_cut, b - t_cut) for a, b in w if b > t_cut]
+               for v, w in schedule.windows.items()}
+    return t[keep] - t_cut, current[keep], res, replace(schedule, windows=windows), drive
 
 
 def synthesize(
@@ -208,6 +228,8 @@ def synthesize(
                     if s.voltage_noise is not None else "")
     time_line = ("\n# time: the channels' waveform time base (wf_increment)"
                  if file_format == "tdms" else '\ntime = { column = "time_s", unit = "s" }')
+    steady_lines = (f'\nstart_position = "{res.xc_um[0]:.6g} um"  # after {s.settle_cycles} '
+                    'cycles from rest' if s.settle_cycles else "")
     toml = f'''# Synthetic experiment written by pzh synth; the truth is in {name}.truth.json
 [experiment]
 name = "{name}"
@@ -215,7 +237,7 @@ name = "{name}"
 rig = "{rig_entry}"
 kind = "{kind}"
 pattern = "{pattern}"
-frequency = "{freq:g} Hz"
+frequency = "{freq:g} Hz"{steady_lines}
 
 [columns]{time_line}
 current = {{ column = "current_mA", unit = "mA" }}

@@ -9,7 +9,7 @@ plan; tests with moving valves take IDAS with the variational equations
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +36,7 @@ from pzh.results import SimResult
 from pzh.rig import Rig, load_rig
 from pzh.sensitivity import forward_sensitivities
 from pzh.simulate import SolverOptions, simulate, uses_modal
+from pzh.steady import SteadyPlan, decide, middle_position, settling_cycles
 from pzh.valves import (
     TIMING_PARAMS,
     input_grid,
@@ -64,9 +65,29 @@ class PreparedExperiment:
     """The parametric drive estimated from the current (:mod:`pzh.amplifier`); the fit moves
     it by the test's drive parameters (:func:`drive_at`)."""
     delay_per_lag: float = 0.0  # the estimate's: how its delay moves with the time constant
+    steady: SteadyPlan | None = None
+    """A test simulated in its periodic steady state (:mod:`pzh.steady`); None: from rest."""
+
+    @property
+    def sim_t(self) -> np.ndarray:
+        """The times the model's trace is needed at: the fit samples, or for a steady test
+        its one simulated period's (:meth:`pzh.steady.SteadyPlan.sim_times`)."""
+        return self.t if self.steady is None else self.steady.sim_times()
+
+    def start_state(self, model: UnitModel, w0: float) -> np.ndarray:
+        """The scaled state the simulation starts from: at rest, the stack at ``w0``, the
+        output piston at the recording's start position (a steady test: where its
+        simulated period falls at the recording's middle)."""
+        x0, _ = model.rest_state(w0=w0)
+        pos = self.exp.start_position if self.steady is None else self.steady.start_position
+        if pos:
+            ix = model.index["x_c"]
+            x0[ix] = pos / model.x_scale[ix]
+        return x0
 
 
-def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
+def prepare(exp: Experiment, spec: ExperimentSpec, rig: Rig | None = None
+            ) -> PreparedExperiment:
     step = max(1, int(round(exp.rate / (exp.freq * spec.points_per_cycle))))
     idx = np.arange(0, exp.t.size, step)
     t_rec = exp.t - exp.t[0]
@@ -106,7 +127,56 @@ def prepare(exp: Experiment, spec: ExperimentSpec) -> PreparedExperiment:
     if spec.drive in ("current-fit", "commanded"):
         pe.amplifier = amplifier
         pe.delay_per_lag = est.delay_per_lag if est.phase_source == "current" else 0.0
+    pe.steady = _steady_plan(pe, rig)
     return pe
+
+
+def _steady_plan(pe: PreparedExperiment, rig: Rig | None) -> SteadyPlan | None:
+    """The test's steady-state plan (:mod:`pzh.steady`) where it is simulated so, with the
+    decision in its report; None where it is simulated from rest."""
+    exp = pe.exp
+    stated = pe.spec.steady if pe.spec.steady is not None else exp.steady
+    if stated is False or not exp.freq or pe.summary is not None:
+        return None
+    d = decide(exp.t - exp.t[0], exp.xc_um, exp.freq, pe.sigma, stated)
+    if d.steady and pe.amplifier is None:
+        if stated is True:
+            raise SpecError(f"{pe.spec.path}: steady = true needs a periodic drive, the "
+                            f"square wave estimated from the current (drive = \"auto\", "
+                            f"\"current-fit\" or \"commanded\"), not drive = "
+                            f"\"{pe.spec.drive}\"; set steady = false or change the drive")
+        exp.report.append("simulated from rest: the drive taken as recorded is not periodic "
+                          f"(steady = \"auto\"; {d.reason.split('(', 1)[-1].rstrip(')')})")
+        return None
+    exp.report.append(d.reason)
+    if not d.steady:
+        return None
+    rig = rig or load_rig(exp.rig)
+    W = settling_cycles(slowest_decay(rig, exp.kind), exp.freq)
+    pos = middle_position(pe.t, pe.y, exp.freq, W, exp.start_position) \
+        if exp.kind == "pumping" and rig.load.stiffness == 0 else exp.start_position
+    exp.report.append(f"steady state: {W} settling cycle(s) and one period simulated "
+                      f"for {int(np.floor(pe.t[-1] * exp.freq + 1e-9)) + 1} recorded")
+    return SteadyPlan(exp.freq, W, pe.t, pos)
+
+
+VISCOSITY_MARGIN = 2.0
+"""The settling cycles hold for a viscosity this many times below the rig's (the lump
+modes' decay is their laminar friction, about proportional to it)."""
+
+
+def slowest_decay(rig: Rig, kind: str) -> float:
+    """The decay rate [1/s] of the unit's slowest decaying mode, linearised at the rig's
+    values in the valve states the test passes through (one valve open), over
+    :data:`VISCOSITY_MARGIN`; the neutral modes (the drive, the output piston without a
+    load spring) left out."""
+    from pzh.linear import linear_model
+
+    rates = []
+    for valves in ("A-open", "B-open"):
+        p = linear_model(rig, valves=valves).poles()
+        rates.append(float(np.min(-p.real[-p.real > 1e-3])))
+    return min(rates) / VISCOSITY_MARGIN
 
 
 def drive_names(pe: PreparedExperiment) -> dict[str, str]:
@@ -143,7 +213,7 @@ def _drive(model: UnitModel, pe: PreparedExperiment, values: dict[str, float] | 
     if amp is None:
         t, w = pe.drive_t, pe.drive_w
     else:
-        t = amp.knots(pe.t) if knots is None else knots
+        t = amp.knots(pe.sim_t) if knots is None else knots
         w = amp.charge(t)
     return Drive(t=t, w=g * w, kind="charge" if model.control != "voltage" else "voltage")
 
@@ -189,10 +259,52 @@ def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str
     timing_names = [n for n in free if n in TIMING_PARAMS and sched.windows]
     active = [n for n in free if n in model.p_names or n in own or n in timing_names]
     if uses_modal(solver, sched):
-        return _zero_padded(modal_sensitivities(model, pe, active, values, solver, sched),
-                            free, active)
-    return _zero_padded(_idas_sensitivities(model, pe, active, values, solver, sched),
-                        free, active)
+        f = modal_sensitivities(model, pe, active, values, solver, sched)
+    else:
+        f = _idas_sensitivities(model, pe, active, values, solver, sched)
+    if pe.steady is None:
+        return _zero_padded(f, free, active)
+    trace = None if uses_modal(solver, sched) else \
+        (lambda: _steady_trace(model, pe, values, solver, sched))
+    theta0 = np.array([values[n] for n in active], dtype=float)
+    return _zero_padded(_extended(f, pe.steady, theta0, trace), free, active)
+
+
+STEADY_TOLERANCE = 0.01
+"""IDAS's tolerances on a steady test's period, relative to the fit's: its advance per cycle
+is multiplied by the cycles recorded, so its error must be far below the noise over them (at
+the default 1e-5 / 1e-3 a 3 Hz offset25 cycle advances 1.7 % short of a tight run, with
++-0.3 % from cycle to cycle; at a hundredth of them within 0.01 %: docs/identification.md,
+"Steady recordings"). Only the trace is integrated so; its Jacobian comes from the
+variational equations at the fit's tolerances (the states and their sensitivities share one
+error test, and at a hundredth of the tolerances the sensitivities cost 8x the run)."""
+
+
+def _steady_trace(model: UnitModel, pe: PreparedExperiment, values: dict[str, float],
+                  solver: SolverOptions, sched) -> np.ndarray:
+    """x_c [um] of a steady test's simulated period at ``values``, by IDAS at
+    :data:`STEADY_TOLERANCE` times the fit's tolerances (no sensitivities)."""
+    tight = replace(solver, method="idas", rtol=solver.rtol * STEADY_TOLERANCE,
+                    atol=solver.atol * STEADY_TOLERANCE)
+    drive = _drive(model, pe, values)
+    res = simulate(model, drive, valves=sched, solver=tight,
+                   params={k: v for k, v in values.items() if k in model.p_names},
+                   x0=pe.start_state(model, float(drive.w[0])))
+    return res.xc_um[np.searchsorted(res.t, pe.sim_t - 1e-12)]
+
+
+def _extended(f, plan: SteadyPlan, theta0: np.ndarray, trace=None):
+    """``f`` on a steady test's simulated period, extended to every recorded cycle; at the
+    point ``theta0`` it was built for, the trace from ``trace()`` where given (a tighter
+    run than ``f``'s)."""
+
+    def evaluate(theta):
+        y, J = f(theta)
+        if trace is not None and np.array_equal(np.asarray(theta, float), theta0):
+            y = trace()
+        return plan.extend(y, J)
+
+    return evaluate
 
 
 def _zero_padded(f, free: list[str], active: list[str]):
@@ -237,8 +349,8 @@ def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
     def trace(v: dict[str, float], plan=None):
         drive = _drive(model, pe, v, knots)
         t_grid, U, _ = input_grid(drive, sched)
-        rows = np.searchsorted(t_grid, pe.t - 1e-12)
-        x0, _ = model.rest_state(w0=float(drive.w[0]))
+        rows = np.searchsorted(t_grid, pe.sim_t - 1e-12)
+        x0 = pe.start_state(model, float(drive.w[0]))
         p = model.params({k: x for k, x in v.items() if k in model.p_names})
         run = modal.integrate(model, t_grid, np.asarray(U, dtype=float), x0, p,
                               tol=solver.atol, rtol=solver.rtol,
@@ -277,13 +389,14 @@ def _idas_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
     directions beside it)."""
     drive = _drive(model, pe, values)
     f = forward_sensitivities(model, drive, sched, free, values, solver,
-                              directions=_drive_directions(pe, values, drive.t, free))
+                              directions=_drive_directions(pe, values, drive.t, free),
+                              x0=pe.start_state(model, float(drive.w[0])))
     ix = model.index["x_c"]
     scale = model.x_scale[ix] * 1e6
 
     def evaluate(theta):
         tr = f(theta)
-        rows = np.searchsorted(tr.t, pe.t - 1e-12)  # column of the trajectory at each sample
+        rows = np.searchsorted(tr.t, pe.sim_t - 1e-12)  # the trajectory's column at each time
         return tr.x[ix, rows] * scale, tr.dx[ix][:, rows].T * scale
 
     return evaluate
@@ -308,7 +421,8 @@ def _models(spec: FitSpec, exps: list[PreparedExperiment]
 def _prepared(spec: FitSpec) -> list[PreparedExperiment]:
     """Every experiment of ``spec``, loaded and prepared for the fit, then its tabulated
     tests (:func:`prepare_summary`)."""
-    return [prepare(load_experiment(e.path), e) for e in spec.experiments] + \
+    rig = load_rig(spec.rig)
+    return [prepare(load_experiment(e.path), e, rig) for e in spec.experiments] + \
         [prepare_summary(s, spec) for s in spec.summaries]
 
 

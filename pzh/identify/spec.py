@@ -114,6 +114,11 @@ class ExperimentSpec:
     relative standard error for ``"current-fit"`` (the noise's own figure), else 0; 0 holds
     the gain at 1."""
     drive_estimate: DriveEstimate | None = None  # "current-fit", "commanded": load_spec
+    steady: bool | str | None = None
+    """``True``: simulated in its periodic steady state (one period for every recorded
+    cycle, :mod:`pzh.steady`); ``False``: from rest; ``"auto"``: decided from the recording
+    (its first two cycles against the noise). None: the experiment file's ``steady``
+    (``"auto"`` where it states none)."""
     drive_delay_sd: float = 0.0
     """Standard deviation [s] of the drive's delay: above 0 the fit estimates a shift
     ``drive.delay[NAME]`` with that prior (the estimate's error where the phase came from
@@ -175,8 +180,12 @@ def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
     if gain_sd is not None and not 0.0 <= gain_sd < 0.2:
         raise SpecError(f"{src}: {where}.drive_gain_sd = {gain_sd:g}: give the drive's "
                         "relative uncertainty in [0, 0.2), e.g. 0.01")
+    steady = e.get("steady")
+    if steady is not None and steady not in (True, False, "auto"):
+        raise SpecError(f"{src}: {where}.steady = {steady!r}; use true, false or \"auto\"")
     return ExperimentSpec((src.parent / e["file"]).resolve(), w, win,
-                          int(e.get("points_per_cycle", 100)), drive, gain_sd)
+                          int(e.get("points_per_cycle", 100)), drive, gain_sd,
+                          steady=steady)
 
 
 def _summary_entry(e: dict, where: str, src: Path, rig: Rig) -> SummaryTest:
