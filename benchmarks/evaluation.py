@@ -7,13 +7,15 @@ fit samples and its Jacobian in the free parameters (``pzh.identify.experiment_f
 Two tests, recorded by ``pzh synth`` on the default rig at the lab's 10 kHz with its noise:
 a one-sided test at 50 Hz (fixed valves: the modal integrator and central differences) and
 an offset25 pumping test at 3 Hz (IDAS with the variational equations), each recorded over
-1x, 5x and 20x its base cycles (4 and 2; --quick: 1x and 2x of 2 and 1 cycles, once each).
+1x, 5x and 20x its base cycles (4 and 2; --quick: 1x and 2x of 2 and 1 cycles, once each),
+once from rest (simulated cycle by cycle) and once in steady operation (recorded after
+settling cycles, ``pzh.steady``: one period simulated whatever the length; the base is then
+4 and 3 cycles, and 3 with --quick, for its decision compares the first three).
 Free: the three pipe and
 cylinder air fractions, the viscosity, the transition time where the valves move, the
 drive's gain. The rows are interleaved (every length of a test measured in turn, best of
 two; once with --quick) so that a slower spell of the machine hits them alike; the ratio is
-each row's time over the 1x row's of its test, measured in the same run. The simulation covers every
-recorded cycle from rest, so the cost grows with the cycles recorded.
+each row's time over the 1x row's of its test, measured in the same run.
 """
 
 from __future__ import annotations
@@ -33,13 +35,16 @@ warnings.filterwarnings("ignore")
 
 from _timing import best_of  # noqa: E402
 
-TESTS = (("one-sided-B", 50.0, 4, 40), ("offset25-BA", 3.0, 2, 60))
-"""Pattern, frequency [Hz], base cycles, fit points per cycle."""
+TESTS = (("one-sided-B", 50.0, 4, 40, 0), ("offset25-BA", 3.0, 2, 60, 0),
+         ("one-sided-B", 50.0, 4, 40, 6), ("offset25-BA", 3.0, 3, 60, 4))
+"""Pattern, frequency [Hz], base cycles, fit points per cycle, settling cycles before the
+recording (0: from rest)."""
 FREE = ("air.pipe_A", "air.pipe_B", "air.cylinder", "fluid.viscosity",
         "valves.transition_time")
 
 
-def _evaluation(folder: Path, pattern: str, freq: float, cycles: int, ppc: int):
+def _evaluation(folder: Path, pattern: str, freq: float, cycles: int, ppc: int,
+                settle: int):
     """The experiment function of a synthetic recording, ready to call at its truth."""
     from pzh.identify import ExperimentSpec, experiment_function, prepare
     from pzh.identify.experiments import model_key
@@ -50,14 +55,17 @@ def _evaluation(folder: Path, pattern: str, freq: float, cycles: int, ppc: int):
     from pzh.simulate import SolverOptions
     from pzh.synth import SynthSettings, synthesize
 
-    name = f"{pattern}-{cycles}"
+    name = f"{pattern}-{cycles}-{settle}"
     paths = synthesize(folder, name, pattern=pattern, freq=freq, cycles=cycles,
                        amplitude=6.0e-3, transition_time=0.03,
-                       settings=SynthSettings(rate=1e4, seed=1, current_noise=0.45))
+                       settings=SynthSettings(rate=1e4, seed=1, current_noise=0.45,
+                                              settle_cycles=settle))
     exp = load_experiment(paths["toml"])
     spec = resolve_drive(ExperimentSpec(paths["toml"], points_per_cycle=ppc), exp,
                          str(paths["toml"]))
     pe = prepare(exp, spec)
+    if (pe.steady is not None) != (settle > 0):
+        raise SystemExit(f"{name}: steady = \"auto\" decided otherwise: {exp.report[-1]}")
     kind, _ = model_key(pe)
     model = build_model(load_rig(), ModelOptions(pumping=kind == "pumping"))
     names = [*FREE, drive_gain_name(paths["toml"])]
@@ -73,25 +81,27 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="1x and 2x of half the cycles")
     args = ap.parse_args()
     factors = (1, 2) if args.quick else (1, 5, 20)
-    tests = [(p, f, max(1, b // 2), ppc) for p, f, b, ppc in TESTS] if args.quick else TESTS
+    tests = [(p, f, max(1, b // 2) if not w else 3, ppc, w) for p, f, b, ppc, w in TESTS] \
+        if args.quick else TESTS
     repeat = 1 if args.quick else 2
     t_all = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        runs = {(pat, k): _evaluation(Path(tmp), pat, f, base * k, ppc)
-                for pat, f, base, ppc in tests for k in factors}
+        runs = {(pat, w, k): _evaluation(Path(tmp), pat, f, base * k, ppc, w)
+                for pat, f, base, ppc, w in tests for k in factors}
         for fn, _ in runs.values():  # compile and warm every path once
             fn()
         times = {key: 0.0 for key in runs}
         for key, (fn, _) in runs.items():
             times[key] = best_of(fn, repeat)[0]
     print("one fit evaluation (trace and Jacobian, 6 directions) against the cycles recorded")
-    print(f"{'test':14s} {'cycles':>6s} {'samples':>7s} {'evaluation s':>12s} "
+    print(f"{'test':14s} {'recorded':9s} {'cycles':>6s} {'samples':>7s} {'evaluation s':>12s} "
           f"{'ratio to 1x':>11s} {'s per cycle':>11s}")
-    for pat, _, base, _ in tests:
+    for pat, _, base, _, w in tests:
         for k in factors:
-            t = times[(pat, k)]
-            print(f"{pat:14s} {base * k:6d} {runs[(pat, k)][1]:7d} {t:12.3f} "
-                  f"{t / times[(pat, 1)]:11.2f} {t / (base * k):11.4f}")
+            t = times[(pat, w, k)]
+            print(f"{pat:14s} {'steady' if w else 'from-rest':9s} {base * k:6d} "
+                  f"{runs[(pat, w, k)][1]:7d} {t:12.3f} "
+                  f"{t / times[(pat, w, 1)]:11.2f} {t / (base * k):11.4f}")
     print(f"\n(whole script {time.perf_counter() - t_all:.0f} s)")
 
 

@@ -700,14 +700,15 @@ def cmd_synth(args: argparse.Namespace) -> int:
         displacement_noise=args.displacement_noise,
         vibrometer_half_range=half,
         seed=args.seed, amplifier_time_constant=tau, mains_frequency=mains_f,
-        mains_amplitude=mains_a,
+        mains_amplitude=mains_a, settle_cycles=args.settle_cycles,
     )
     t_tr = q(args.transition_time, "time", "--transition-time") if args.transition_time else None
     try:  # a transition time matters only where the valves switch
         switching = parse_pattern(args.pattern).is_pumping
     except PatternError:
         switching = False  # (refused by synthesize, naming --pattern)
-    check_request(_rig(args).stack, amplitude, args.freq, cycles=args.cycles,
+    check_request(_rig(args).stack, amplitude, args.freq,
+                  cycles=args.cycles + args.settle_cycles,
                   points_per_cycle=daq_points_per_cycle(rate, args.freq),
                   transition_time=t_tr if switching else None)
     paths = synthesize(args.out, args.name, rig=_rig_source(args), pattern=args.pattern,
@@ -1202,6 +1203,9 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--pattern", default="one-sided-B")
     syn.add_argument("--freq", type=_frequency, default=50.0)
     syn.add_argument("--cycles", type=_number(0, 1e4, "", "5"), default=5)
+    syn.add_argument("--settle-cycles", type=_whole(0, 10_000, 0), default=0,
+                     help="cycles run before the recording starts (0: recorded from rest; "
+                          "the description then states the piston's start_position)")
     syn.add_argument("--amplitude", default="6.5mC")
     syn.add_argument("--transition-time", default=None)
     syn.add_argument("--rate", default="10 kHz", help="DAQ sample rate")

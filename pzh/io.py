@@ -349,10 +349,11 @@ def load_experiment(path: str | Path) -> Experiment:
     if freq is not None and not freq > 0:
         raise ExperimentError(f"{src}: experiment.frequency must be > 0 Hz")
     steady = exp.get("steady", "auto")
-    if steady not in (True, False, "auto"):
+    if steady not in (True, False, "auto", "every-cycle"):
         raise ExperimentError(f"{src}: experiment.steady = {steady!r}; use true (recorded in "
-                              "steady operation), false (from rest) or \"auto\"")
-    if steady is True and not freq:
+                              "steady operation), false (from rest), \"auto\" or "
+                              "\"every-cycle\" (steady, simulated cycle by cycle)")
+    if steady in (True, "every-cycle") and not freq:
         raise ExperimentError(f"{src}: experiment.steady = true needs experiment.frequency "
                               "(the period repeated)")
     start = _q(exp["start_position"], "length", "experiment.start_position", src) \

@@ -61,7 +61,7 @@ class ExperimentTable(_Table):
     kind: Literal["oscillation", "pumping"] | None = None
     pattern: str | None = None
     frequency: Value | None = None
-    steady: StrictBool | Literal["auto"] | None = None
+    steady: StrictBool | Literal["auto", "every-cycle"] | None = None
     """Recorded in steady operation (simulated as one period, :mod:`pzh.steady`), from rest,
     or ``"auto"`` (default): decided from the recording's first two cycles."""
     start_position: Value | None = None
@@ -133,7 +133,7 @@ class ExperimentEntry(_Table):
     drive: Literal["auto", "recorded", "voltage", "current-fit", "commanded",
                    "square-current"] | None = None
     drive_gain_sd: GainSD | None = None
-    steady: StrictBool | Literal["auto"] | None = None
+    steady: StrictBool | Literal["auto", "every-cycle"] | None = None
 
 
 class FreeEntry(_Table):

@@ -29,7 +29,9 @@ What it assumes, and its stated error:
   current (a recorded charge carries its integration drift and is not periodic); the valve
   commands of the first ``W + 1`` recorded cycles stand for all (the controller's clock).
 
-``steady = "auto"`` (:func:`decide`) compares the recording's first two cycles with its
+``steady = "every-cycle"`` simulates the settling cycles and then every recorded cycle
+instead: the reference the one period is measured against, at a cost that grows with the
+recording. ``steady = "auto"`` (:func:`decide`) compares the recording's first two cycles with its
 second and third: a test recorded from rest shows its start-up there, a steady one does
 not.
 """
@@ -129,6 +131,10 @@ class SteadyPlan:
     settle: int  # W
     t: np.ndarray  # the fit samples [s], from 0
     start_position: float  # the output piston at the simulation's start [m]
+    every_cycle: bool = False
+    """Simulate the settling cycles and then every recorded cycle (``steady =
+    "every-cycle"``): no periodic assumption, the reference the one period is checked
+    against; its cost grows with the recording."""
 
     @property
     def period(self) -> float:
@@ -143,6 +149,8 @@ class SteadyPlan:
         """The simulation's output times: its start, the compared period's two ends and
         every fit sample's phase in it."""
         T, W = self.period, self.settle
+        if self.every_cycle:
+            return np.unique(np.concatenate([[0.0], W * T + self.t]))
         tau = self.t - self.cycle * T
         return np.unique(np.concatenate([[0.0, W * T, (W + 1) * T], W * T + tau]))
 
@@ -152,6 +160,9 @@ class SteadyPlan:
         :meth:`sim_times`: the compared period plus ``(c - W) Delta``."""
         s = self.sim_times()
         T, W = self.period, self.settle
+        if self.every_cycle:
+            rows = np.searchsorted(s, W * T + self.t - 1e-12)
+            return y[rows], None if J is None else J[rows]
         c = self.cycle
         rows = np.searchsorted(s, W * T + (self.t - c * T) - 1e-12)
         i0, i1 = np.searchsorted(s, [W * T - 1e-12, (W + 1) * T - 1e-12])
@@ -163,10 +174,12 @@ class SteadyPlan:
 
 
 def middle_position(t: np.ndarray, y_um: np.ndarray, freq: float, settle: int,
-                    start_position: float) -> float:
+                    start_position: float, every_cycle: bool = False) -> float:
     """The piston's position [m] at the simulation's start that puts its compared period at
-    the recording's middle cycle: the recording's own advance per cycle (a straight line
-    through it) times the cycles between."""
+    the recording's middle cycle (``every_cycle``: its first cycle at the recording's
+    start): the recording's own advance per cycle (a straight line through it) times the
+    cycles between."""
     advance = float(np.polyfit(t, y_um, 1)[0]) * 1e-6 / freq  # [m] per cycle
     n = int(np.floor((t[-1] - t[0]) * freq + 1e-9))
-    return start_position + ((n - 1) / 2.0 - settle) * advance
+    middle = 0.0 if every_cycle else (n - 1) / 2.0
+    return start_position + (middle - settle) * advance

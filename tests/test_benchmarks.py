@@ -223,14 +223,15 @@ def _check_identify(lines):
 
 def _check_evaluation(lines):
     rows = _after(lines, "test ")
-    assert lines[lines.index(rows[0]) - 1].split() == ["test", "cycles", "samples",
-                                                      "evaluation", "s", "ratio", "to", "1x",
-                                                      "s", "per", "cycle"]
-    tests: dict[str, list] = {}
+    assert lines[lines.index(rows[0]) - 1].split() == ["test", "recorded", "cycles",
+                                                      "samples", "evaluation", "s", "ratio",
+                                                      "to", "1x", "s", "per", "cycle"]
+    tests: dict[tuple[str, str], list] = {}
     for ln in rows:
         w = ln.split()
-        tests.setdefault(w[0], []).append((int(w[1]), int(w[2]), *map(float, w[3:])))
-    assert list(tests) == ["one-sided-B", "offset25-BA"]
+        tests.setdefault((w[0], w[1]), []).append((int(w[2]), int(w[3]), *map(float, w[4:])))
+    assert list(tests) == [(t, r) for r in ("from-rest", "steady")
+                           for t in ("one-sided-B", "offset25-BA")]
     for name, rs in tests.items():
         assert len(rs) == 2 and rs[1][0] == 2 * rs[0][0], name  # --quick: 1x and 2x
         assert rs[1][1] > 1.9 * rs[0][1]  # twice the cycles: about twice the samples

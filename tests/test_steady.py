@@ -47,6 +47,17 @@ def test_one_period_extended_is_the_periodic_trace_with_its_advance():
     np.testing.assert_allclose(J[:, 1], 2 * t, atol=1e-9)  # a pure advance extends to itself
 
 
+def test_every_cycle_is_the_run_after_its_settling_cycles():
+    f, W = 5.0, 3
+    t = np.arange(0, 4 / f, 1 / 1000.0)
+    plan = SteadyPlan(f, W, t, 0.0, every_cycle=True)
+    s = plan.sim_times()
+    assert s[0] == 0.0 and s[-1] == pytest.approx(W / f + t[-1])
+    y, J = plan.extend(np.cos(s) + s, np.column_stack([s]))
+    np.testing.assert_allclose(y, np.cos(W / f + t) + W / f + t, atol=1e-12)
+    np.testing.assert_allclose(J[:, 0], W / f + t, atol=1e-12)
+
+
 def test_settling_cycles_leave_a_ten_thousandth_of_the_transient():
     # exp(-rate W T) <= 1e-4: ln(1e4) / 280 = 33 ms, one period at 3 Hz, 2 at 50 Hz
     assert settling_cycles(280.0, 3.0) == 1

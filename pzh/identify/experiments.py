@@ -136,6 +136,8 @@ def _steady_plan(pe: PreparedExperiment, rig: Rig | None) -> SteadyPlan | None:
     decision in its report; None where it is simulated from rest."""
     exp = pe.exp
     stated = pe.spec.steady if pe.spec.steady is not None else exp.steady
+    every = stated == "every-cycle"
+    stated = True if every else stated
     if stated is False or not exp.freq or pe.summary is not None:
         return None
     d = decide(exp.t - exp.t[0], exp.xc_um, exp.freq, pe.sigma, stated)
@@ -153,11 +155,13 @@ def _steady_plan(pe: PreparedExperiment, rig: Rig | None) -> SteadyPlan | None:
         return None
     rig = rig or load_rig(exp.rig)
     W = settling_cycles(slowest_decay(rig, exp.kind), exp.freq)
-    pos = middle_position(pe.t, pe.y, exp.freq, W, exp.start_position) \
+    pos = middle_position(pe.t, pe.y, exp.freq, W, exp.start_position, every) \
         if exp.kind == "pumping" and rig.load.stiffness == 0 else exp.start_position
-    exp.report.append(f"steady state: {W} settling cycle(s) and one period simulated "
-                      f"for {int(np.floor(pe.t[-1] * exp.freq + 1e-9)) + 1} recorded")
-    return SteadyPlan(exp.freq, W, pe.t, pos)
+    n = int(np.floor(pe.t[-1] * exp.freq + 1e-9)) + 1
+    exp.report.append(f"steady state: {W} settling cycle(s) and " + (
+        f"every one of the {n} recorded simulated (steady = \"every-cycle\")" if every else
+        f"one period simulated for {n} recorded"))
+    return SteadyPlan(exp.freq, W, pe.t, pos, every)
 
 
 VISCOSITY_MARGIN = 2.0

@@ -181,8 +181,9 @@ def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
         raise SpecError(f"{src}: {where}.drive_gain_sd = {gain_sd:g}: give the drive's "
                         "relative uncertainty in [0, 0.2), e.g. 0.01")
     steady = e.get("steady")
-    if steady is not None and steady not in (True, False, "auto"):
-        raise SpecError(f"{src}: {where}.steady = {steady!r}; use true, false or \"auto\"")
+    if steady is not None and steady not in (True, False, "auto", "every-cycle"):
+        raise SpecError(f"{src}: {where}.steady = {steady!r}; use true, false, \"auto\" or "
+                        "\"every-cycle\"")
     return ExperimentSpec((src.parent / e["file"]).resolve(), w, win,
                           int(e.get("points_per_cycle", 100)), drive, gain_sd,
                           steady=steady)
