@@ -145,9 +145,17 @@ def idas_failure(exc: RuntimeError, lines: list[str]) -> str:
 
 def idas(name: str, dae: dict, t: np.ndarray, solver: SolverOptions) -> ca.Function:
     """The IDAS integrator of a CasADi DAE dict with outputs at ``t[1:]``: the one factory
-    for simulation (:func:`integrator`) and sensitivities (:mod:`pzh.sensitivity`)."""
-    return ca.integrator(name, "idas", dae, float(t[0]), np.asarray(t, float)[1:],
-                         solver.casadi())
+    for simulation (:func:`integrator`) and sensitivities (:mod:`pzh.sensitivity`).
+
+    IDAS's consistent initial conditions (``IDACalcIC``) take a first requested time to
+    scale their Newton iteration; CasADi's default puts it at the end of the whole run,
+    and from about 4 s of a 50 Hz run (200 cycles) that iteration fails at once
+    (``IDA_LINESEARCH_FAIL``). It is the first output time here."""
+    t = np.asarray(t, float)
+    opts = solver.casadi()
+    if t.size > 2:
+        opts["first_time"] = float((t[1] - t[0]) / (t[-1] - t[0]))
+    return ca.integrator(name, "idas", dae, float(t[0]), t[1:], opts)
 
 
 def integrator(model: UnitModel, t: np.ndarray, solver: SolverOptions,

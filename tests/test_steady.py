@@ -164,3 +164,18 @@ def test_steady_keys_are_checked(tmp_path, line, words):
                                           f'frequency = "50 Hz"\n{line}'))
     with pytest.raises(InputError, match=words):
         load_experiment(paths["toml"])
+
+
+def test_a_long_run_starts_whatever_its_length():
+    """IDAS's initial-condition iteration is scaled by the first output time, not the end
+    of the run: 11 s of offset25 pumping at 3 Hz (34 cycles) integrates (without, IDAS
+    stopped at its start with IDA_LINESEARCH_FAIL)."""
+    from pzh.drives import triangular_charge
+
+    model = build_model(load_rig(), ModelOptions(pumping=True))
+    drive = triangular_charge(3.0, 6.0e-3, cycles=34, points_per_cycle=200)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = simulate(model, drive, valves="offset25-BA", transition_time=0.03)
+    assert res.t[-1] == pytest.approx(34 / 3.0)
+    assert np.all(np.isfinite(res.xc_um)) and res.xc_um[-1] > 1000.0  # it pumped
