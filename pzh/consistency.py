@@ -4,7 +4,8 @@ What a file says about itself must agree with what its experiment description de
 both with the drive and the rig: the sample rate its header states against its time column,
 the time axis against the drive's period, a resample rate against the drive, the
 displacement against the vibrometer's range and the travel the rig's piston can make, the
-valve commands against the declared kind and pattern (a swapped mapping named as such), the
+valve commands against the declared kind and pattern (the windows of each valve in a period,
+which valve opens while the stack pushes, a swapped mapping named as such), the
 rig its header names against ``experiment.rig``. A contradiction is refused in one line
 naming the file, the key and the fix (:class:`pzh.errors.ExperimentError`); a doubt is a
 warning. :func:`pzh.io.load_experiment` calls each check where its inputs are known; the
@@ -24,7 +25,7 @@ from pzh import conditioning as cond
 from pzh.errors import ExperimentError
 from pzh.recordings import TIME_FROM_WAVEFORM
 from pzh.units import UnitError, parse_quantity
-from pzh.valves import Pattern
+from pzh.valves import Pattern, parse_pattern
 
 FLAT_DISPLACEMENT = 0.1e-6
 """[m] A recorded displacement with a smaller peak-to-peak is refused as flat: the smallest
@@ -32,6 +33,16 @@ drive a test uses moves the piston some micrometres (thesis fig. 5.3-5.5: tens o
 SAMPLES_PER_PERIOD = 8
 """The fewest samples a drive period may have on the recorded or resampled time axis: fewer
 cannot carry the drive's waveform, and on a recorded axis say a time unit declared wrong."""
+EDGE_SAMPLES = 3
+EDGE_FRACTION = 0.03
+"""The recorded valve commands of a pumping test follow the declared pattern where, at the
+best common shift, they disagree with it for at most ``EDGE_SAMPLES`` samples plus
+``EDGE_FRACTION`` of a period per edge of the pattern (a period's mean; :func:`pattern_misfit`):
+the sampling and a debounce move an edge by a sample or two; offset25's windows are a
+quarter period shorter than onset50's, half a period of disagreement over both valves."""
+KNOWN_PUMPING = ("offset25-BA", "offset25-AB", "onset50-BA", "onset50-AB")
+"""The pumping patterns by name (``pzh.valves.PATTERNS``), which recorded commands are
+matched against to say what they show."""
 
 
 def sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
@@ -292,16 +303,146 @@ def _push_contrast(windows: dict[str, list[tuple[float, float]]], t: np.ndarray,
     return mean["A"] - mean["B"]
 
 
+def _open_at(t: np.ndarray, windows: list[tuple[float, float]]) -> np.ndarray:
+    """Where a valve is commanded open at the samples ``t``, from its windows (sorted)."""
+    out = np.zeros(t.size, dtype=bool)
+    if not windows:
+        return out
+    a = np.array([w[0] for w in windows])
+    b = np.array([w[1] for w in windows])
+    i = np.searchsorted(a, t, side="right") - 1
+    inside = i >= 0
+    out[inside] = t[inside] < b[i[inside]]
+    return out
+
+
+def _pattern_open(t: np.ndarray, pattern: Pattern, valve: str, shift: float,
+                  period: float) -> np.ndarray:
+    """Where ``pattern`` commands ``valve`` open at the samples ``t``, its period starting at
+    ``shift``."""
+    phase = ((t - shift) / period) % 1.0
+    out = np.zeros(t.size, dtype=bool)
+    for a, b in pattern.windows.get(valve, ()):
+        out |= ((phase - a) % 1.0) < (b - a)
+    return out
+
+
+def pattern_misfit(windows: dict[str, list[tuple[float, float]]], t: np.ndarray,
+                   pattern: Pattern, period: float) -> tuple[float, float]:
+    """How far recorded command windows are from a pattern's: the fraction of the record
+    (the time per period, in periods) in which they and the pattern, at the common shift
+    that fits best, command a valve differently, summed over both valves; and that shift
+    [s]. The best shift puts one recorded edge on the pattern's edge of the same valve and
+    kind (opening or closing): the edges of the first two periods are tried. A window
+    ``x`` of a period too long or too short disagrees for ``x``, one shifted by ``x`` (against
+    the other valve's) for ``2 x``."""
+    t0, t1 = float(t[0]), float(t[-1])
+    step = float(np.median(np.diff(t)))
+    recorded = {v: _open_at(t, windows.get(v, [])) for v in ("A", "B")}
+    shifts = []
+    for v in ("A", "B"):
+        for k in (0, 1):  # openings, closings
+            phases = [w[k] for w in pattern.windows.get(v, ())]
+            edges = [w[k] for w in windows.get(v, [])
+                     if np.isfinite(w[k]) and t0 + 0.5 * step < w[k] < min(t1, t0 + 2 * period)]
+            shifts += [e - ph * period for e in edges for ph in phases]
+    best = (math.inf, 0.0)
+    for shift in shifts or [t0]:
+        d = sum(float(np.mean(recorded[v] != _pattern_open(t, pattern, v, shift, period)))
+                for v in ("A", "B"))
+        best = min(best, (d, shift))
+    return best
+
+
+def _windows_text(pattern: Pattern) -> str:
+    """``B over 0.2-0.45 and A over 0.7-0.95 of the period``: a pattern's windows."""
+    parts = [f"{v} over " + " and ".join(f"{a:g}-{b:g}" for a, b in pattern.windows[v])
+             for v in ("B", "A") if pattern.windows.get(v)]
+    return " and ".join(parts) + " of the period"
+
+
+def _commands_text(windows: dict[str, list[tuple[float, float]]], t: np.ndarray,
+                   period: float, col: dict[str, str]) -> str:
+    """What recorded commands do in a period: each valve's open fraction, and how long
+    after B's opening A's comes."""
+    duty = {v: float(np.mean(_open_at(t, windows[v]))) for v in ("A", "B")}
+    text = (f"hold {col['B']} open {100 * duty['B']:.0f} % of each period and {col['A']} "
+            f"{100 * duty['A']:.0f} %")
+    opens = {v: [a for a, _ in windows[v] if np.isfinite(a) and a > t[0]] for v in ("A", "B")}
+    lags = [((a - max(b for b in opens["B"] if b <= a)) / period) % 1.0
+            for a in opens["A"] if any(b <= a for b in opens["B"])]
+    if lags:
+        text += f", A opening {float(np.median(lags)):.2f} of a period after B"
+    return text
+
+
+def commands_follow_pattern(windows: dict[str, list[tuple[float, float]]], t: np.ndarray,
+                            pattern: Pattern, freq: float, recorded_contrast: float | None,
+                            col: dict[str, str], src: Path) -> None:
+    """The recorded command windows of a pumping test against the declared pattern's: the
+    time each valve is open in a period and where its window lies against the other's
+    (:func:`pattern_misfit`, within :data:`EDGE_SAMPLES` samples plus :data:`EDGE_FRACTION`
+    of a period per edge). Which valve opens while the stack pushes is left to the push
+    contrast (:func:`commands_fit`): a pattern and its A-B exchange have one shape. A clear
+    mismatch is refused with what the commands show: the known pattern they follow
+    (:data:`KNOWN_PUMPING`, its direction from the drive's push contrast where there is a
+    drive), or their open fractions; commands that repeat at another frequency than
+    ``experiment.frequency`` are refused as such."""
+    period = 1.0 / freq
+    step = float(np.median(np.diff(t)))
+
+    def fits(p: Pattern) -> bool:
+        allowed = sum(2 * len(w) for w in p.windows.values()) * \
+            (EDGE_SAMPLES * step / period + EDGE_FRACTION)
+        return pattern_misfit(windows, t, p, period)[0] <= allowed
+
+    if not any(pattern.windows.values()) or fits(pattern):
+        return
+    check = ("or check the valve columns ([columns] valve_A and valve_B) and "
+             "conditioning.open_level and closed_level")
+    if all(len(pattern.windows.get(v, ())) == 1 for v in ("A", "B")):
+        # one window a period: the openings of a valve repeat at the drive's period
+        gaps = [g for v in ("A", "B")
+                for g in np.diff([a for a, _ in windows[v] if np.isfinite(a)])]
+        if gaps:
+            repeat = float(np.median(gaps))
+            if abs(repeat * freq - 1.0) > 0.05:
+                raise ExperimentError(
+                    f"{src}: experiment.frequency = {freq:g} Hz, but the valve commands repeat "
+                    f"every {repeat:.4g} s ({1.0 / repeat:.4g} Hz); set experiment.frequency "
+                    f"= \"{1.0 / repeat:.4g} Hz\" if that was the drive, {check}")
+    shapes = [n for n in KNOWN_PUMPING if fits(parse_pattern(n))]
+    if recorded_contrast is not None and len(shapes) > 1:
+        ideal = np.linspace(0.0, 1.0, 2001)
+        tri = cond.triangle(ideal)
+        same = [n for n in shapes if _push_contrast(
+            {v: list(w) for v, w in parse_pattern(n).windows.items()}, ideal, tri, 1.0)
+            * recorded_contrast > 0]
+        shapes = same or shapes
+    head = (f"{src}: experiment.pattern = {pattern.name!r} opens {_windows_text(pattern)}, "
+            f"but the valve commands {_commands_text(windows, t, period, col)}")
+    if len(shapes) == 1:
+        raise ExperimentError(f"{head}: {shapes[0]}; set experiment.pattern = "
+                              f"\"{shapes[0]}\", {check}")
+    if shapes:
+        raise ExperimentError(f"{head}: {' or '.join(shapes)}; set experiment.pattern to the "
+                              f"one run, {check}")
+    raise ExperimentError(f"{head}, none of {', '.join(KNOWN_PUMPING)}; set experiment.pattern "
+                          "to the windows they follow in the drive's period (the stack "
+                          "pushing over 0-0.5), e.g. \"duty:B=0.2-0.45,A=0.7-0.95\", " + check)
+
+
 def commands_fit(windows: dict[str, list[tuple[float, float]]], t: np.ndarray, kind: str,
                   pattern: Pattern | None, freq: float | None, drive: np.ndarray | None,
                   x: np.ndarray, columns: dict[str, str], src: Path) -> None:
     """The recorded valve commands (thresholded) against the declared kind and pattern: an
     oscillation test holds the pattern's valve open and the other closed, a pumping test
-    switches both, and the valve open while the stack pushes (the drive rising) is the one
-    the pattern opens then (B for an -BA pattern). A contradiction is refused with what the
-    commands show; valve columns mapped the wrong way round show the pattern with A and B
-    exchanged, and where the displacement moves as the declared pattern would, that is
-    named as the cause."""
+    switches both, its valves' windows have the pattern's lengths and places against each
+    other (:func:`commands_follow_pattern`), and the valve open while the stack pushes (the
+    drive rising) is the one the pattern opens then (B for an -BA pattern). A
+    contradiction is refused with what the commands show; valve columns mapped the wrong
+    way round show the pattern with A and B exchanged, and where the displacement moves as
+    the declared pattern would, that is named as the cause."""
     t0, t1 = float(t[0]), float(t[-1])
     state = {v: _valve_state(windows[v], t0, t1) for v in ("A", "B")}
     col = {v: f"{columns[v]!r} (valve_{v})" for v in ("A", "B")}
@@ -336,13 +477,16 @@ def commands_fit(windows: dict[str, list[tuple[float, float]]], t: np.ndarray, k
             + (f" ({shown})" if shown else "") + ": a pumping test switches both valves every "
             "period; set experiment.kind = \"oscillation\""
             + (f" and pattern = \"{shown}\"" if shown else "") + f", or {check_cols}")
-    if pattern is None or drive is None or not freq:
+    if pattern is None or not freq:
+        return
+    recorded = _push_contrast(windows, t, drive, 1.0 / freq) if drive is not None else None
+    commands_follow_pattern(windows, t, pattern, freq, recorded, col, src)
+    if recorded is None:
         return
     period = np.linspace(0.0, 1.0, 2001)
     ideal = cond.triangle(period)
     declared = _push_contrast({v: list(w) for v, w in pattern.windows.items()}, period, ideal,
                               1.0)
-    recorded = _push_contrast(windows, t, drive, 1.0 / freq)
     # (commands shifted against the drive by less than half a period weaken the contrast;
     # the pattern with A and B exchanged reverses it)
     if abs(declared) < 0.2 or recorded / declared > -0.65:

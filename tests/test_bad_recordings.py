@@ -1,12 +1,13 @@
 """Generated bad recordings: each is refused in one line, exit code 2, naming its place and a
 fix (the contract of ``tests/badinput.py``).
 
-Every case is a bundled good recording (the CSV of measurements/formats and a pumping test of
-measurements/caseII, written again as CSV, TDMS or MAT) with one thing changed the way a lab
-gets it wrong: a resample rate too low for the drive, one valve column mapped, a record
-shorter than a period, a time axis in another unit than declared, a displacement in another
-unit or beyond the vibrometer's range, valve commands that contradict the declared kind or
-pattern (or are mapped the wrong way round), a header naming another rig, channels at
+Every case is a bundled good recording (the CSV of measurements/formats and pumping tests
+of measurements/caseII, offset25 and onset50, written again as CSV, TDMS or MAT) with one
+thing changed the way a lab gets it wrong: a resample rate too low for the drive, one valve
+column mapped, a record shorter than a period, a time axis in another unit than declared, a
+displacement in another unit or beyond the vibrometer's range, valve commands that
+contradict the declared kind or pattern (windows of another pattern, a drive at another
+frequency, or a mapping the wrong way round), a header naming another rig, channels at
 different rates, logical data for a measured signal, a unit that is not text, a recording
 named for another format. Beside them, the same changes reversed (or made consistently) load.
 """
@@ -26,8 +27,10 @@ from pzh.recordings import write_mat, write_tdms
 ROOT = Path(__file__).resolve().parents[1]
 OSC = ROOT / "measurements" / "formats" / "csv" / "osc-B-50Hz"
 PUMP = ROOT / "measurements" / "caseII" / "offset25-BA-3Hz"
+ONSET = ROOT / "measurements" / "caseII" / "onset50-BA-3Hz"
 UNITS = {"time_s": "s", "current_mA": "mA", "valve_A_V": "V", "valve_B_V": "V", "x_um": "um"}
 FORMATS = ("csv", "tdms", "mat")
+AS_RECORDED = {"pump": "offset25-BA", "onset": "onset50-BA"}  # the pumping bases' patterns
 
 
 def _read(base: Path) -> tuple[dict[str, np.ndarray], dict[str, str], str]:
@@ -95,7 +98,7 @@ def _swap_mapping(toml: str) -> str:
 
 @pytest.fixture(scope="module")
 def bases() -> dict[str, Recording]:
-    return {"osc": Recording(OSC), "pump": Recording(PUMP)}
+    return {"osc": Recording(OSC), "pump": Recording(PUMP), "onset": Recording(ONSET)}
 
 
 # ------------------------------------------------------------------------------ the cases
@@ -185,6 +188,17 @@ def _valve_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
         r = b["pump"].copy()  # the pattern declared the wrong way round
         r.toml = r.toml.replace('"offset25-BA"', '"offset25-AB"')
         add(r, fmt, "experiment.pattern")
+        # 8b. windows of another pattern in the same direction (or at another frequency)
+        for kind, declared in (("onset", "offset25-BA"), ("onset", "offset25-AB"),
+                               ("pump", "onset50-BA"), ("pump", "duty:B=0.1-0.45,A=0.6-0.95"),
+                               ("pump", "duty:B=0.2-0.3,A=0.7-0.95")):
+            r = b[kind].copy()
+            r.toml = r.toml.replace(f'"{AS_RECORDED[kind]}"', f'"{declared}"')
+            assert declared in r.toml
+            add(r, fmt, "experiment.pattern")
+        r = b["pump"].copy()
+        r.toml = r.toml.replace('frequency = "3 Hz"', 'frequency = "4 Hz"')
+        add(r, fmt, "experiment.frequency")
         # 9. the kind against the valves' activity
         for pat in ("one-sided-B", "one-sided-A"):
             r = b["pump"].copy()
@@ -371,6 +385,17 @@ def _good(tmp: Path, bases: dict[str, Recording]) -> list[tuple[str, Path]]:
         r.cols["valve_A_V"], r.cols["valve_B_V"] = r.cols["valve_B_V"], r.cols["valve_A_V"]
         r.toml = r.toml.replace('"one-sided-B"', '"one-sided-A"')
         add("one-sided-A", r, fmt)
+        add("onset50-BA", bases["onset"].copy(), fmt)
+        r = bases["pump"].copy()  # offset25-BA written as its windows
+        r.toml = r.toml.replace('"offset25-BA"', '"duty:B=0.2-0.45,A=0.7-0.95"')
+        add("offset25-BA as duty windows", r, fmt)
+        for kind in ("pump", "onset"):  # TTL commands, noisier than a DAQ's
+            r = bases[kind].copy()
+            rng = np.random.default_rng(7)
+            for v in ("valve_A_V", "valve_B_V"):
+                r.cols[v] = np.where(r.cols[v] > 2.25, 5.0, 0.0) + rng.normal(0, 0.2,
+                                                                            r.cols[v].size)
+            add(f"{kind} with TTL commands", r, fmt)
         r = bases["pump"].copy()
         r.meta["rig"] = "nasser2000-single-ended"
         r.toml = r.toml.replace('rig = "nasser2000-double-ended"',
@@ -415,6 +440,45 @@ def test_the_changes_reversed_load(tmp_path, bases):
         except Exception as exc:  # noqa: BLE001 (collected, to name every one)
             bad.append(f"{label} ({f.parent.name}/{f.name}): {exc}")
     assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize("kind, declared, says", [
+    ("onset", "offset25-BA", 'open 50 % of each period and \'valve_A_V\' (valve_A) 50 %, A '
+                             'opening 0.50 of a period after B: onset50-BA; set '
+                             'experiment.pattern = "onset50-BA"'),
+    ("pump", "onset50-BA", 'open 25 % of each period and \'valve_A_V\' (valve_A) 25 %, A '
+                           'opening 0.50 of a period after B: offset25-BA; set '
+                           'experiment.pattern = "offset25-BA"'),
+    ("pump", "duty:B=0.2-0.3,A=0.7-0.95", 'set experiment.pattern = "offset25-BA"'),
+    ("pump", "offset25-BA", None),
+    ("onset", "onset50-BA", None),
+])
+def test_commands_of_another_pattern_are_named(tmp_path, bases, kind, declared, says):
+    """Recorded commands whose windows are another pattern's than the declared one, in the
+    same direction, are refused with the pattern they follow; at the declared one they load."""
+    from pzh.errors import ExperimentError
+
+    r = bases[kind].copy()
+    r.toml = r.toml.replace(f'"{AS_RECORDED[kind]}"', f'"{declared}"')
+    f = r.write(tmp_path, "csv")
+    if says is None:
+        assert load_experiment(f).kind == "pumping"
+        return
+    with pytest.raises(ExperimentError) as exc:
+        load_experiment(f)
+    assert f"experiment.pattern = {declared!r}" in str(exc.value) and says in str(exc.value)
+
+
+def test_commands_at_another_frequency_are_named(tmp_path, bases):
+    """Commands that repeat at 3 Hz in a test declared at 4 Hz name the frequency they show."""
+    from pzh.errors import ExperimentError
+
+    r = bases["pump"].copy()
+    r.toml = r.toml.replace('frequency = "3 Hz"', 'frequency = "4 Hz"')
+    with pytest.raises(ExperimentError, match=r'experiment\.frequency = 4 Hz, but the valve '
+                                              r'commands repeat every 0\.3333 s \(3 Hz\); set '
+                                              r'experiment\.frequency = "3 Hz"'):
+        load_experiment(r.write(tmp_path, "csv"))
 
 
 def test_a_rig_file_named_otherwise_than_the_header_is_a_warning(tmp_path, bases, capsys):
