@@ -150,6 +150,9 @@ class PriorEntry(_Table):
 
 class SolverTable(_Table):
     max_nfev: Count | None = None
+    start: Literal["staged", "guess"] | None = None
+    """``"staged"`` (default): the fixed-valve tests fitted first from the guess, the whole
+    fit started there; ``"guess"``: the whole fit from the guess."""
     multistart: Multistart | None = None
     seed: CountNN | None = None
     profile: Profile | None = None

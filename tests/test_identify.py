@@ -784,3 +784,47 @@ def test_a_fit_on_a_dask_cluster_equals_the_fit_on_worker_processes(tmp_path):
     assert abs(remote.cost - local.cost) <= 1e-6 * local.cost
     for n in local.names:
         assert abs(remote.estimate[n] - local.estimate[n]) <= 1e-6 * abs(local.estimate[n]), n
+
+
+def test_a_staged_start_fits_the_fixed_valve_tests_first(tmp_path):
+    """``[solver] start = "staged"``: the one-sided test alone moves the parameters it
+    depends on towards the truth (its own cost falls below a tenth of the guess's) and
+    leaves the valve timing and the pumping test's drive at the guess; ``"guess"`` and a
+    spec without fixed-valve tests skip it."""
+    import time
+
+    from pzh.identify.experiments import _prepared
+    from pzh.identify.fit import _Evaluator, _Objective, _staged_start
+
+    for name, pat, f, cyc, rate in [("p3", "offset25", 3.0, 2, 5e3),
+                                    ("o30", "one-sided-B", 30.0, 6, 6e3)]:
+        synthesize(tmp_path, name, pattern=pat, freq=f, cycles=cyc, transition_time=0.05,
+                   params=TRUTH_AIR, settings=SynthSettings(rate=rate, current_noise=0.0,
+                                                            seed=11))
+    text = RECOVERY_SPEC.replace('[[experiments]]\nfile = "p5.toml"\npoints_per_cycle = 60\n',
+                                 "")
+    (tmp_path / "spec.toml").write_text(text)
+    spec = load_spec(tmp_path / "spec.toml")
+    exps = _prepared(spec)
+    ev = _Evaluator(spec, exps, jobs=1)
+    phi0 = np.array([p.to_phi(p.guess) for p in spec.free])
+    phi, nfev, note = _staged_start(spec, exps, ev, SolverOptions(), False,
+                                    time.perf_counter(), phi0)
+    names = [p.name for p in spec.free]
+    moved = {n for n, a, b in zip(names, phi0, phi, strict=True) if a != b}
+    assert "valves.transition_time" not in moved
+    assert "drive.gain[p3]" not in moved
+    assert {"air.pipe_B", "loss.pipe_B"} & moved
+    assert 0 < nfev <= spec.max_nfev and "staged start" in note
+    one_sided = [i for i, pe in enumerate(exps) if pe.exp.kind == "oscillation"]
+    obj = _Objective(spec, exps, ev, SolverOptions(), False, time.perf_counter(),
+                     only=one_sided)
+    cost = [0.5 * float(obj(x).r @ obj(x).r) for x in (phi0, phi)]
+    assert cost[1] < 0.1 * cost[0], cost
+    from dataclasses import replace
+
+    assert _staged_start(replace(spec, start="guess"), exps, ev, SolverOptions(), False,
+                         time.perf_counter(), phi0) is None
+    pumping_only = [i for i, pe in enumerate(exps) if pe.exp.kind == "pumping"]
+    assert _staged_start(spec, [exps[i] for i in pumping_only], ev, SolverOptions(), False,
+                         time.perf_counter(), phi0) is None

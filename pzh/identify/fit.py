@@ -4,10 +4,11 @@ covariance, lack of fit, identifiability, profiles) and the validation experimen
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from pzh.identify.experiments import (
     _models,
     _prepared,
     compare,
+    drive_names,
     prepare,
 )
 from pzh.identify.plausibility import plausibility
@@ -28,6 +30,7 @@ from pzh.identify.spec import LAG_NAME, FitSpec, drive_gain_name
 from pzh.io import load_experiment
 from pzh.metrics import displacement_per_cycle
 from pzh.simulate import SolverOptions
+from pzh.valves import TIMING_PARAMS
 
 _WORKER: dict[str, Any] = {}
 """In a worker process of a parallel fit: its own prepared experiments and models."""
@@ -103,13 +106,16 @@ class _Evaluator:
                                             mp_context=mp.get_context("spawn"),
                                             initializer=_worker_init, initargs=(spec,))
 
-    def __call__(self, names, vals, solver) -> list[tuple[np.ndarray, np.ndarray] | Exception]:
-        """``(y, J)`` per experiment, or the exception its integration raised."""
+    def __call__(self, names, vals, solver, only: list[int] | None = None
+                 ) -> list[tuple[np.ndarray, np.ndarray] | Exception]:
+        """``(y, J)`` per experiment (those of ``only``, default all, in that order), or the
+        exception its integration raised."""
         out: list = []
+        which = list(range(len(self.exps))) if only is None else list(only)
         if self.client is not None:
-            return self._on_dask(names, vals, solver)
+            return self._on_dask(names, vals, solver, which)
         if self.pool is None:
-            for i in range(len(self.exps)):
+            for i in which:
                 try:
                     out.append(_evaluate_experiment(self.exps, self.models, i, names, vals,
                                                     solver))
@@ -119,10 +125,10 @@ class _Evaluator:
         from concurrent.futures.process import BrokenProcessPool
 
         try:
-            order = sorted(range(len(self.exps)), key=lambda i: -self.seconds[i])
+            order = sorted(which, key=lambda i: -self.seconds[i])
             futs = {i: self.pool.submit(_worker_evaluate, i, names, vals, solver)
                     for i in order}
-            for i in range(len(self.exps)):
+            for i in which:
                 try:
                     result, self.seconds[i] = futs[i].result()
                     out.append(result)
@@ -137,12 +143,12 @@ class _Evaluator:
                 "workers need); rerun with jobs=1 (--jobs 1) to see the cause") from None
         return out
 
-    def _on_dask(self, names, vals, solver) -> list:
-        order = sorted(range(len(self.exps)), key=lambda i: -self.seconds[i])
+    def _on_dask(self, names, vals, solver, which: list[int]) -> list:
+        order = sorted(which, key=lambda i: -self.seconds[i])
         futs = {i: self.client.submit(_dask_evaluate, self.key, self.spec_future, i, names,
                                       vals, solver, pure=False) for i in order}
         out: list = []
-        for i in range(len(self.exps)):
+        for i in which:
             try:
                 result, self.seconds[i] = futs[i].result()
                 out.append(result)
@@ -214,7 +220,10 @@ class _Objective:
     Jacobian call), keeps the best point, counts evaluations and holds the time budget."""
 
     def __init__(self, spec: FitSpec, exps: list[PreparedExperiment], simulate_all: _Evaluator,
-                 solver: SolverOptions, progress: bool, t_start: float) -> None:
+                 solver: SolverOptions, progress: bool, t_start: float,
+                 only: list[int] | None = None) -> None:
+        self.only = only  # the experiments it fits (default all)
+        exps = exps if only is None else [exps[i] for i in only]
         self.spec, self.exps, self.simulate_all = spec, exps, simulate_all
         self.solver, self.progress, self.t_start = solver, progress, t_start
         self.names = [p.name for p in spec.free]
@@ -240,7 +249,8 @@ class _Objective:
         dtheta = np.array([p.from_phi(x) if p.transform == "log" else 1.0
                            for p, x in zip(spec.free, phi, strict=True)])
         res, jac, ys, tab_r, tab_J = [], [], [], [], []
-        for pe, out in zip(self.exps, self.simulate_all(names, vals, self.solver), strict=True):
+        outs = self.simulate_all(names, vals, self.solver, self.only)
+        for pe, out in zip(self.exps, outs, strict=True):
             if isinstance(out, Exception):  # reject the step, not the fit
                 n = sum(_rows(q) for q in self.exps)
                 if self.progress:
@@ -314,6 +324,9 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     # from IDAS's adaptive steps (rtol 1e-5); xtol 3e-4 in the log space is far below every
     # relative standard error of the default fit (1-8 %)
     status = "converged"
+    staged = _staged_start(spec, exps, simulate_all, solver, progress, t_start, starts[0])
+    if staged is not None:
+        starts[0], stage_nfev, stage_note = staged
     for k, x0 in enumerate(starts):
         if progress and len(starts) > 1:
             print(f" start {k + 1}/{len(starts)}")
@@ -336,8 +349,11 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
                 raise KeyboardInterrupt  # nothing to keep: the CLI says so in one line
             raise RuntimeError("no trial point could be simulated; see the messages above")
         point = objective(phi)
-        result = _summarise(spec, exps, names, phi, point, objective.best_cost, objective.nfev,
+        result = _summarise(spec, exps, names, phi, point, objective.best_cost,
+                            objective.nfev + (staged[1] if staged else 0),
                             time.perf_counter() - t_start, status)
+        if staged is not None:
+            spec.notes.append(staged[2])
         physical = {k: v for k, v in result.estimate.items() if not k.startswith("drive.")}
         result.plausibility = plausibility(exps, _models(spec, exps),
                                            {**spec.fixed, **physical}, solver)
@@ -357,6 +373,53 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     finally:
         simulate_all.close()
     return result
+
+
+def _staged_start(spec: FitSpec, exps: list[PreparedExperiment], simulate_all: _Evaluator,
+                  solver: SolverOptions, progress: bool, t_start: float, phi0: np.ndarray
+                  ) -> tuple[np.ndarray, int, str] | None:
+    """``[solver] start = "staged"``: the fixed-valve (one-sided) tests fitted alone from
+    ``phi0`` in the parameters they depend on (the model's and their own drives', not the
+    valve timing nor the other tests' drives), by the fit's own least squares; the whole
+    fit's start, the evaluations it took and a line for the report. None where it does not
+    apply (no such test, none with moving valves, or nothing of theirs free).
+
+    Their evaluations cost the modal integrator's, a fraction of a pumping test's, and the
+    whole fit then starts near the valley of the air fractions instead of crossing it with
+    every test: on the default fit ``identification/lab.toml`` the path from the guess
+    spent 17 of its 28 evaluations of all six tests there (docs/identification.md,
+    "Speed")."""
+    fixed = [i for i, pe in enumerate(exps) if pe.summary is None and
+             pe.exp.kind == "oscillation"]
+    if spec.start != "staged" or not fixed or len(fixed) == len(exps):
+        return None
+    own = {n for i in fixed for n in drive_names(exps[i]).values()}
+    keep = [k for k, p in enumerate(spec.free) if p.name not in TIMING_PARAMS and
+            (not p.name.startswith("drive.") or p.name in own)]
+    if not any(not spec.free[k].name.startswith("drive.") for k in keep):
+        return None
+    sub = replace(spec, free=[spec.free[k] for k in keep],
+                  fixed={**spec.fixed, **{p.name: p.from_phi(x) for p, x
+                                          in zip(spec.free, phi0, strict=True)}})
+    objective = _Objective(sub, exps, simulate_all, solver, progress, t_start, only=fixed)
+    if progress:
+        print(f" staged start: the {len(fixed)} fixed-valve tests in "
+              f"{len(keep)} parameters")
+    lo = np.array([p.to_phi(p.lower) for p in sub.free])
+    hi = np.array([p.to_phi(p.upper) for p in sub.free])
+    with contextlib.suppress(_BudgetError):  # the best point so far is the start
+        least_squares(lambda p: objective(p).r, phi0[keep], jac=lambda p: objective(p).J,
+                      bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=spec.max_nfev,
+                      xtol=3e-4, ftol=1e-4, gtol=1e-8)
+    if objective.best_phi is None:
+        return None
+    phi = np.array(phi0, dtype=float)
+    phi[keep] = objective.best_phi
+    names = ", ".join(sub.free[k].name for k in range(len(keep))
+                      if not sub.free[k].name.startswith("drive."))
+    return phi, objective.nfev, (
+        f"staged start: the {len(fixed)} fixed-valve tests fitted first ({names} and their "
+        f"drives, {objective.nfev} evaluations of those tests), the whole fit started there")
 
 
 def validate(spec: FitSpec, estimate: dict[str, float],

@@ -143,6 +143,10 @@ class FitSpec:
     profile: int = 0  # profile likelihood for this many of the worst-determined parameters
     seed: int = 0
     time_budget: float = 600.0
+    start: str = "staged"
+    """``"staged"``: the fixed-valve tests (cheap: the modal integrator) are fitted first,
+    from the guess, in the parameters they depend on, and the whole fit starts from there;
+    ``"guess"``: the whole fit from the guess (:func:`pzh.identify.fit.fit`)."""
     raw: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     """What loading decided that the report says (the amplifier's pooled time constant)."""
@@ -328,6 +332,7 @@ def load_spec(path: str | Path) -> FitSpec:
                    summaries=summaries,
                    free=free, validation=vspecs, fixed=fixed, priors=priors,
                    max_nfev=int(sol.get("max_nfev", 40)),
+                   start=str(sol.get("start", "staged")),
                    multistart=int(sol.get("multistart", 0)), seed=int(sol.get("seed", 0)),
                    profile=int(sol.get("profile", 0)),
                    time_budget=budget, raw=raw)
