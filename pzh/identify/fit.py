@@ -204,6 +204,39 @@ class _BudgetError(Exception):
     pass
 
 
+class _ConvergedError(Exception):
+    """The Gauss-Newton step left at the best point is below :data:`STEP_SE` of every
+    standard error: the fit stops there."""
+
+
+STEP_SE = 0.1
+"""A fit stops where the Gauss-Newton step from its best point moves no free parameter, nor
+any combination of them, by more than this share of its standard error (components that a
+bound stops left aside; :func:`gauss_newton_step_over_se`): further evaluations would chase
+the integration's noise in the cost (about 1e-3 relative, IDAS's adaptive steps), not the
+estimate. The validation gain stops by the same rule."""
+
+
+def gauss_newton_step_over_se(r: np.ndarray, J: np.ndarray, phi: np.ndarray,
+                              lo: np.ndarray, hi: np.ndarray,
+                              row_variance: np.ndarray) -> float:
+    """The length of the Gauss-Newton step ``-(J'J)^+ J'r`` at ``phi`` in standard errors:
+    ``sqrt(step' C^+ step)`` with ``C = (J'J)^+ J' V J (J'J)^+`` the covariance with white
+    residuals at the noise (``V`` the rows' variances), the largest ``|a' step| / se(a'
+    theta)`` over every combination ``a`` of the parameters, so also along a valley of
+    correlated ones; components that a bound stops are left out. Columns are scaled to unit
+    norm first (the length does not depend on the scaling; the pseudo-inverse's cut then
+    does not either)."""
+    norms = np.linalg.norm(J, axis=0)
+    norms[norms == 0] = 1.0
+    Js = J / norms
+    bread = np.linalg.pinv(Js.T @ Js)
+    step = -bread @ (Js.T @ r)
+    step[((phi - lo < 1e-9) & (step * norms < 0)) | ((hi - phi < 1e-9) & (step * norms > 0))] = 0
+    cov = bread @ ((Js * row_variance[:, None]).T @ Js) @ bread
+    return float(np.sqrt(max(float(step @ np.linalg.pinv(cov) @ step), 0.0)))
+
+
 @dataclass
 class _Point:
     """The weighted residuals of every experiment (priors appended), their Jacobian in the
@@ -212,6 +245,10 @@ class _Point:
     r: np.ndarray
     J: np.ndarray
     ys: list[np.ndarray] | None
+    row_variance: np.ndarray | None = None
+    """The variance of each row of ``r`` under the noise the fit assumes: a trace's rows are
+    scaled to carry their experiment's weight over its samples, ``weight / samples``; a
+    tabulated target's and a prior's row 1."""
 
 
 class _Objective:
@@ -221,8 +258,10 @@ class _Objective:
 
     def __init__(self, spec: FitSpec, exps: list[PreparedExperiment], simulate_all: _Evaluator,
                  solver: SolverOptions, progress: bool, t_start: float,
-                 only: list[int] | None = None) -> None:
+                 only: list[int] | None = None,
+                 bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         self.only = only  # the experiments it fits (default all)
+        self.bounds = bounds  # with them, a point whose step is below STEP_SE stops the fit
         exps = exps if only is None else [exps[i] for i in only]
         self.spec, self.exps, self.simulate_all = spec, exps, simulate_all
         self.solver, self.progress, self.t_start = solver, progress, t_start
@@ -248,7 +287,7 @@ class _Objective:
         theta = np.array([vals[n] for n in names])
         dtheta = np.array([p.from_phi(x) if p.transform == "log" else 1.0
                            for p, x in zip(spec.free, phi, strict=True)])
-        res, jac, ys, tab_r, tab_J = [], [], [], [], []
+        res, jac, ys, tab_r, tab_J, var = [], [], [], [], [], []
         outs = self.simulate_all(names, vals, self.solver, self.only)
         for pe, out in zip(self.exps, outs, strict=True):
             if isinstance(out, Exception):  # reject the step, not the fit
@@ -274,6 +313,7 @@ class _Objective:
             s = math.sqrt(pe.spec.weight / r.size) / pe.sigma
             res.append(r * s)
             jac.append(Jr * s)
+            var.append(np.full(r.size, pe.spec.weight / r.size))
         res += tab_r  # after every trace row, before the priors (_summarise relies on it)
         jac += tab_J
         for i, p in enumerate(spec.free):  # Gaussian priors as extra residuals
@@ -283,16 +323,24 @@ class _Objective:
                 row = np.zeros((1, len(names)))
                 row[0, i] = dtheta[i] / sd
                 jac.append(row)
-        point = _Point(np.concatenate(res), np.vstack(jac), ys)
+        r_all = np.concatenate(res)
+        var.append(np.ones(r_all.size - sum(v.size for v in var)))
+        point = _Point(r_all, np.vstack(jac), ys, np.concatenate(var))
         cost = 0.5 * float(point.r @ point.r)
         self.nfev += 1
-        if cost < self.best_cost:
+        best = cost < self.best_cost
+        if best:
             self.best_cost, self.best_phi = cost, np.array(phi, dtype=float)
+        step = gauss_newton_step_over_se(point.r, point.J, np.asarray(phi, float),
+                                         *self.bounds, point.row_variance) \
+            if self.bounds is not None else math.nan
         if self.progress:
-            print(f"  eval {self.nfev:3d}  cost {cost:12.6g}  worst |r| "
+            print(f"  eval {self.nfev:3d}  cost {cost:12.6g}  step {step:8.3g} SE  worst |r| "
                   f"{np.abs(point.r).max():9.3g}  "
                   + "  ".join(f"{n}={vals[n]:.4g}" for n in names), flush=True)
         self.points[key] = point
+        if best and step < STEP_SE:
+            raise _ConvergedError()
         return point
 
 
@@ -310,10 +358,11 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     exps = _prepared(spec)
     jobs = jobs if jobs > 0 else (os.cpu_count() or 1)
     simulate_all = _Evaluator(spec, exps, jobs, scheduler)
-    objective = _Objective(spec, exps, simulate_all, solver, progress, t_start)
-    names = objective.names
     lo = np.array([p.to_phi(p.lower) for p in spec.free])
     hi = np.array([p.to_phi(p.upper) for p in spec.free])
+    objective = _Objective(spec, exps, simulate_all, solver, progress, t_start,
+                           bounds=(lo, hi))
+    names = objective.names
     starts = [np.array([p.to_phi(p.guess) for p in spec.free])]
     if spec.multistart > 0:
         from scipy.stats import qmc
@@ -336,6 +385,8 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
                                 max_nfev=spec.max_nfev, xtol=3e-4, ftol=1e-4, gtol=1e-8)
             if sol.status == 0:
                 status = "stopped at max_nfev"
+        except _ConvergedError:
+            pass  # the best point is the estimate
         except _BudgetError:
             status = "stopped at the time budget (best point kept)"
             break
@@ -362,6 +413,7 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
             result.warnings += [v["warning"] for v in result.validation if v.get("warning")]
             result.wall_s = time.perf_counter() - t_start
         if spec.profile > 0 and not status.startswith(("interrupted", "stopped at the time")):
+            objective.bounds = None  # the profiles' re-fits run to their own tolerances
             saved = (objective.best_cost, objective.best_phi)
             try:
                 result.profile = _profiles(spec, result, phi, point.r.size, objective, lo, hi,
@@ -401,13 +453,14 @@ def _staged_start(spec: FitSpec, exps: list[PreparedExperiment], simulate_all: _
     sub = replace(spec, free=[spec.free[k] for k in keep],
                   fixed={**spec.fixed, **{p.name: p.from_phi(x) for p, x
                                           in zip(spec.free, phi0, strict=True)}})
-    objective = _Objective(sub, exps, simulate_all, solver, progress, t_start, only=fixed)
+    lo = np.array([p.to_phi(p.lower) for p in sub.free])
+    hi = np.array([p.to_phi(p.upper) for p in sub.free])
+    objective = _Objective(sub, exps, simulate_all, solver, progress, t_start, only=fixed,
+                           bounds=(lo, hi))
     if progress:
         print(f" staged start: the {len(fixed)} fixed-valve tests in "
               f"{len(keep)} parameters")
-    lo = np.array([p.to_phi(p.lower) for p in sub.free])
-    hi = np.array([p.to_phi(p.upper) for p in sub.free])
-    with contextlib.suppress(_BudgetError):  # the best point so far is the start
+    with contextlib.suppress(_BudgetError, _ConvergedError):  # the best point is the start
         least_squares(lambda p: objective(p).r, phi0[keep], jac=lambda p: objective(p).J,
                       bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=spec.max_nfev,
                       xtol=3e-4, ftol=1e-4, gtol=1e-8)
