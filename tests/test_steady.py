@@ -179,3 +179,22 @@ def test_a_long_run_starts_whatever_its_length():
         res = simulate(model, drive, valves="offset25-BA", transition_time=0.03)
     assert res.t[-1] == pytest.approx(34 / 3.0)
     assert np.all(np.isfinite(res.xc_um)) and res.xc_um[-1] > 1000.0  # it pumped
+
+
+def test_inspect_simulates_a_steady_recording_as_the_fit_does(tmp_path):
+    """``pzh inspect --simulate`` (``predict_test``) on a steady one-sided recording: one
+    period, every cycle, within the noise at the truth; simulated from rest instead, its
+    first cycle's start-up shows."""
+    from pzh.identify.experiments import predict_test
+
+    paths, exp, _ = _steady_recording(tmp_path, "one-sided-B", 50.0, 8, 6)
+    truth = None  # the recording was made at the rig's own values
+    steady = predict_test(load_experiment(paths["toml"]), load_rig(), truth)
+    assert steady.prepared.steady is not None
+    assert steady.row["rms_um"] < 1.2 * steady.row["noise_um"]
+    text = paths["toml"].read_text().replace('frequency = "50 Hz"',
+                                             'frequency = "50 Hz"\nsteady = false')
+    paths["toml"].write_text(text)
+    rest = predict_test(load_experiment(paths["toml"]), load_rig(), truth)
+    assert rest.prepared.steady is None
+    assert rest.row["rms_um"] > steady.row["rms_um"]

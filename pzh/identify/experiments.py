@@ -495,17 +495,28 @@ def predict_test(exp: Experiment, rig: Rig, values: dict[str, float] | None = No
     a noisy current by its square-wave estimate, a recorded charge as recorded, a stack
     voltage alone as the voltage), its recorded valve commands with the timing in
     ``values``, the model parameters in ``values``, every sample; compared with the record
-    by :func:`compare`. What ``pzh inspect --simulate`` shows."""
+    by :func:`compare`. A test recorded in steady operation (``steady``, :mod:`pzh.steady`)
+    is its settling cycles and one period, extended to every recorded cycle, as in the fit;
+    ``result`` is then that run. What ``pzh inspect --simulate`` shows."""
     spec = resolve_drive(ExperimentSpec(path=exp.source, drive=drive,
                                         points_per_cycle=_every_sample(exp)), exp,
                          str(exp.source))
-    pe = prepare(exp, spec)
+    pe = prepare(exp, spec, rig)
     model_values, timing = split_timing(values)
     kind, control = model_key(pe)
     model = build_model(rig, ModelOptions(pumping=kind == "pumping", control=control))
-    res = simulate(model, _drive(model, pe), valves=_schedule(model, pe, timing),
-                   params=model_values or None, solver=solver)
-    y = np.interp(pe.t, res.t, res.xc_um)
+    drv = _drive(model, pe)
+    sched = _schedule(model, pe, timing)
+    if pe.steady is not None and not uses_modal(solver or SolverOptions(), sched):
+        solver = replace(solver or SolverOptions(), method="idas",
+                         rtol=(solver or SolverOptions()).rtol * STEADY_TOLERANCE,
+                         atol=(solver or SolverOptions()).atol * STEADY_TOLERANCE)
+    res = simulate(model, drv, valves=sched, params=model_values or None, solver=solver,
+                   x0=pe.start_state(model, float(drv.w[0])))
+    if pe.steady is not None:
+        y = pe.steady.extend(res.xc_um[np.searchsorted(res.t, pe.sim_t - 1e-12)])[0]
+    else:
+        y = np.interp(pe.t, res.t, res.xc_um)
     row, ysim = compare(pe, y)
     return TestPrediction(prepared=pe, row=row, simulated=ysim, result=res)
 
