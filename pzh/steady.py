@@ -26,8 +26,9 @@ What it assumes, and its stated error:
   is zero there and grows to ``+-(n/2) d(shape)/d(position) Delta`` at the two ends, with
   zero mean. ``docs/identification.md`` ("Steady recordings") has the measured figure.
 - **Periodic inputs**: the drive is the parametric square-wave drive estimated from the
-  current (a recorded charge carries its integration drift and is not periodic); the valve
-  commands of the first ``W + 1`` recorded cycles stand for all (the controller's clock).
+  current (a recorded charge carries its integration drift and is not periodic); each valve's
+  command windows, their phase and length averaged over the recorded cycles, repeated, stand
+  for every cycle simulated (the controller's clock; :func:`periodic_windows`).
 
 ``steady = "every-cycle"`` simulates the settling cycles and then every recorded cycle
 instead: the reference the one period is measured against, at a cost that grows with the
@@ -171,6 +172,33 @@ class SteadyPlan:
         if J is None:
             return out, None
         return out, J[rows] + k[:, None] * (J[i1] - J[i0])[None, :]
+
+
+def periodic_windows(windows: list[tuple[float, float]], period: float, t_end: float
+                     ) -> list[tuple[float, float]]:
+    """A valve's recorded command windows [s, from the recording's start] as one period
+    repeats them over ``[0, t_end]``: each window's opening phase and length averaged over
+    the recording's whole cycles (the edges are read at the samples, so one cycle's are up
+    to half a sample off and would shift the advance of every simulated cycle alike; the
+    mean over ``n`` cycles is ``sqrt(n)`` times closer), then repeated by whole periods.
+    Cycles with another number of windows than the rest are left out of the mean; the
+    first cycle's window that opened before the recording is not counted."""
+    if any(a == -np.inf or b == np.inf for a, b in windows):
+        return list(windows)  # held open or closed throughout
+    by_cycle: dict[int, list[tuple[float, float]]] = {}
+    for a, b in windows:
+        if a >= 0:
+            c = int(np.floor(a / period + 1e-9))
+            by_cycle.setdefault(c, []).append((a - c * period, b - a))
+    if not by_cycle:
+        return list(windows)
+    counts = [len(v) for v in by_cycle.values()]
+    m = max(set(counts), key=counts.count)
+    same = [sorted(v) for v in by_cycle.values() if len(v) == m]
+    one = np.mean(np.array(same), axis=0)  # m x (phase, length)
+    n = int(np.ceil(t_end / period)) + 1
+    return [(float(ph + j * period), float(ph + ln + j * period)) for j in range(-1, n + 1)
+            for ph, ln in one if ph + ln + j * period > 0 and ph + j * period < t_end]
 
 
 def middle_position(t: np.ndarray, y_um: np.ndarray, freq: float, settle: int,

@@ -36,7 +36,7 @@ from pzh.results import SimResult
 from pzh.rig import Rig, load_rig
 from pzh.sensitivity import forward_sensitivities
 from pzh.simulate import SolverOptions, simulate, uses_modal
-from pzh.steady import SteadyPlan, decide, middle_position, settling_cycles
+from pzh.steady import SteadyPlan, decide, middle_position, periodic_windows, settling_cycles
 from pzh.valves import (
     TIMING_PARAMS,
     input_grid,
@@ -238,9 +238,17 @@ def _drive_directions(pe: PreparedExperiment, values: dict[str, float], t: np.nd
 
 
 def _schedule(model: UnitModel, pe: PreparedExperiment, timing: dict[str, float]):
+    """The test's valve schedule: its recorded commands (a steady test's repeated over its
+    simulation, :func:`pzh.steady.periodic_windows`), the timing in ``timing``."""
     times = with_timing(valve_times(model.rig), timing)
-    return recorded_schedule(times, pe.exp.valve_windows, float(pe.exp.t[0]),
-                             pe.exp.fixed_openings)
+    windows = pe.exp.valve_windows
+    if pe.steady is not None and windows:
+        t0 = float(pe.exp.t[0])
+        windows = {v: [(a + t0, b + t0) for a, b in
+                       periodic_windows([(a - t0, b - t0) for a, b in w], pe.steady.period,
+                                        float(pe.sim_t[-1]))]
+                   for v, w in windows.items()}
+    return recorded_schedule(times, windows, float(pe.exp.t[0]), pe.exp.fixed_openings)
 
 
 def experiment_function(model: UnitModel, pe: PreparedExperiment, free: list[str],
