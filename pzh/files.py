@@ -102,6 +102,9 @@ def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "-
         raise OutputError(f"{flag} {text}: ends with a slash, so names a folder; give a file "
                           f"name, e.g. {text}result{suffix or '.csv'}")
     path = Path(path)
+    if not folder and path.name in ("", ".", ".."):
+        raise OutputError(f"{flag} {text}: names a folder; give a file name, e.g. "
+                          f"{(path / ('result' + (suffix or '.csv'))).as_posix()}")
     if not folder and suffix and path.suffix.lower() != suffix:
         raise OutputError(f"{flag} {text}: this output is a {suffix.lstrip('.').upper()} file; "
                           f"give a name ending {suffix}, e.g. {path.with_suffix(suffix)}")

@@ -485,6 +485,9 @@ def _output_cases(tmp: Path) -> list[Case]:
     for v in (str(afile / "x.csv"), str(tmp / ("y" * 260 + ".csv"))):
         for cmd in (("predict", "--freqs", "1:5:3"), ("bode",), ("force",)):
             out.append(Case("output path", (*cmd, "--out", v), ("--out",)))
+    for v in (".", "..", str(tmp) + "/."):  # a folder by its name alone: no file to write
+        for cmd in (("simulate", "--cycles", "1"), ("force",)):
+            out.append(Case("output path", (*cmd, "--out", v), ("--out", "names a folder")))
     return out
 
 
