@@ -828,3 +828,26 @@ def test_a_staged_start_fits_the_fixed_valve_tests_first(tmp_path):
     pumping_only = [i for i, pe in enumerate(exps) if pe.exp.kind == "pumping"]
     assert _staged_start(spec, [exps[i] for i in pumping_only], ev, SolverOptions(), False,
                          time.perf_counter(), phi0) is None
+
+
+def test_a_window_is_read_in_the_recording_s_own_time(tmp_path):
+    """A record whose time column starts at 0.5 s: ``window = [0.52 s, 0.58 s]`` (checked
+    against 0.5 s onwards by the spec) selects the samples from 0.52 to 0.58 s of that
+    column, not 0.52 s after its first sample."""
+    import pandas as pd
+
+    from pzh.identify import prepare
+    from pzh.identify.spec import ExperimentSpec, resolve_drive
+
+    p = synthesize(tmp_path, "o", pattern="one-sided-B", freq=50.0, cycles=5,
+                   settings=SynthSettings(rate=5e3, seed=2))
+    df = pd.read_csv(p["csv"], comment="#")
+    df["time_s"] += 0.5
+    df.to_csv(p["csv"], index=False)
+    exp = load_experiment(p["toml"])
+    spec = resolve_drive(ExperimentSpec(p["toml"], window=(0.52, 0.58), points_per_cycle=40),
+                         exp, str(p["toml"]))
+    pe = prepare(exp, spec)
+    t_abs = pe.t[pe.sel] + float(exp.t[0])
+    assert t_abs.min() >= 0.52 - 1e-9 and t_abs.max() <= 0.58 + 1e-9
+    assert t_abs.min() < 0.53 and t_abs.max() > 0.57

@@ -120,8 +120,9 @@ def prepare(exp: Experiment, spec: ExperimentSpec, rig: Rig | None = None
         drive_w = (exp.charge if exp.charge is not None else exp.voltage)[idx]
     w = drive_w[np.searchsorted(drive_t, t)]  # t is part of the drive's grid
     sel = np.ones(t.size, dtype=bool)
-    if spec.window:
-        sel = (t >= spec.window[0]) & (t <= spec.window[1])
+    if spec.window:  # in the recording's own time, as the spec's check reads it
+        t_abs = t + float(exp.t[0])
+        sel = (t_abs >= spec.window[0]) & (t_abs <= spec.window[1])
     sigma = max(noise_level(exp.xc_um), 1e-6)
     pe = PreparedExperiment(exp, spec, t, y, w, sigma, sel, drive_t, drive_w)
     if spec.drive in ("current-fit", "commanded"):
