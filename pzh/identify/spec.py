@@ -193,6 +193,18 @@ def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
                           steady=steady)
 
 
+def _ratio(v: Any, key: str, src: Path) -> float:
+    """A plain number (a ratio of two harmonics, or a percentage's digits), finite."""
+    try:
+        x = float(v) if not isinstance(v, bool) else math.nan
+    except (TypeError, ValueError):
+        x = math.nan
+    if not math.isfinite(x):
+        raise SpecError(f"{src}: {key} = {v!r}: a ratio is a plain number without a unit, "
+                        "e.g. 0.12 (or its sd as \"5 %\")")
+    return x
+
+
 def _summary_entry(e: dict, where: str, src: Path, rig: Rig) -> SummaryTest:
     """One ``[[summaries]]`` entry: the test as a table states it and its targets; its
     triangular charge is checked as every such request is (:func:`pzh.drives.check_request`)."""
@@ -235,13 +247,14 @@ def _summary_entry(e: dict, where: str, src: Path, rig: Rig) -> SummaryTest:
         if not isinstance(tg, dict) or set(tg) != {"value", "sd"}:
             raise SpecError(f"{src}: {key}: write {{ value = ..., sd = ... }} (sd absolute "
                             "or as \"5 %\")")
-        value = float(tg["value"]) if ratio else \
+        value = _ratio(tg["value"], f"{key}.value", src) if ratio else \
             _q(tg["value"], "length", f"{key}.value", src) * 1e6
         sd_text = str(tg["sd"]).strip()
         if sd_text.endswith("%"):
-            sd = abs(value) * float(sd_text[:-1]) / 100.0
+            sd = abs(value) * _ratio(sd_text[:-1], f"{key}.sd", src) / 100.0
         else:
-            sd = float(tg["sd"]) if ratio else _q(tg["sd"], "length", f"{key}.sd", src) * 1e6
+            sd = _ratio(tg["sd"], f"{key}.sd", src) if ratio else \
+                _q(tg["sd"], "length", f"{key}.sd", src) * 1e6
         if not sd > 0:
             raise SpecError(f"{src}: {key}.sd must be > 0")
         targets.append(Target(name, value, sd))
