@@ -235,7 +235,8 @@ def _spec_cases(tmp: Path) -> list[Case]:
     # a ratio target is a plain number: a unit, a word or a bad percentage is named
     for target in ('{ value = "0.1 um", sd = "30 %" }', '{ value = 0.1, sd = "x %" }',
                    '{ value = "many", sd = 0.01 }', '{ value = 0.1, sd = "0.01 um" }'):
-        add(("summaries[0].targets.h3/h1",), tail='[[summaries]]\nname = "t"\npattern = "one-sided-B"\n'
+        add(("summaries[0].targets.h3/h1",),
+            tail='[[summaries]]\nname = "t"\npattern = "one-sided-B"\n'
             f'frequency = "50 Hz"\ntargets."h3/h1" = {target}\n')
     return out
 
