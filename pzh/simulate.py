@@ -143,6 +143,11 @@ def idas_failure(exc: RuntimeError, lines: list[str]) -> str:
     return " ".join(part for part in ("IDAS " + flag.strip(), where) if part)
 
 
+FIRST_TIME = 1.0
+"""The latest first requested time [s] after a run's start that IDAS's initial-condition
+iteration is scaled by (:func:`idas`)."""
+
+
 def idas(name: str, dae: dict, t: np.ndarray, solver: SolverOptions) -> ca.Function:
     """The IDAS integrator of a CasADi DAE dict with outputs at ``t[1:]``: the one factory
     for simulation (:func:`integrator`) and sensitivities (:mod:`pzh.sensitivity`).
@@ -150,11 +155,13 @@ def idas(name: str, dae: dict, t: np.ndarray, solver: SolverOptions) -> ca.Funct
     IDAS's consistent initial conditions (``IDACalcIC``) take a first requested time to
     scale their Newton iteration; CasADi's default puts it at the end of the whole run,
     and from about 4 s of a 50 Hz run (200 cycles) that iteration fails at once
-    (``IDA_LINESEARCH_FAIL``). It is the first output time here."""
+    (``IDA_LINESEARCH_FAIL``; 2 s pass). It is held to at most :data:`FIRST_TIME` after
+    the start; shorter runs keep CasADi's default (at the first output time instead, tight
+    runs' central differences moved by 0.2-0.9 %)."""
     t = np.asarray(t, float)
     opts = solver.casadi()
-    if t.size > 2:
-        opts["first_time"] = float((t[1] - t[0]) / (t[-1] - t[0]))
+    if t.size > 1 and t[-1] - t[0] > FIRST_TIME:
+        opts["first_time"] = float(FIRST_TIME / (t[-1] - t[0]))
     return ca.integrator(name, "idas", dae, float(t[0]), t[1:], opts)
 
 
