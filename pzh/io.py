@@ -315,6 +315,12 @@ def load_experiment(path: str | Path) -> Experiment:
     """
     src = Path(path)
     spec = read_toml(src, ExperimentError, "experiment description (TOML)")
+    table = spec.get("experiment")
+    steady = table.get("steady", "auto") if isinstance(table, dict) else "auto"
+    if not any(steady is v for v in (True, False)) and steady not in ("auto", "every-cycle"):
+        raise ExperimentError(f"{src}: experiment.steady = {steady!r}; use true (recorded in "
+                              "steady operation), false (from rest), \"auto\" or "
+                              "\"every-cycle\" (steady, simulated cycle by cycle)")
     check(ExperimentFile, spec, str(src), ExperimentError)
     csv_keys = spec.get("csv", {})
     if not isinstance(csv_keys, dict):
@@ -348,11 +354,7 @@ def load_experiment(path: str | Path) -> Experiment:
         if "frequency" in exp else None
     if freq is not None and not freq > 0:
         raise ExperimentError(f"{src}: experiment.frequency must be > 0 Hz")
-    steady = exp.get("steady", "auto")
-    if steady not in (True, False, "auto", "every-cycle"):
-        raise ExperimentError(f"{src}: experiment.steady = {steady!r}; use true (recorded in "
-                              "steady operation), false (from rest), \"auto\" or "
-                              "\"every-cycle\" (steady, simulated cycle by cycle)")
+    steady = exp.get("steady", "auto")  # its value checked before the schema, above
     if steady in (True, "every-cycle") and not freq:
         raise ExperimentError(f"{src}: experiment.steady = true needs experiment.frequency "
                               "(the period repeated)")

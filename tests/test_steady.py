@@ -189,7 +189,9 @@ def test_steady_needs_a_periodic_drive(tmp_path):
 
 
 @pytest.mark.parametrize("line, words", [
-    ('steady = "yes"', "experiment.steady"),
+    ('steady = "yes"', "experiment.steady = 'yes'; use true"),
+    ("steady = 1", "experiment.steady = 1; use true.*every-cycle"),
+    ('steady = "true"', "experiment.steady = 'true'; use true"),
     ('start_position = "40 mm"', "end stops"),
     ('start_position = "3 s"', "start_position"),
 ])
