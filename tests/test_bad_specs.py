@@ -232,6 +232,9 @@ def _spec_cases(tmp: Path) -> list[Case]:
         add(("summaries[0]",), tail=f'[[summaries]]\nname = "t"\npattern = "{pattern}"\n'
             f'frequency = "{freq}"\n{extra}\n'
             'targets = { pp = { value = "44.9 um", sd = "5 %" } }\n')
+    # a test's steady: true, false, "auto" or "every-cycle", the four named
+    for v in ('"yes"', "1", '"True"', '{ on = true }'):
+        add(("experiments[0].steady = ",), entry=f"steady = {v}")
     # a ratio target is a plain number: a unit, a word or a bad percentage is named
     for target in ('{ value = "0.1 um", sd = "30 %" }', '{ value = 0.1, sd = "x %" }',
                    '{ value = "many", sd = 0.01 }', '{ value = 0.1, sd = "0.01 um" }'):

@@ -184,10 +184,7 @@ def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
     if gain_sd is not None and not 0.0 <= gain_sd < 0.2:
         raise SpecError(f"{src}: {where}.drive_gain_sd = {gain_sd:g}: give the drive's "
                         "relative uncertainty in [0, 0.2), e.g. 0.01")
-    steady = e.get("steady")
-    if steady is not None and steady not in (True, False, "auto", "every-cycle"):
-        raise SpecError(f"{src}: {where}.steady = {steady!r}; use true, false, \"auto\" or "
-                        "\"every-cycle\"")
+    steady = e.get("steady")  # its value checked before the schema (load_spec)
     return ExperimentSpec((src.parent / e["file"]).resolve(), w, win,
                           int(e.get("points_per_cycle", 100)), drive, gain_sd,
                           steady=steady)
@@ -280,6 +277,14 @@ def load_spec(path: str | Path) -> FitSpec:
     """Read and check a fit specification (TOML) before anything is simulated."""
     src = Path(path)
     raw = read_toml(src, SpecError, "fit specification (TOML)")
+    for table in ("experiments", "validation"):  # before the schema, whose union says less
+        entries = raw.get(table)
+        for i, e in enumerate(entries if isinstance(entries, list) else []):
+            v = e.get("steady") if isinstance(e, dict) else None
+            if v is not None and not any(v is b for b in (True, False)) and \
+                    v not in ("auto", "every-cycle"):
+                raise SpecError(f"{src}: {table}[{i}].steady = {v!r}; use true, false, "
+                                "\"auto\" or \"every-cycle\"")
     check(FitFile, raw, str(src), SpecError)
     fit = raw.get("fit", {})
     try:
