@@ -293,14 +293,19 @@ variational equations at the fit's tolerances (the states and their sensitivitie
 error test, and at a hundredth of the tolerances the sensitivities cost 8x the run)."""
 
 
+def steady_solver(solver: SolverOptions) -> SolverOptions:
+    """IDAS at :data:`STEADY_TOLERANCE` times ``solver``'s tolerances: a steady test's
+    period."""
+    return replace(solver, method="idas", rtol=solver.rtol * STEADY_TOLERANCE,
+                   atol=solver.atol * STEADY_TOLERANCE)
+
+
 def _steady_trace(model: UnitModel, pe: PreparedExperiment, values: dict[str, float],
                   solver: SolverOptions, sched) -> np.ndarray:
     """x_c [um] of a steady test's simulated period at ``values``, by IDAS at
     :data:`STEADY_TOLERANCE` times the fit's tolerances (no sensitivities)."""
-    tight = replace(solver, method="idas", rtol=solver.rtol * STEADY_TOLERANCE,
-                    atol=solver.atol * STEADY_TOLERANCE)
     drive = _drive(model, pe, values)
-    res = simulate(model, drive, valves=sched, solver=tight,
+    res = simulate(model, drive, valves=sched, solver=steady_solver(solver),
                    params={k: v for k, v in values.items() if k in model.p_names},
                    x0=pe.start_state(model, float(drive.w[0])))
     return res.xc_um[np.searchsorted(res.t, pe.sim_t - 1e-12)]
@@ -517,9 +522,7 @@ def predict_test(exp: Experiment, rig: Rig, values: dict[str, float] | None = No
     drv = _drive(model, pe)
     sched = _schedule(model, pe, timing)
     if pe.steady is not None and not uses_modal(solver or SolverOptions(), sched):
-        solver = replace(solver or SolverOptions(), method="idas",
-                         rtol=(solver or SolverOptions()).rtol * STEADY_TOLERANCE,
-                         atol=(solver or SolverOptions()).atol * STEADY_TOLERANCE)
+        solver = steady_solver(solver or SolverOptions())
     res = simulate(model, drv, valves=sched, params=model_values or None, solver=solver,
                    x0=pe.start_state(model, float(drv.w[0])))
     if pe.steady is not None:
