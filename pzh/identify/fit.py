@@ -380,9 +380,7 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
         if progress and len(starts) > 1:
             print(f" start {k + 1}/{len(starts)}")
         try:
-            sol = least_squares(lambda p: objective(p).r, x0, jac=lambda p: objective(p).J,
-                                bounds=(lo, hi), method="trf", x_scale="jac",
-                                max_nfev=spec.max_nfev, xtol=3e-4, ftol=1e-4, gtol=1e-8)
+            sol = _solve(objective, x0, lo, hi, spec.max_nfev)
             if sol.status == 0:
                 status = "stopped at max_nfev"
         except _ConvergedError:
@@ -427,6 +425,15 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
     return result
 
 
+def _solve(objective: _Objective, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+           max_nfev: int):
+    """The fit's least squares on ``objective`` from ``x0`` (its stopping tolerances:
+    :func:`fit`)."""
+    return least_squares(lambda p: objective(p).r, x0, jac=lambda p: objective(p).J,
+                         bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=max_nfev,
+                         xtol=3e-4, ftol=1e-4, gtol=1e-8)
+
+
 def _staged_start(spec: FitSpec, exps: list[PreparedExperiment], simulate_all: _Evaluator,
                   solver: SolverOptions, progress: bool, t_start: float, phi0: np.ndarray
                   ) -> tuple[np.ndarray, int, str] | None:
@@ -461,9 +468,7 @@ def _staged_start(spec: FitSpec, exps: list[PreparedExperiment], simulate_all: _
         print(f" staged start: the {len(fixed)} fixed-valve tests in "
               f"{len(keep)} parameters")
     with contextlib.suppress(_BudgetError, _ConvergedError):  # the best point is the start
-        least_squares(lambda p: objective(p).r, phi0[keep], jac=lambda p: objective(p).J,
-                      bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=spec.max_nfev,
-                      xtol=3e-4, ftol=1e-4, gtol=1e-8)
+        _solve(objective, phi0[keep], lo, hi, spec.max_nfev)
     if objective.best_phi is None:
         return None
     phi = np.array(phi0, dtype=float)
