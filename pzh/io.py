@@ -73,6 +73,7 @@ from pzh.recordings import (
 )
 from pzh.rig import DEFAULT_RIG, RigError, load_rig, rig_reference
 from pzh.schema import ExperimentFile, check
+from pzh.steady import is_steady_value
 from pzh.tomlfile import read_toml
 from pzh.units import UnitError, parse_quantity
 from pzh.valves import Pattern, PatternError, parse_pattern, schedule_from_commands
@@ -317,7 +318,7 @@ def load_experiment(path: str | Path) -> Experiment:
     spec = read_toml(src, ExperimentError, "experiment description (TOML)")
     table = spec.get("experiment")
     steady = table.get("steady", "auto") if isinstance(table, dict) else "auto"
-    if not any(steady is v for v in (True, False)) and steady not in ("auto", "every-cycle"):
+    if not is_steady_value(steady):
         raise ExperimentError(f"{src}: experiment.steady = {steady!r}; use true (recorded in "
                               "steady operation), false (from rest), \"auto\" or "
                               "\"every-cycle\" (steady, simulated cycle by cycle)")

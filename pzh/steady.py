@@ -45,6 +45,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
+
+def is_steady_value(v: object) -> bool:
+    """Whether ``v`` is a value of the ``steady`` key: true, false (booleans, not 1 or 0),
+    ``"auto"`` or ``"every-cycle"``."""
+    return v is True or v is False or v in ("auto", "every-cycle")
+
+
 SETTLED = 1e-4
 """What is left of the start-up transient, relative, at the compared cycle."""
 DECISION_LEVEL = 1e-3

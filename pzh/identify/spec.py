@@ -29,6 +29,7 @@ from pzh.model import parameter_defaults
 from pzh.parameters import ParameterError, check_parameter
 from pzh.rig import DEFAULT_RIG, Rig, RigError, load_rig, rig_identity, rig_reference
 from pzh.schema import FitFile, check, check_fit_option
+from pzh.steady import is_steady_value
 from pzh.tomlfile import read_toml
 from pzh.valves import TIMING_PARAMS, PatternError
 
@@ -281,8 +282,7 @@ def load_spec(path: str | Path) -> FitSpec:
         entries = raw.get(table)
         for i, e in enumerate(entries if isinstance(entries, list) else []):
             v = e.get("steady") if isinstance(e, dict) else None
-            if v is not None and not any(v is b for b in (True, False)) and \
-                    v not in ("auto", "every-cycle"):
+            if v is not None and not is_steady_value(v):
                 raise SpecError(f"{src}: {table}[{i}].steady = {v!r}; use true, false, "
                                 "\"auto\" or \"every-cycle\"")
     check(FitFile, raw, str(src), SpecError)
