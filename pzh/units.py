@@ -64,8 +64,22 @@ class UnitError(InputError):
 
 @lru_cache(maxsize=1)
 def registry() -> pint.UnitRegistry:
-    """The one pint registry pzh uses (created lazily; pint registries are expensive)."""
-    return pint.UnitRegistry()
+    """The one pint registry pzh uses (created lazily; pint registries are expensive), with
+    ``rev`` for a revolution (``"180 rev/min"``)."""
+    ureg = pint.UnitRegistry()
+    ureg.define("@alias revolution = rev")
+    return ureg
+
+
+def _hertz(q: pint.Quantity) -> float:
+    """A frequency in Hz. A rate of an angle (``rpm``, ``rev/min``, ``turn/s``,
+    ``cycle/s``, ``rad/s``, ``deg/s``) counts turns: pint holds it in rad/s, and one turn a
+    second, 2 pi rad/s, is 1 Hz (pint's own conversion to Hz would drop the angle and read
+    1 rpm as 2 pi / 60 Hz)."""
+    root = q.to_root_units()
+    turns = dict(root.unit_items()).get("radian", 0)
+    return float(root.magnitude) / (2.0 * math.pi) ** turns if turns else \
+        float(q.to("Hz").magnitude)
 
 
 def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
@@ -84,6 +98,11 @@ def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
     689475.7293168363
     >>> parse_quantity("37 N/um", "stiffness")
     37000000.0
+
+    A frequency in an angle's rate counts turns (one turn a second is 1 Hz):
+
+    >>> parse_quantity("180 rpm", "frequency"), parse_quantity("2 turn/s", "frequency")
+    (3.0, 2.0)
     """
     if dimension not in DIMENSIONS:
         raise InputError(f"unknown dimension {dimension!r}")
@@ -117,7 +136,7 @@ def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
             f"{key}: {value!r} is not a {dimension} (it has dimension {q.dimensionality}); "
             f"write e.g. {example}"
         )
-    out = float(q.to(SI_UNIT[dimension]).magnitude)
+    out = _hertz(q) if dimension == "frequency" else float(q.to(SI_UNIT[dimension]).magnitude)
     if not math.isfinite(out):
         raise UnitError(f"{key}: {value!r} is not finite")
     return out

@@ -196,9 +196,10 @@ def _valve_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
             r.toml = r.toml.replace(f'"{AS_RECORDED[kind]}"', f'"{declared}"')
             assert declared in r.toml
             add(r, fmt, "experiment.pattern")
-        r = b["pump"].copy()
-        r.toml = r.toml.replace('frequency = "3 Hz"', 'frequency = "4 Hz"')
-        add(r, fmt, "experiment.frequency")
+        for declared in ("4 Hz", "3 rpm", "180 rad/s"):  # (180 rpm is 3 Hz, 3 rpm 0.05 Hz)
+            r = b["pump"].copy()
+            r.toml = r.toml.replace('frequency = "3 Hz"', f'frequency = "{declared}"')
+            add(r, fmt, "experiment.frequency")
         # 9. the kind against the valves' activity
         for pat in ("one-sided-B", "one-sided-A"):
             r = b["pump"].copy()
@@ -386,6 +387,10 @@ def _good(tmp: Path, bases: dict[str, Recording]) -> list[tuple[str, Path]]:
         r.toml = r.toml.replace('"one-sided-B"', '"one-sided-A"')
         add("one-sided-A", r, fmt)
         add("onset50-BA", bases["onset"].copy(), fmt)
+        r = bases["pump"].copy()  # 3 Hz in turns a minute, a low-pass at 500 Hz
+        r.toml = r.toml.replace('frequency = "3 Hz"', 'frequency = "180 rpm"') \
+            + 'lowpass = "30000 rev/min"\n'
+        add("3 Hz written as 180 rpm", r, fmt)
         r = bases["pump"].copy()  # offset25-BA written as its windows
         r.toml = r.toml.replace('"offset25-BA"', '"duty:B=0.2-0.45,A=0.7-0.95"')
         add("offset25-BA as duty windows", r, fmt)

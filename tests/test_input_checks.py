@@ -4,6 +4,7 @@ TOML read one way, and the CLI's handling of errors that are not the user's."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -46,6 +47,37 @@ def test_accepted_values_are_in_si_and_units_convert():
     assert check_parameter("valves.transition_time", "55 ms", "x") == pytest.approx(0.055)
     assert check_parameter("air.pipe_A", 0.0, "x") == 0.0  # no air is a volume fraction
     assert check_parameter("load.force", -3.0, "x") == -3.0  # a force may pull
+
+
+@pytest.mark.parametrize("text, hz", [
+    ("180 rpm", 3.0), ("3 rpm", 0.05), ("90 rev/min", 1.5), ("2 revolution/s", 2.0),
+    ("4 cycle/s", 4.0), ("0.5 turn/s", 0.5), ("1 rps", 1.0), (f"{6 * math.pi!r} rad/s", 3.0),
+    ("360 deg/s", 1.0), ("3 Hz", 3.0), ("1 kHz", 1000.0), ("2 1/s", 2.0), ("60 1/min", 1.0)])
+def test_a_frequency_in_turns_a_minute_counts_turns(text, hz):
+    """A frequency written as the rate of an angle is turns a second: 180 rpm is 3 Hz and
+    2 pi rad/s is 1 Hz (pint alone reads 1 rpm as 2 pi / 60 Hz); Hz, 1/s and kHz as they are."""
+    from pzh.units import parse_quantity
+
+    assert parse_quantity(text, "frequency", "experiment.frequency") == pytest.approx(hz,
+                                                                                      rel=1e-12)
+
+
+def test_a_recording_declared_in_rpm_loads_at_its_frequency(tmp_path):
+    """experiment.frequency, conditioning.lowpass and drive.bandwidth in rpm: the pumping
+    test at 3 Hz declared "180 rpm" loads at 3 Hz, low-passed at 500 Hz, its amplifier's
+    time constant 1 / (2 pi 1 kHz)."""
+    from pzh.io import load_experiment
+
+    src = ROOT / "measurements" / "caseII"
+    shutil.copy(src / "offset25-BA-3Hz.csv", tmp_path)
+    text = (src / "offset25-BA-3Hz.toml").read_text()
+    (tmp_path / "p.toml").write_text(
+        text.replace('frequency = "3 Hz"', 'frequency = "180 rpm"')
+        + 'lowpass = "30000 rpm"\n[drive]\nbandwidth = "60000 rev/min"\n')
+    e = load_experiment(tmp_path / "p.toml")
+    assert e.freq == pytest.approx(3.0)
+    assert any("low-passed at 500 Hz" in line for line in e.report), e.report
+    assert e.commanded.time_constant == pytest.approx(1.0 / (2.0 * math.pi * 1e3))
 
 
 def test_params_keeps_the_rig_of_its_fit(tmp_path, capsys):
