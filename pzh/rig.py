@@ -9,6 +9,7 @@ any TOML file in the same schema is a user rig. See ``docs/rig-format.md``.
 from __future__ import annotations
 
 import copy
+import difflib
 import hashlib
 import json
 import math
@@ -17,9 +18,17 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
 
 from pzh import fluid as fl
 from pzh.errors import InputError
@@ -110,8 +119,9 @@ PressureNN = _quantity("pressure", nonnegative=True, high=1e9,
                        why="above the 700 MPa of the highest-pressure hydraulics")
 BulkModulus = _quantity("pressure", positive=True, high=1e11,
                         why="above every liquid's; mercury's is 2.9e10 Pa, oils' 1-2e9 Pa")
-Modulus = _quantity("pressure", positive=True, high=2e12,
-                    why="above diamond's Young's modulus, 1.2e12 Pa")
+Modulus = _quantity("pressure", low=1e5, high=2e12,
+                    why="from below the softest silicone rubber's, ~1e6 Pa, to above "
+                        "diamond's Young's modulus, 1.2e12 Pa")
 Viscosity = _quantity("viscosity", positive=True, high=1e4,
                       why="hydraulic oils are 0.01-1 Pa*s, the thickest pumped liquids ~1e3")
 Density = _quantity("density", low=100.0, high=25000.0,
@@ -258,7 +268,20 @@ class Cylinder(_Model):
 
     kind: Literal["double-ended", "single-ended"] = "double-ended"
     initial_offset: _quantity("length", positive=True, **_LENGTH) | None = None
+    """x_il of eq. 2.41: the single-ended cylinder's piston from its equilibrium, which sets
+    the spring of the pressure on the rod's unequal areas; a double-ended cylinder has none."""
     volumes: Literal["variable", "fixed"] = "variable"
+
+    @model_validator(mode="after")
+    def _offset(self) -> Cylinder:
+        if self.kind == "single-ended" and self.initial_offset is None:
+            raise ValueError("a single-ended cylinder needs initial_offset (x_il of eq. 2.41), "
+                             "e.g. initial_offset = \"2500 um\" in [cylinder]")
+        if self.kind == "double-ended" and self.initial_offset is not None:
+            raise ValueError("initial_offset (x_il of eq. 2.41) is a single-ended cylinder's; a "
+                             "double-ended one has equal areas and no such spring: remove it or "
+                             "set kind = \"single-ended\"")
+        return self
 
 
 class Load(_Model):
@@ -296,6 +319,21 @@ class Wall(_Model):
     modulus: Modulus
     model: Literal["thin", "thick"] = "thin"
     poisson: Annotated[float, Field(ge=0.0, lt=0.5)] = 0.3
+
+
+def _group_name(value: str) -> str:
+    if value.strip() and value != value.strip():
+        raise ValueError(f"group {value!r}: spaces around the name; write group = "
+                         f"{value.strip()!r}")
+    if not value.strip():
+        raise ValueError(f"group {value!r}: give the identification group a name (its air is "
+                         "air.GROUP), e.g. group = \"pipe_A\", or leave the key out to use the "
+                         "component's name")
+    return value
+
+
+GroupName = Annotated[str, AfterValidator(_group_name)]
+"""An identification group's name (its air is ``air.GROUP``): not empty, no outer spaces."""
 
 
 class Fitting(_Model):
@@ -387,8 +425,8 @@ class Segment(_Model):
     fittings: list[Fitting] = []
     wall: Wall | None = None
     air_fraction: Fraction | None = None
-    lumps: Annotated[int, Field(ge=1, le=1000)] = 1
-    group: str | None = None
+    lumps: Annotated[int, Field(ge=1, le=1000, strict=True)] = 1
+    group: GroupName | None = None
     valve: Literal["A", "B"] | None = None
 
     @model_validator(mode="after")
@@ -421,7 +459,7 @@ class Component(_Model):
     """A named part of a path (a pipe, a connector, a valve body) made of segments."""
 
     name: str
-    group: str | None = None
+    group: GroupName | None = None
     segments: Annotated[list[Segment], Field(min_length=1)]
 
 
@@ -649,13 +687,77 @@ def _with_base(data: dict[str, Any], path: Path | None, source: str,
     return out
 
 
-def _format_errors(source: str, exc: ValidationError, data: Mapping[str, Any]) -> str:
+def _format_errors(source: str, exc: ValidationError, data: Mapping[str, Any],
+                   overrides: Mapping[str, Any] | None = None, origin: str | None = None) -> str:
     lines = [f"{source}: invalid rig ({exc.error_count()} problem(s))"]
     for err in exc.errors():
         key = _dotted(err["loc"], data)
         msg = err["msg"].removeprefix("Value error, ")
-        lines.append(f"  {key}: {msg}")
+        if err["type"] == "extra_forbidden":
+            msg = _unknown_key(err["loc"])
+        elif err["type"] in ("int_type", "int_parsing", "int_from_float"):
+            msg = (f"give a whole number without quotes, e.g. {err['loc'][-1]} = 4 "
+                   f"(got {err['input']!r})")
+        lines.append(f"  {key}: {msg}{_set_by(err['loc'], overrides, origin)}")
     return "\n".join(lines)
+
+
+def _set_by(loc: tuple[Any, ...], overrides: Mapping[str, Any] | None,
+            origin: str | None) -> str:
+    """Where a problem of a top-level table came from when overrides set keys in it: the
+    rig file alone is valid, so the message names the override too."""
+    if not overrides or not loc:
+        return ""
+    said = [k for k in overrides if k.split(".", 1)[0] == loc[0]]
+    if not said:
+        return ""
+    how = ", ".join(f"--set {k}={overrides[k]}" if origin is None else
+                    f"{origin}.{k} = {overrides[k]!r}" for k in said)
+    return f" (after {how})"
+
+
+def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The rig schema's model that holds the key at ``loc`` (pydantic's error location), or
+    None where the location leaves the declared tables."""
+    cls: type[BaseModel] = Rig
+    for item in loc[:-1]:
+        if isinstance(item, int):
+            continue
+        field = cls.model_fields.get(item) or next(
+            (f for f in cls.model_fields.values() if f.alias == item), None)
+        if field is None:
+            continue  # a dict key (reservoirs.NAME, paths['B'])
+        found = _model_in(field.annotation)
+        if found is None:
+            return None
+        cls = found
+    return cls
+
+
+def _model_in(ann: Any) -> type[BaseModel] | None:
+    """The first pydantic model named in a type annotation (through list, dict, Optional)."""
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return ann
+    for arg in get_args(ann):
+        found = _model_in(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _unknown_key(loc: tuple[Any, ...]) -> str:
+    """The message for a key the rig schema does not have: a close match and the keys its
+    table takes."""
+    cls = _model_at(loc)
+    if cls is None:
+        return "not a key of the rig format; remove it (docs/rig-format.md lists the keys)"
+    keys = [f.alias or n for n, f in cls.model_fields.items()]
+    if cls is Rig:
+        keys = ["base", *keys]
+    where = "a rig file's top level" if cls is Rig else f"this table ({cls.__name__.lower()})"
+    near = difflib.get_close_matches(str(loc[-1]), keys, n=1)
+    hint = f"did you mean {near[0]!r}? " if near else ""
+    return f"not a key of the rig format; {hint}{where} takes: {', '.join(keys)}"
 
 
 def _dotted(loc: tuple[Any, ...], data: Any) -> str:
@@ -750,13 +852,23 @@ def load_rig(rig: str | Path = DEFAULT_RIG, overrides: Mapping[str, Any] | None 
         warnings.simplefilter("always")
         if overrides:
             data = apply_overrides(data, overrides, origin)
+        _not_an_experiment(data, source)
         try:
             out = Rig.model_validate(data)
         except ValidationError as exc:
-            raise RigError(_format_errors(source, exc, data)) from None
+            raise RigError(_format_errors(source, exc, data, overrides, origin)) from None
     for w in said:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return out
+
+
+def _not_an_experiment(data: Mapping[str, Any], source: str) -> None:
+    """Refuse an experiment description given where a rig belongs, by its tables."""
+    tables = [k for k in ("experiment", "columns", "conditioning") if k in data]
+    if tables and "stack" not in data and "base" not in data:
+        raise RigError(f"{source}: an experiment description ([{'], ['.join(tables)}]), not a "
+                       "rig; give it to pzh inspect or a fit spec, and the rig as a built-in "
+                       "name or a rig file (e.g. --rig nasser2000-double-ended)")
 
 
 def parse_set(items: Iterable[str]) -> dict[str, str]:

@@ -77,7 +77,7 @@ def test_roundtrip_writer_reproduces_the_default(tmp_path, rig):
          "lumps", "greater than or equal to 1"),
         (lambda d: d["mechanics"].pop("rod_mass"), "mechanics.rod_mass", "Field required"),
         (lambda d: d["fluid"].__setitem__("viscosty", "1 Pa*s"), "fluid.viscosty",
-         "Extra inputs"),
+         "did you mean 'viscosity'"),
     ],
 )
 def test_invalid_rig_names_key_and_allowed_range(tmp_path, edit, key, hint):
