@@ -169,13 +169,45 @@ def cmd_rig_show(args: argparse.Namespace) -> int:
 MAX_RANGE = 10_000
 """The most points a FROM:TO:COUNT range flag takes (each is a simulation or a response)."""
 def _drive_from_args(args: argparse.Namespace, stack):
+    """The triangular drive of ``--amplitude``: a charge p-p for a charge- or
+    current-controlled stack (fig. 2.5), a voltage p-p for a voltage-controlled one."""
+    import dataclasses
+
     from pzh.drives import check_request, triangular_charge
 
+    set_control = next((item for item in args.overrides
+                        if item.split("=", 1)[0].strip() == "stack.control"), None)
+    control = (f"--set {set_control}" if set_control else
+               f"the rig's stack.control = {stack.control!r}")
+    voltage = stack.control == "voltage"
+    if args.amplitude is None:  # the default: fig. 5.6's charge, or 80 % of the voltage range
+        args.amplitude = f"{0.8 * stack.max_voltage:g}V" if voltage else "6.5mC"
     try:
-        amplitude = parse_quantity(args.amplitude, "charge", "--amplitude")
+        amplitude = parse_quantity(args.amplitude, "voltage" if voltage else "charge",
+                                   "--amplitude")
     except UnitError as exc:
-        raise RigError(str(exc)) from None
+        other = "charge" if voltage else "voltage"
+        try:
+            parse_quantity(args.amplitude, other, "--amplitude")
+        except UnitError:
+            raise RigError(str(exc)) from None
+        raise RigError(
+            f"--amplitude {args.amplitude}: a {other}, but {control} drives the stack by "
+            + ("voltage; give a voltage p-p, e.g. --amplitude 120V" if voltage else
+               "charge; give a charge p-p, e.g. --amplitude 6.5mC, or --set "
+               "stack.control=voltage")) from None
     cycles = None if args.duration is not None else args.cycles
+    if voltage:
+        if not (0 < amplitude <= stack.max_voltage):
+            raise RigError(f"--amplitude {args.amplitude}: the triangle runs from 0 V to its "
+                           f"p-p value, which must be > 0 and at most the stack's max_voltage "
+                           f"({stack.max_voltage:g} V), e.g. --amplitude 120V")
+        check_request(stack, 1e-3, args.freq, cycles=cycles, duration=args.duration,
+                      points_per_cycle=args.points_per_cycle)
+        d = triangular_charge(args.freq, amplitude, cycles=cycles, duration=args.duration,
+                              points_per_cycle=args.points_per_cycle)
+        return dataclasses.replace(d, kind="voltage", label=f"triangular voltage "
+                                   f"{amplitude:.4g} V p-p at {args.freq:g} Hz")
     check_request(stack, amplitude, args.freq, cycles=cycles, duration=args.duration,
                   points_per_cycle=args.points_per_cycle)
     return triangular_charge(args.freq, amplitude, cycles=cycles, duration=args.duration,
@@ -1141,8 +1173,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="number of drive cycles (3)")
     g.add_argument("--duration", type=_number(0, 1e6, " s", "2"), default=None,
                    help="duration [s]")
-    sim.add_argument("--amplitude", default="6.5mC",
-                     help="peak-to-peak charge of the triangular drive (6.5mC, fig. 5.6)")
+    sim.add_argument("--amplitude", default=None,
+                     help="peak-to-peak charge of the triangular drive (6.5mC, fig. 5.6); for "
+                          "a voltage-controlled stack a voltage (80 %% of max_voltage)")
     sim.add_argument("--transition-time", default=None,
                      help="valve transition time, e.g. 0.05s (default: the rig's)")
     sim.add_argument("--model", default="dae", choices=["dae", "two-stage"],

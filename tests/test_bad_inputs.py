@@ -458,6 +458,24 @@ def _rig_cases(tmp: Path) -> list[Case]:
     for frac in (0.1, 0.4):
         add(head.encode()[: int(len(head) * frac)])
     add(b"\x00binary")
+    # the cylinder's offset against its kind; segment keys of the wrong type; a group without
+    # a name; a wall softer than rubber; an experiment description given as a rig
+    add(head + '\n[cylinder]\nkind = "single-ended"\n')
+    add(head + '\n[cylinder]\ninitial_offset = "2 mm"\n')
+    full = (ROOT / "pzh" / "rigs" / "nasser2000-double-ended.toml").read_text()
+    seg = full.index('{ D = "15.875 mm"') + 1
+    for bad in (" lumps = true,", ' lumps = "4",', " lumps = 2.5,", ' group = "",',
+                ' group = " ",', ' group = "pump ",',
+                ' wall = { thickness = "1 mm", modulus = "190 Pa" },'):
+        add(full[:seg] + bad + full[seg:])
+    for key in ("[fluid]\nviscosty = 1", "temperature = 3", "[valves]\nopening = 1"):
+        f = tmp / f"rig{k}.toml"
+        k += 1
+        f.write_text(head + key + "\n")
+        out.append(Case("rig file", ("rig", "show", str(f)), ("takes:",)))
+    exp = tmp / "experiment.toml"
+    exp.write_text('[experiment]\nkind = "pumping"\n[columns]\ntime = "t"\n')
+    out.append(Case("rig file", ("rig", "show", "--rig", str(exp)), ("experiment description",)))
     return out
 
 
@@ -758,6 +776,15 @@ def _command_cases(tmp: Path) -> list[Case]:
         for target in ("", str(tmp / "folder") + "/", str(tmp / "p.png"),
                        str(tmp / "p.json")):
             out.append(Case("output path", (*cmd, "--out", target), ("--out",)))
+    # a --set that leaves the rig at odds with itself or with the drive: named as --set
+    sim = ("simulate", "--cycles", "1", "--out", str(tmp / "s.csv"))
+    for extra, name in ((("--set", "cylinder.kind=single-ended"), "--set cylinder.kind"),
+                        (("--set", "stack.control=voltage", "--amplitude", "6.5mC"),
+                         "--set stack.control"),
+                        (("--amplitude", "100V"), "stack.control"),
+                        (("--set", "stack.control=voltage", "--amplitude", "500V"),
+                         "--amplitude")):
+        out.append(Case("command-line flags", (*sim, *extra), (name,)))
     return out
 
 
