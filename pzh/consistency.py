@@ -40,6 +40,25 @@ best common shift, they disagree with it for at most ``EDGE_SAMPLES`` samples pl
 ``EDGE_FRACTION`` of a period per edge of the pattern (a period's mean; :func:`pattern_misfit`):
 the sampling and a debounce move an edge by a sample or two; offset25's windows are a
 quarter period shorter than onset50's, half a period of disagreement over both valves."""
+CHARGE_BEYOND = 20.0
+"""A drive's charge swing (a period's median peak-to-peak) more than this many times what
+the stack holds over its voltage range is refused: a 1000x unit slip (mA data declared A)
+gives a thousand, the bundled recordings at most 1.25, and between 2 and this a warning
+says to check the unit."""
+REACH_MARGIN = 10.0
+"""A displacement spanning more than this many times what the recorded charge can move the
+piston (:func:`drive_reach`) is refused: the bundled recordings span a third of it at
+most, a current in uA declared for mA data (or um data declared mm) a hundred times it or
+more."""
+MOVE_FLOOR = 3e-3
+"""A displacement under this fraction of the recorded charge's free stroke at the piston
+(:func:`drive_reach`) is refused: the bundled recordings move 0.18 of it at the least (a
+stiff load pumped at 8 Hz), um data declared nm 0.001 at the most."""
+UNIT_LADDER = {"current": ("pA", "nA", "uA", "mA", "A", "kA"),
+               "charge": ("pC", "nC", "uC", "mC", "C"),
+               "voltage": ("uV", "mV", "V", "kV"),
+               "length": ("pm", "nm", "um", "mm", "m", "km")}
+"""The units a 1000x slip of a declared one is named in (``uA`` for ``mA`` data: ``mA``)."""
 KNOWN_PUMPING = ("offset25-BA", "offset25-AB", "onset50-BA", "onset50-AB")
 """The pumping patterns by name (``pzh.valves.PATTERNS``), which recorded commands are
 matched against to say what they show."""
@@ -122,8 +141,9 @@ def plausibility_warnings(rig: Any, t: np.ndarray, sig: dict[str, np.ndarray],
                   charge: np.ndarray | None, freq: float | None,
                   meta: dict[str, str]) -> list[str]:
     """Warnings (not errors) against the rig (a :class:`pzh.rig.Rig`): a charge swing beyond
-    twice what the stack holds at the amplifier's voltage limit (a current in A declared as
-    mA, or the reverse), and a declared frequency that the header's ``frequency_Hz`` or the
+    twice what the stack holds at the amplifier's voltage limit (up to
+    :data:`CHARGE_BEYOND` times, beyond which :func:`drive_moves_displacement` refuses
+    it), and a declared frequency that the header's ``frequency_Hz`` or the
     drive's own spectrum contradicts."""
     out = []
     stack = rig.stack
@@ -133,11 +153,6 @@ def plausibility_warnings(rig: Any, t: np.ndarray, sig: dict[str, np.ndarray],
         out.append(f"the charge spans {np.ptp(charge) * 1e3:.4g} mC, {np.ptp(charge) / rated:.3g}"
                    f" times what the stack holds over its {room:g} V range "
                    f"({rated * 1e3:.3g} mC): check the current's or charge's unit")
-    elif charge is not None and np.ptp(charge) < rated / 100:
-        out.append(f"the charge spans {np.ptp(charge) * 1e3:.4g} mC, under a hundredth of what "
-                   f"the stack holds over its {room:g} V range ({rated * 1e3:.3g} mC): check "
-                   "the current's or charge's unit (a current in A declared as mA reads 1000x "
-                   "small)")
     if freq:
         for key in ("frequency_Hz", "frequency"):
             if key in meta:
@@ -172,6 +187,126 @@ def plausibility_warnings(rig: Any, t: np.ndarray, sig: dict[str, np.ndarray],
                     out.append(f"experiment.frequency = {freq:g} Hz but the drive's spectrum "
                                f"peaks at {peak:.3g} Hz: check the declared frequency")
     return out
+
+
+def _period_span(t: np.ndarray, y: np.ndarray, freq: float | None) -> float:
+    """A signal's peak-to-peak in a drive period: the median over the record's whole
+    periods (the record's own where it holds none, or without a frequency)."""
+    cyc = cond._cycle_slices(t, freq) if freq and (t[-1] - t[0]) * freq >= 1.0 else []
+    spans = [float(np.ptp(y[c])) for c in cyc if c.stop - c.start > 1]
+    return float(np.median(spans)) if spans else float(np.ptp(y))
+
+
+def drive_reach(t: np.ndarray, x: np.ndarray, q: np.ndarray, rig: Any, kind: str,
+                freq: float | None) -> tuple[float, float, float, float] | None:
+    """What a recorded drive can move the piston: ``(q_pp, free, reach, moved)``. ``q_pp``
+    [C] is the charge's peak-to-peak in a period (:func:`_period_span`); ``free`` [m] the
+    stroke that charge gives the piston with the fluid rigid (the stack's free stroke per
+    coulomb, ``free_stroke / (capacitance * rated_voltage)``, times the area ratio of
+    :func:`travel_bounds`); ``reach`` [m] the most the piston can travel in the record
+    (``2 free``, and for a pumping test ``2 free`` a period, over the record's periods and
+    one more); ``moved`` the displacement's share of ``free``: its span (a pumping test's
+    over its periods) or its peak-to-peak in a period, the larger. None for a rig without a
+    pump and a cylinder, or a drive that does not move."""
+    bounds = travel_bounds(rig)
+    q_pp = _period_span(t, q, freq)
+    if bounds is None or not q_pp > 0:
+        return None
+    st = rig.stack
+    free = bounds[0] * q_pp / (st.capacitance * (st.max_voltage - st.min_voltage))
+    duration = float(t[-1] - t[0])
+    span = float(np.ptp(x))
+    if kind == "oscillation":
+        reach, per = 2.0 * free, span
+    elif freq:
+        reach = 2.0 * free * (math.ceil(duration * freq) + 1)
+        per = span / max(1.0, duration * freq)
+    else:
+        reach, per = math.inf, span
+    return q_pp, free, reach, max(per, _period_span(t, x, freq)) / free
+
+
+def _unit_times(unit: Any, dim: str, factor: float) -> str | None:
+    """The unit of :data:`UNIT_LADDER` ``factor`` times ``unit`` (``"uA"``, 1000: ``"mA"``)."""
+    try:
+        target = parse_quantity(f"1 {unit}", dim) * factor
+    except UnitError:
+        return None
+    return next((u for u in UNIT_LADDER[dim]
+                 if math.isclose(parse_quantity(f"1 {u}", dim), target, rel_tol=1e-9)), None)
+
+
+def _slip(ratio: float) -> float:
+    """The power of 1000 nearest a ratio, at least 1000 (the likely unit slip)."""
+    return 1000.0 ** max(1, round(math.log(ratio) / math.log(1000.0)))
+
+
+def drive_moves_displacement(t: np.ndarray, x: np.ndarray, q: np.ndarray, rig: Any,
+                             kind: str, freq: float | None, recording: Path,
+                             drive: tuple[str, str, Any], displacement: tuple[str, Any]
+                             ) -> None:
+    """The recorded drive (``q``, the charge: integrated from the current, as recorded, or
+    the stack voltage times its capacitance) against the stack and the displacement, each
+    signal read in its declared unit. ``drive`` is ``(role, column, unit)``,
+    ``displacement`` ``(column, unit)``. Refused, naming the column, its unit key and the
+    unit 1000 times off that fits:
+
+    - a charge swing beyond :data:`CHARGE_BEYOND` times what the stack holds over its
+      voltage range (mA data declared A);
+    - a displacement beyond :data:`REACH_MARGIN` times what that charge can move the piston
+      (:func:`drive_reach`): the drive's unit is too small where its charge is under a
+      hundredth of the stack's (uA declared for mA data), else the displacement's too large;
+    - a displacement under :data:`MOVE_FLOOR` of the charge's free stroke at the piston
+      (um data declared nm)."""
+    got = drive_reach(t, x, q, rig, kind, freq)
+    if got is None:
+        return
+    q_pp, free, reach, moved = got
+    role, column, unit = drive
+    dim = "voltage" if role == "voltage" else role
+    st = rig.stack
+    room = st.max_voltage - st.min_voltage
+    rated = st.capacitance * room
+    span = float(np.ptp(x))
+    x_col, x_unit = displacement
+    holds = f"the stack holds over its {room:g} V range ({rated * 1e3:.3g} mC)"
+    swing = (f"column {column!r} read in {unit!r} gives a charge of {q_pp * 1e3:.4g} mC "
+             "peak to peak a period" + (" (times the stack's capacitance)"
+                                        if role == "voltage" else ""))
+    what = {"current": "current", "charge": "charge", "voltage": "stack voltage"}[role]
+
+    def fix(name: str, u: Any, d: str, factor: float, key: str) -> str:
+        right = _unit_times(u, d, factor)
+        if right:
+            return f"the {name} is likely in {right}: set {key} = \"{right}\""
+        return (f"the {name} is likely in a unit {factor:g} times {u!r}: fix {key}")
+
+    if q_pp > CHARGE_BEYOND * rated:
+        raise ExperimentError(
+            f"{recording}: {swing}, {q_pp / rated:.3g} times what {holds}; "
+            + fix(what, unit, dim, 1.0 / _slip(q_pp / rated), f"columns.{role}.unit"))
+    moves = (f"the displacement (column {x_col!r} read in {x_unit!r}) spans "
+             f"{span * 1e6:.4g} um")
+    rigid = (f"{free * 1e6:.3g} um a stroke with the fluid rigid: the stack's free stroke "
+             "for that charge times the pump-to-cylinder area ratio")
+    if span > REACH_MARGIN * reach:
+        if q_pp < rated / 100:
+            raise ExperimentError(
+                f"{recording}: {swing}, 1/{rated / q_pp:.4g} of what {holds}, yet {moves}, "
+                f"{span / reach:.3g} times the most that charge can move the piston in this "
+                f"record ({reach * 1e6:.3g} um; {rigid}); "
+                + fix(what, unit, dim, _slip(rated / q_pp), f"columns.{role}.unit"))
+        raise ExperimentError(
+            f"{recording}: {moves}, {span / reach:.3g} times the most the recorded charge can "
+            f"move the piston in this record ({reach * 1e6:.3g} um; {rigid}; {swing}); "
+            + fix("displacement", x_unit, "length", 1.0 / _slip(span / reach / 0.3),
+                  "columns.displacement.unit"))
+    if moved < MOVE_FLOOR:
+        raise ExperimentError(
+            f"{recording}: {moves}, {moved:.2g} of what the recorded charge moves the piston "
+            f"({rigid}; {swing}), where a driven piston moves a tenth of it or more; "
+            + fix("displacement", x_unit, "length", _slip(0.3 / moved),
+                  "columns.displacement.unit"))
 
 
 def _noise(x: np.ndarray) -> float:

@@ -371,6 +371,7 @@ def load_experiment(path: str | Path) -> Experiment:
     except RecordingError as exc:
         raise ExperimentError(str(exc)) from None
     roles: dict[str, tuple[str, float, str, float]] = {}
+    units: dict[str, Any] = {}  # each role's unit as read (declared, or the file's)
     for role, m in cols.items():
         if role.startswith(PRESSURE_PREFIX):
             dim, bound = "pressure", 1e9
@@ -389,6 +390,7 @@ def load_experiment(path: str | Path) -> Experiment:
             raise ExperimentError(str(exc)) from None
         factor = _unit_factor(unit, dim, f"columns.{role}.unit", src)
         roles[role] = (str(m["column"]), factor, dim, bound)
+        units[role] = unit
     for role, (_, req, _) in ROLES.items():
         if req and role not in roles and not (role == "time" and source_kind == "tdms"):
             raise ExperimentError(f"{src}: columns.{role} is required")
@@ -489,9 +491,9 @@ def load_experiment(path: str | Path) -> Experiment:
         if big.any():
             i = int(np.flatnonzero(big)[0])
             raise ExperimentError(
-                f"{csv}, data row {i + 1}, column {roles[role][0]!r}: {data[roles[role][0]][i]!r}"
-                f" is implausible for {role} (|value| > {bound:g} in SI); check the unit "
-                f"({cols[role].get('unit')!r}) and the export")
+                f"{csv}, data row {i + 1}, column {roles[role][0]!r}: "
+                f"{float(data[roles[role][0]][i]):.6g} is implausible for {role} (|value| > "
+                f"{bound:g} in SI); check columns.{role}.unit ({units[role]!r}) and the export")
     if t.size < 4:
         raise ExperimentError(f"{csv}: only {t.size} rows; a trace needs at least 4 samples")
     dt = np.diff(t)
@@ -617,6 +619,13 @@ def load_experiment(path: str | Path) -> Experiment:
                                   conf.get("vibrometer_half_range"), rig_obj, kind, freq,
                                   float(t[-1] - t[0]), csv, roles["displacement"][0],
                                   cols["displacement"].get("unit"))
+    drive_role = next((r for r in ("current", "charge", "voltage") if r in sig), None)
+    if drive_role is not None:
+        q = charge if charge is not None else voltage * rig_obj.stack.capacitance
+        consistency.drive_moves_displacement(
+            t, x_unwrapped, q, rig_obj, kind, freq, csv,
+            (drive_role, roles[drive_role][0], units[drive_role]),
+            (roles["displacement"][0], units["displacement"]))
     bounds = consistency.travel_bounds(rig_obj) if start else None
     if bounds and abs(start) >= bounds[1] / 2:
         raise ExperimentError(f"{src}: experiment.start_position = {exp['start_position']!r} "

@@ -233,6 +233,18 @@ def _displacement_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
                 r.toml = r.toml.replace('vibrometer_half_range = "2500 um"',
                                         f"vibrometer_half_range = {half}" if half else "")
                 add(r, fmt, "columns.displacement.unit")
+        # 5b. a unit 1000x off against the drive: the charge beside the piston's motion
+        for kind in ("osc", "pump"):
+            r = b[kind].copy()  # um data declared nm (the pumping test still spans 0.2 um)
+            r.toml = r.toml.replace('unit = "um" }', 'unit = "nm" }').replace(
+                '"2500 um"', '"2500 nm"')
+            add(r, fmt, "columns.displacement.unit")
+            for unit in ("uA", "A", "kA", "nA"):  # mA data declared another current unit
+                r = b[kind].copy()
+                r.toml = r.toml.replace('unit = "mA"', f'unit = "{unit}"')
+                k += 1
+                out.append(_case(f"displacement {fmt}", r.write(tmp / f"x{k}", fmt, units={
+                    "current_mA": ""}), "columns.current.unit"))
         # 6. a signal beyond the vibrometer's declared range
         for kind, halves in (("osc", ("1 um", "5 um", "20 um")), ("pump", ("50 um",))):
             for half in halves:
@@ -369,6 +381,15 @@ def _good(tmp: Path, bases: dict[str, Recording]) -> list[tuple[str, Path]]:
             r.toml = r.toml.replace('unit = "um" }', 'unit = "mm" }').replace(
                 '"2500 um"', '"2.5 mm"')
             add(f"{kind} mm declared for mm", r, fmt, units={"x_um": "mm"})
+        for kind in ("osc", "pump"):  # the drive and the motion a fiftieth: a small signal
+            r = bases[kind].copy()
+            r.cols["current_mA"] = r.cols["current_mA"] / 50
+            r.cols["x_um"] = r.cols["x_um"] / 50
+            add(f"{kind} at a fiftieth of the drive", r, fmt)
+            r = bases[kind].copy()
+            r.cols["current_mA"] = r.cols["current_mA"] * 1e3
+            r.toml = r.toml.replace('unit = "mA"', 'unit = "uA"')
+            add(f"{kind} uA declared for uA", r, fmt, units={"current_mA": "uA"})
         r = bases["osc"].copy()
         r.toml = r.toml.replace('"2500 um"', '"40 um"')  # just above the signal
         add("half range above the signal", r, fmt)
