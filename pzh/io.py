@@ -88,6 +88,9 @@ ROLES = {  # role: (dimension, required, plausible absolute bound in SI)
     "displacement": ("length", True, 1.0),
 }
 PRESSURE_PREFIX = "pressure_"  # pressure_<node> roles, dimension pressure
+VIBROMETER_MAX = 0.1
+"""[m] The largest ``conditioning.vibrometer_half_range`` accepted: a displacement decoder's
+range is some mm (2.5 mm for the bundled tests), a rig's piston travels some tens of mm."""
 MEMORY_BUDGET = 2e9
 """Bytes a conditioning step may allocate for the signals (a resample to 1 GHz is refused
 with the size it would need, not a MemoryError)."""
@@ -555,6 +558,12 @@ def load_experiment(path: str | Path) -> Experiment:
     if "vibrometer_half_range" in conf:
         hr = _q(conf["vibrometer_half_range"], "length", "conditioning.vibrometer_half_range",
                 src, positive=True)
+        if hr > VIBROMETER_MAX:
+            raise ExperimentError(
+                f"{src}: conditioning.vibrometer_half_range = {conf['vibrometer_half_range']!r}"
+                f" is beyond any vibrometer's range (+-{VIBROMETER_MAX * 1e3:g} mm at most; "
+                "the rig's piston travels some tens of mm); give the half range the "
+                "vibrometer was set to, e.g. \"2500 um\"")
         x, n = cond.unwrap_range(x, hr)
         report.append(f"vibrometer wrap of +-{hr * 1e6:g} um undone at {n} jump(s)")
     x_unwrapped = x

@@ -246,7 +246,8 @@ def _displacement_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
                 out.append(_case(f"displacement {fmt}", r.write(tmp / f"x{k}", fmt, units={
                     "current_mA": ""}), "columns.current.unit"))
         # 6. a signal beyond the vibrometer's declared range
-        for kind, halves in (("osc", ("1 um", "5 um", "20 um")), ("pump", ("50 um",))):
+        for kind, halves in (("osc", ("1 um", "5 um", "20 um", "1 km", "0 um")),
+                             ("pump", ("50 um", "0.2 m", "-5 um"))):
             for half in halves:
                 r = b[kind].copy()
                 r.toml = r.toml.replace('"2500 um"', f'"{half}"')
