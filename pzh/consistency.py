@@ -395,6 +395,58 @@ def displacement_fits(x_raw: np.ndarray, x: np.ndarray, half_range: float | None
                                if kind == "oscillation" else ""))
 
 
+def shortest_command(pattern: Pattern | None, kind: str) -> tuple[float, str]:
+    """The shortest time a valve of a test stays in one state, as a fraction of the period,
+    and what it is: the shortest open window or closed gap of a pumping pattern (a quarter
+    period for offset25), a quarter period for a pumping test without a pattern (offset25's
+    windows, the shortest of the known patterns), a period for an oscillation test (its
+    valves are held)."""
+    if kind == "oscillation":
+        return 1.0, "a period (the valves are held)"
+    if pattern is None or not pattern.is_pumping:
+        return 0.25, "a quarter period (offset25's windows)"
+    best = (1.0, "")
+    for v in ("A", "B"):
+        wins = sorted(pattern.windows.get(v, ()))
+        for i, (a, b) in enumerate(wins):
+            nxt = wins[(i + 1) % len(wins)][0] + (1.0 if i + 1 == len(wins) else 0.0)
+            best = min(best, (b - a, f"valve {v}'s open window of {pattern.name}"),
+                       (nxt - b, f"valve {v}'s closed gap of {pattern.name}"))
+    return best
+
+
+def debounce_fits(debounce: float, text: Any, pattern: Pattern | None, kind: str,
+                  freq: float | None, src: Path) -> None:
+    """``conditioning.debounce`` against the commands it cleans: windows and gaps shorter
+    than the debounce are dropped as chatter, so one of at least half the test's shortest
+    command state (:func:`shortest_command`, in the drive's period) would drop real windows
+    and show the valves held. It is refused naming the key and the period (the default,
+    2 ms, as such: for a pumping test above 62 Hz; an oscillation test, whose valves are
+    held, is checked only against a debounce it states)."""
+    if not freq or (kind == "oscillation" and text is None):  # (held valves: no windows)
+        return
+    frac, what = shortest_command(pattern, kind)
+    period = 1.0 / freq
+    limit = 0.5 * frac * period
+    if debounce < limit:
+        return
+    key = (f"conditioning.debounce = {text!r}" if text is not None else
+           f"conditioning.debounce (the default, {debounce * 1e3:g} ms)")
+    raise ExperimentError(
+        f"{src}: {key} is at least half the shortest command state, {what}: "
+        f"{frac * period * 1e3:.4g} ms of the {period * 1e3:.4g} ms period of the {freq:g} Hz "
+        "drive; commands shorter than the debounce are dropped as chatter"
+        + (", and the valves would read as held" if kind == "pumping" else "")
+        + f"; give a debounce under {limit * 1e3:.3g} ms, e.g. "
+        f"\"{_round_down(min(2e-3, 0.25 * limit)) * 1e3:g} ms\"")
+
+
+def _round_down(v: float) -> float:
+    """``v`` rounded down to one significant digit."""
+    e = math.floor(math.log10(v))
+    return math.floor(v / 10.0**e) * 10.0**e
+
+
 def _valve_state(windows: list[tuple[float, float]], t0: float, t1: float) -> str:
     """What a valve's thresholded command does over a record ``[t0, t1]``: ``"switching"``
     (it opens and closes inside the record, two edges or more; or one edge between states

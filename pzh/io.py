@@ -599,6 +599,7 @@ def load_experiment(path: str | Path) -> Experiment:
         if not (math.isfinite(deb) and deb >= 0):
             raise ExperimentError(f"{src}: conditioning.debounce = {conf['debounce']!r}: give a "
                                   "time >= 0, e.g. \"2 ms\"")
+        consistency.debounce_fits(deb, conf.get("debounce"), pattern, kind, freq, src)
         for v in ("A", "B"):
             try:
                 cond.check_command_levels(sig[f"valve_{v}"], hi, lo,

@@ -200,6 +200,12 @@ def _valve_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
             r = b["pump"].copy()
             r.toml = r.toml.replace('frequency = "3 Hz"', f'frequency = "{declared}"')
             add(r, fmt, "experiment.frequency")
+        # 8c. a debounce that drops the commands' windows as chatter
+        for kind, debounce in (("pump", "100 ms"), ("pump", "2 s"), ("onset", "100 ms"),
+                               ("osc", "20 ms")):
+            r = b[kind].copy()
+            r.toml += f'debounce = "{debounce}"\n'
+            add(r, fmt, "conditioning.debounce")
         # 9. the kind against the valves' activity
         for pat in ("one-sided-B", "one-sided-A"):
             r = b["pump"].copy()
@@ -409,6 +415,9 @@ def _good(tmp: Path, bases: dict[str, Recording]) -> list[tuple[str, Path]]:
         r.toml = r.toml.replace('"one-sided-B"', '"one-sided-A"')
         add("one-sided-A", r, fmt)
         add("onset50-BA", bases["onset"].copy(), fmt)
+        r = bases["pump"].copy()  # a debounce under half the quarter-period windows
+        r.toml += 'debounce = "40 ms"\n'
+        add("a debounce of 40 ms at 3 Hz", r, fmt)
         r = bases["pump"].copy()  # 3 Hz in turns a minute, a low-pass at 500 Hz
         r.toml = r.toml.replace('frequency = "3 Hz"', 'frequency = "180 rpm"') \
             + 'lowpass = "30000 rev/min"\n'
