@@ -51,7 +51,7 @@ plugins:
         python:
           options:
             extensions:
-              - docs/hooks.py:DoctestExamples  # doctests outside an Examples section as code
+              - docs/hooks.py:DocstringMarkup  # reST roles and bare doctests as Markdown
             docstring_style: numpy
             show_source: false
             show_root_heading: true

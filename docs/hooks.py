@@ -9,13 +9,14 @@
 - The notebooks run in their short form (``PZH_FAST=1``, the form the tests run) unless
   ``PZH_FULL=1`` asks for the full studies, or ``PZH_FAST`` is set already. The kernels
   inherit the build's environment.
-- Doctests written outside an ``Examples`` section render as code in the API reference
-  (:class:`DoctestExamples`, a griffe extension).
+- The API reference renders the docstrings' reStructuredText roles and bare doctests as
+  Markdown (``DocstringMarkup``, a griffe extension).
 """
 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import griffe
@@ -53,23 +54,42 @@ def on_files(files: Files, config) -> Files:
     return files
 
 
-class DoctestExamples(griffe.Extension):
-    """Griffe extension (``mkdocs.yml``: mkdocstrings ``extensions``): a docstring's doctests
-    that stand outside an ``Examples`` section get one, from the first ``>>>`` line on, so that
-    they render as code (not as Markdown quotes and reference links) and are not read as
-    items of the section before them (a numpy section runs to the next header)."""
+_ROLE = re.compile(r":(?:py:)?(?:func|mod|class|meth|attr|data|obj|exc|const|math):"
+                   r"`(~?)([^`]+)`")
+
+
+def _role(m: re.Match) -> str:
+    target = m.group(2).split(".")[-1] if m.group(1) else m.group(2)
+    return f"`{target}`"
+
+
+class DocstringMarkup(griffe.Extension):
+    """Griffe extension (``mkdocs.yml``: mkdocstrings ``extensions``) for the docstrings'
+    reStructuredText habits, so that they render as they read in the source:
+
+    - a role (``:func:`pzh.x.f```, ``:class:`~pzh.x.C```, ``:math:`...```) becomes a code span
+      of its target (``~`` keeps the last name);
+    - doctests that stand outside an ``Examples`` section get one, from the first ``>>>``
+      line on, so that they render as code (not as Markdown quotes and reference links) and
+      are not read as items of the section before them (a numpy section runs to the next
+      header).
+    """
 
     def on_object(self, *, obj, **kwargs) -> None:
         doc = obj.docstring
         if doc is None or obj.is_alias:
             return
-        lines = doc.value.split("\n")
-        for i, line in enumerate(lines):
-            if line.strip().lower() == "examples" and i + 1 < len(lines) \
-                    and set(lines[i + 1].strip()) == {"-"}:
-                return
-            if line.startswith(">>>"):
-                head = ["", "Examples", "--------"] if i and lines[i - 1].strip() else \
-                    ["Examples", "--------"]
-                doc.value = "\n".join(lines[:i] + head + lines[i:])
-                return
+        lines = _ROLE.sub(_role, doc.value).split("\n")
+        doc.value = "\n".join(_with_examples(lines))
+
+
+def _with_examples(lines: list[str]) -> list[str]:
+    for i, line in enumerate(lines):
+        if line.strip().lower() == "examples" and i + 1 < len(lines) \
+                and set(lines[i + 1].strip()) == {"-"}:
+            return lines
+        if line.startswith(">>>"):
+            head = ["", "Examples", "--------"] if i and lines[i - 1].strip() else \
+                ["Examples", "--------"]
+            return lines[:i] + head + lines[i:]
+    return lines
