@@ -309,6 +309,40 @@ def drive_moves_displacement(t: np.ndarray, x: np.ndarray, q: np.ndarray, rig: A
                   "columns.displacement.unit"))
 
 
+STATED_DRIVE_FACTOR = 1.5
+"""A ``[drive]`` charge or level more than this factor from the recorded charge's
+peak-to-peak in a period is refused as a wrong setting (or a wrong current unit). An
+amplifier's lag within its accepted bound (a tenth of the period) rounds the triangle's
+corners by 12 % at most; the fit weighs closer disagreements against the stated tolerance
+(``pzh.identify.spec.resolve_drive``)."""
+
+
+def stated_drive_fits(charge_pp: float, key: str, text: Any, t: np.ndarray, q: np.ndarray,
+                      freq: float | None, src: Path, drive: tuple[str, str, Any]) -> None:
+    """A ``[drive]`` setting (``charge_pp`` [C] peak to peak, stated as ``key`` =
+    ``text``) against the charge the recording gives (``q``, integrated from the current or
+    recorded; ``drive`` is its ``(role, column, unit)``): more than
+    :data:`STATED_DRIVE_FACTOR` apart, one of them is wrong, and the file is refused naming
+    the key, both values and the setting the recording shows."""
+    q_pp = _period_span(t, q, freq)
+    if not q_pp > 0 or 1.0 / STATED_DRIVE_FACTOR <= charge_pp / q_pp <= STATED_DRIVE_FACTOR:
+        return
+    role, column, unit = drive
+    if key == "drive.level" and freq:
+        stated = f"a square current of {charge_pp * 2.0 * freq * 1e3:.4g} mA amplitude, " \
+                 f"{charge_pp * 1e3:.4g} mC peak to peak at {freq:g} Hz (level / (2 f))"
+        shown = f"{key} = \"{q_pp * 2.0 * freq * 1e3:.3g} mA\""
+    else:
+        stated = f"{charge_pp * 1e3:.4g} mC peak to peak"
+        shown = f"{key} = \"{q_pp * 1e3:.3g} mC\""
+    how = "integrates to" if role == "current" else "spans"
+    raise ExperimentError(
+        f"{src}: {key} = {text!r} states {stated}, but column {column!r} (read in {unit!r}) "
+        f"{how} {q_pp * 1e3:.4g} mC a period, {max(charge_pp / q_pp, q_pp / charge_pp):.3g} "
+        f"times {'less' if q_pp < charge_pp else 'more'}; set {shown} if that is the "
+        f"amplifier's setting, or check columns.{role}.unit")
+
+
 def _noise(x: np.ndarray) -> float:
     """A robust standard deviation of a signal's sample-to-sample noise (the median absolute
     step, scaled for Gaussian noise; a slope or a rare jump adds little)."""

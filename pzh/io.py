@@ -114,13 +114,20 @@ class CommandedDrive:
     phase: str = "auto"
     time_constant: float | None = None
     mains: float | str | None = "auto"
+    key: str = "drive.charge"
+    """The key the setting is stated under (``drive.charge`` or ``drive.level``), for
+    messages about it."""
 
 
-def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDrive | None:
+def _commanded_drive(table: Any, freq: float | None, src: Path, kind: str = "pumping",
+                     commands: bool = True, pattern: Pattern | None = None
+                     ) -> CommandedDrive | None:
     """``[drive] waveform = "square-current", charge = "6.5 mC"`` (or ``level = "195 mA"``,
     the current's amplitude: ``charge = level / (2 f)``), ``tolerance = "2 %"``,
     ``phase = "auto"``, ``time_constant = "0.15 ms"`` or ``bandwidth = "1 kHz"``,
-    ``mains = "auto"`` (or ``"50 Hz"``, ``"60 Hz"``, ``"none"``)."""
+    ``mains = "auto"`` (or ``"50 Hz"``, ``"60 Hz"``, ``"none"``). ``phase = "valves"``
+    needs a pumping test (``kind``) whose valve ``commands`` are recorded and whose
+    ``pattern`` is declared."""
     if table is None:
         return None
     if not isinstance(table, dict):
@@ -159,6 +166,19 @@ def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDriv
         raise ExperimentError(f"{src}: drive.phase = {phase!r}; use \"auto\" (the valve "
                               "commands where a pumping test records them), \"current\" (the "
                               "phase fitted to the recorded current) or \"valves\"")
+    if phase == "valves":
+        options = ("drop drive.phase (the default, \"auto\", takes the phase from the "
+                   "current here) or set drive.phase = \"current\"")
+        head = f"{src}: drive.phase = \"valves\" in {src.name} needs"
+        if kind != "pumping":
+            raise ExperimentError(f"{head} the valve commands of a pumping test (their edges "
+                                  "give the drive's phase); an oscillation (one-sided) test "
+                                  f"holds its valves: {options}")
+        if not commands or pattern is None:
+            need = ("the valve commands recorded (columns.valve_A and valve_B); map them"
+                    if not commands else "experiment.pattern (the windows the commands "
+                    "follow); declare it")
+            raise ExperimentError(f"{head} {need}, or {options}")
     if "time_constant" in table and "bandwidth" in table:
         raise ExperimentError(f"{src}: [drive] gives both time_constant and bandwidth; give "
                               "one (tau = 1 / (2 pi f_c))")
@@ -193,7 +213,8 @@ def _commanded_drive(table: Any, freq: float | None, src: Path) -> CommandedDriv
             if not (abs(mains - 50.0) <= 1.0 or abs(mains - 60.0) <= 1.2):  # 2 % off at most
                 raise ExperimentError(f"{src}: drive.mains = {text!r} is not a mains frequency; "
                                       "write \"50 Hz\", \"60 Hz\", \"auto\" or \"none\"")
-    return CommandedDrive(q, tolerance, phase, tau, mains)
+    return CommandedDrive(q, tolerance, phase, tau, mains,
+                          "drive.level" if "level" in table else "drive.charge")
 
 
 @dataclass
@@ -644,7 +665,13 @@ def load_experiment(path: str | Path) -> Experiment:
                               "the first sample")
     pressures = {k[len(PRESSURE_PREFIX):]: v for k, v in sig.items()
                  if k.startswith(PRESSURE_PREFIX)}
-    commanded = _commanded_drive(spec.get("drive"), freq, src)
+    commanded = _commanded_drive(spec.get("drive"), freq, src, kind,
+                                 {"valve_A", "valve_B"} <= set(sig), pattern)
+    if commanded is not None and commanded.charge_pp is not None and charge is not None:
+        consistency.stated_drive_fits(commanded.charge_pp, commanded.key,
+                                      spec["drive"][commanded.key.split(".")[1]], t, charge,
+                                      freq, src, (drive_role, roles[drive_role][0],
+                                                  units[drive_role]))
     if commanded is not None and commanded.charge_pp is not None:
         report.append(f"amplifier set to a square current of {commanded.charge_pp * 1e3:.4g} "
                       f"mC p-p +- {commanded.tolerance * 100:.3g} % (phase: "

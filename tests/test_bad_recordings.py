@@ -261,6 +261,37 @@ def _displacement_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
     return out
 
 
+def _drive_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
+    out = []
+    k = 0
+
+    def add(rec: Recording, fmt: str, *names: str) -> None:
+        nonlocal k
+        k += 1
+        out.append(_case(f"drive {fmt}", rec.write(tmp / f"d{k}", fmt), *names))
+
+    for fmt in FORMATS:
+        # 13. a [drive] setting far from what the recorded current carries
+        for kind in ("osc", "pump"):
+            for key, value in (("level", "195 mA"), ("charge", "65 mC"), ("level", "40 uA")):
+                r = b[kind].copy()
+                r.toml += f'\n[drive]\n{key} = "{value}"\n'
+                add(r, fmt, f"drive.{key}")
+        # 14. the phase from the valves where no valve switches, or none is recorded
+        r = b["osc"].copy()
+        r.toml += '\n[drive]\nphase = "valves"\n'
+        add(r, fmt, "drive.phase")
+        r = b["pump"].copy()
+        r.toml = "\n".join(line for line in r.toml.splitlines()
+                           if not line.startswith("valve_")) + '\n[drive]\nphase = "valves"\n'
+        add(r, fmt, "drive.phase")
+        r = b["pump"].copy()
+        r.toml = r.toml.replace('pattern = "offset25-BA"\n', "") + \
+            '\n[drive]\nphase = "valves"\n'
+        add(r, fmt, "drive.phase")
+    return out
+
+
 def _file_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
     from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
     from scipy.io import savemat
@@ -342,7 +373,8 @@ def cases(tmp_path_factory, bases) -> list[Case]:
     t = tmp_path_factory.mktemp("badrec")
     out = []
     for name, make in (("time", _time_cases), ("valves", _valve_cases),
-                       ("x", _displacement_cases), ("files", _file_cases)):
+                       ("x", _displacement_cases), ("drive", _drive_cases),
+                       ("files", _file_cases)):
         (t / name).mkdir()
         out += make(t / name, bases)
     return out

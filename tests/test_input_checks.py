@@ -137,9 +137,18 @@ def test_toml_files_with_a_byte_order_mark_are_read(tmp_path, capsys):
     assert load_sweep(sweep).parameters == {"air.pipe_A": [0.01]}
 
 
-def test_a_stated_drive_that_contradicts_the_current_is_refused(tmp_path):
-    """A [drive] charge ten times what the shunt current carries (a current in A declared
-    as mA reads the same way): refused with both values, not averaged."""
+@pytest.mark.parametrize("stated, says", [
+    ('charge = "65 mC"', r'drive\.charge = \'65 mC\' states 65 mC peak to peak, but column '
+                         r'\'current_mA\' \(read in \'mA\'\) integrates to 6\.[0-9]+ mC a period.*'
+                         r'set drive\.charge = "6\.[0-9]+ mC"'),
+    ('level = "1.95 A"', r'drive\.level = \'1\.95 A\' states a square current of 1950 mA '
+                         r'amplitude, 32\.5 mC.*set drive\.level = "[0-9.]+ mA"'),
+    ('charge = "7.5 mC"', r"p\.toml: the stated drive, 7\.5 mC.*disagree")])
+def test_a_stated_drive_that_contradicts_the_current_is_refused(tmp_path, stated, says):
+    """A [drive] charge or level far from what the shunt current carries (ten or five times;
+    a current in A declared as mA reads the same way) is refused by the experiment file,
+    naming its key and the setting the current shows; one closer (15 %) but beyond the
+    stated tolerance by the fit: refused with both values, not averaged."""
     from pzh.identify import SpecError, load_spec
     from pzh.synth import SynthSettings, synthesize
 
@@ -148,12 +157,12 @@ def test_a_stated_drive_that_contradicts_the_current_is_refused(tmp_path):
                                           commanded_tolerance=0.02))
     text = p["toml"].read_text()
     assert 'charge = "6.5 mC"' in text
-    p["toml"].write_text(text.replace('charge = "6.5 mC"', 'charge = "65 mC"'))
+    p["toml"].write_text(text.replace('charge = "6.5 mC"', stated))
     spec = tmp_path / "s.toml"
     spec.write_text('[fit]\nrig = "nasser2000-double-ended"\n[[experiments]]\n'
                     'file = "p.toml"\n[parameters]\n'
                     '"air.cylinder" = { guess = 0.01, min = 1e-5, max = 0.2 }\n')
-    with pytest.raises(SpecError, match=r"p\.toml: the stated drive, 65 mC.*disagree"):
+    with pytest.raises(SpecError, match=says):
         load_spec(spec)
 
 
