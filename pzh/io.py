@@ -296,12 +296,15 @@ def _pattern(name: Any, kind: str, src: Path) -> Pattern | None:
     except PatternError as exc:
         raise ExperimentError(f"{src}: experiment.pattern = {name!r}: {exc}") from None
     if kind == "pumping" and not pat.is_pumping:
-        raise ExperimentError(f"{src}: experiment.pattern = {name!r} holds a valve open; a "
-                              "pumping test has a pumping pattern (offset25, onset50, their "
-                              "-AB forms or duty:...)")
+        raise ExperimentError(f"{src}: experiment.kind = 'pumping', but experiment.pattern = "
+                              f"{name!r} holds a valve open: set experiment.kind = "
+                              "\"oscillation\" for a one-sided test, or a pumping pattern "
+                              "(offset25-BA, onset50-BA, their -AB forms or duty:...)")
     if kind == "oscillation" and pat.is_pumping:
-        raise ExperimentError(f"{src}: experiment.pattern = {name!r} switches the valves; an "
-                              "oscillation test is one-sided-A or one-sided-B")
+        raise ExperimentError(f"{src}: experiment.kind = 'oscillation', but experiment.pattern "
+                              f"= {name!r} switches the valves: set experiment.kind = "
+                              "\"pumping\" for a pumping test, or a one-sided pattern "
+                              "(experiment.pattern = \"one-sided-A\" or \"one-sided-B\")")
     return pat
 
 

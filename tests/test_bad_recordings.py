@@ -216,6 +216,13 @@ def _valve_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
         r.toml = r.toml.replace('"oscillation"', '"pumping"').replace('"one-sided-B"',
                                                                      '"offset25-BA"')
         add(r, fmt, "experiment.kind")
+        # the kind against the declared pattern
+        r = b["pump"].copy()
+        r.toml = r.toml.replace('"pumping"', '"oscillation"')
+        add(r, fmt, "experiment.kind")
+        r = b["osc"].copy()
+        r.toml = r.toml.replace('"oscillation"', '"pumping"')
+        add(r, fmt, "experiment.kind")
     return out
 
 
