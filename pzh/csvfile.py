@@ -181,6 +181,7 @@ def sniff(path: str | Path, encoding: str | None = None, delimiter: str | None =
     elif delimiter not in DELIMITERS:
         raise CsvError(f"{path}: csv.delimiter = {delimiter!r}; use one of "
                        f"{', '.join(repr(d) for d in DELIMITERS)}")
+    _one_separator(path, lines, skip, delimiter)
     if decimal is None:
         # a decimal comma: only where the delimiter is not a comma and a data field has one
         decimal = "." if delimiter == "," or not any(
@@ -194,6 +195,25 @@ def sniff(path: str | Path, encoding: str | None = None, delimiter: str | None =
     stated = tuple(k for k, v in given.items() if v is not None)
     return CsvFormat(encoding=enc, delimiter=delimiter, decimal=decimal, skip=skip,
                      header=header, metadata=meta, stated=stated)
+
+
+def _one_separator(path: Path, lines: list[str], skip: int, delimiter: str) -> None:
+    """Refuses a header and data rows written with different separators (a header of
+    semicolons over comma-separated data, as a hand-edited header gives): the first data
+    line splits into the header's fields on another delimiter, not on the header's."""
+    n = lines[skip].count(delimiter) + 1
+    j = next((k for k in range(skip + 1, len(lines)) if lines[k].strip()), None)
+    if n < 2 or j is None or lines[j].count(delimiter) + 1 == n:
+        return
+    other = [d for d in DELIMITERS if d != delimiter and lines[j].count(d) + 1 == n]
+    if not other:
+        return
+    d = other[0]
+    names = DELIMITERS[delimiter], DELIMITERS[d]
+    fixed = d.join(c.strip() for c in lines[skip].split(delimiter))
+    raise CsvError(f"{path}, line {j + 1}: the header (line {skip + 1}) separates its {n} "
+                   f"fields with {names[0]}s, the data rows with {names[1]}s: use one "
+                   f"separator, e.g. write the header as {fixed!r} (or export the file again)")
 
 
 def _sample_lines(path: Path, raw: bytes, encoding: str | None, eof: bool

@@ -361,6 +361,19 @@ def _file_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
         savemat(d / f"{osc.name}.mat", {**{c: v.reshape(-1, 1) for c, v in osc.cols.items()},
                                         "x_um_unit": value}, format="5")
         out.append(_case("files", f, "x_um_unit"))
+    # 15. a CSV header written with another separator than its data rows
+    for kind in ("osc", "pump"):
+        for head, rows in ((";", ","), (",", ";"), ("\t", ",")):
+            d = folder()
+            r = b[kind].copy()
+            f = r.write(d, "csv")
+            csv = d / f"{r.name}.csv"
+            lines = csv.read_text().splitlines()
+            i = next(k for k, line in enumerate(lines) if not line.startswith("#"))
+            lines[i] = lines[i].replace(",", head)
+            lines[i + 1:] = [line.replace(",", rows) for line in lines[i + 1:]]
+            csv.write_text("\n".join(lines) + "\n")
+            out.append(_case("files", f, csv.name))
     # 12. a TDMS or MAT file under another suffix
     for fmt, suffix in (("tdms", ".dat"), ("tdms", ".txt"), ("tdms", ".csv"), ("tdms", ""),
                         ("mat", ".dat"), ("mat", ".csv"), ("mat", ".tdms"), ("tdms", ".mat")):
