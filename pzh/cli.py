@@ -461,6 +461,21 @@ def _model_params(args: argparse.Namespace) -> tuple[dict[str, float], float | N
     return model, timing.get("valves.transition_time")
 
 
+def _check_default_out(path: Path, flag: str = "--out", folder: bool = True) -> None:
+    """A default output path, checked as a given one is, before the work; the message says
+    it is the default and how to give another."""
+    from pzh.files import OutputError, check_writable
+
+    try:
+        check_writable(path, folder=folder, flag=flag)
+    except OutputError as exc:
+        text = str(exc)
+        head = f"{flag} {path}"
+        raise OutputError(text.replace(head, f"{head} (the default; give {flag} "
+                                             f"{'FOLDER' if folder else 'FILE'} for another)", 1)
+                          if text.startswith(head) else f"{head} (the default): {text}") from None
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -721,10 +736,24 @@ def cmd_synth(args: argparse.Namespace) -> int:
              "um >= 0"),
             ("--vibrometer-range", half, 0 < half <= 0.1, "a half range above 0 and at "
                                                           "most 100 mm"),
-            ("--amplitude", amplitude, amplitude > 0, "a charge > 0"),
-            ("--cycles", args.cycles, 0 < args.cycles <= 1e4, "between 0 and 10 000")):
+            ("--amplitude", amplitude, amplitude > 0, "a charge > 0")):
         if not (np.isfinite(v) and ok):
             raise RigError(f"{flag} {v:g}: give {fix}")
+    from pzh.drives import MAX_CYCLES, MAX_POINTS
+
+    if args.cycles + args.settle_cycles > MAX_CYCLES:
+        raise RigError(f"--cycles {args.cycles} with --settle-cycles {args.settle_cycles}: "
+                       f"{args.cycles + args.settle_cycles} cycles simulated, more than "
+                       f"{MAX_CYCLES:.0f}; give fewer of either")
+    samples = (args.cycles + args.settle_cycles) * daq_points_per_cycle(rate, args.freq)
+    if samples > MAX_POINTS:
+        raise RigError(f"--rate {args.rate}: {args.cycles + args.settle_cycles} cycles at "
+                       f"{args.freq:g} Hz would hold {samples:.3g} samples, more than "
+                       f"{MAX_POINTS:.0e}; give a lower --rate or fewer --cycles")
+    try:
+        parse_pattern(args.pattern)
+    except PatternError as exc:
+        raise RigError(f"--pattern {args.pattern}: {exc}") from None
     settings = SynthSettings(
         rate=rate,
         current_noise=noise,
@@ -849,6 +878,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             with pd.option_context("display.width", 160):
                 print("    " + table.round(2).to_string(index=False).replace("\n", "\n    "))
     plot = args.plot or str(Path("out") / f"inspect-{Path(args.experiment).stem}.png")
+    if args.plot is None:
+        _check_default_out(Path(plot), flag="--plot", folder=False)
     from pzh.plots import experiment_plot
 
     experiment_plot(e, plot)
@@ -896,8 +927,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
         print(f"  {name}: {est.describe()}")
     for note in spec.notes:
         print(f"  {note}")
-    result = fit(spec, progress=not args.quiet, jobs=args.jobs, scheduler=args.scheduler)
     out = Path(args.out or f"out/fit-{spec.name}")
+    if args.out is None:  # a given --out was checked before the command ran
+        _check_default_out(out)
+    result = fit(spec, progress=not args.quiet, jobs=args.jobs, scheduler=args.scheduler)
     path = write_result(result, out)
     rep = write_report(path)
     print(f"\n{result.status}: cost {result.cost:.6g} after {result.nfev} evaluations, "
@@ -961,6 +994,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     except (ValueError, KeyError, TypeError, AttributeError) as exc:
         raise RigError(f"{path}: not a result.json of pzh fit ({exc!s:.80}); run pzh fit "
                        f"--out {args.dir} again") from None
+    for target in (path.parent / "report.md", *path.parent.glob("trace_*.png")):
+        if target.is_dir():  # refused before any figure is written
+            raise RigError(f"{target}: is a folder where pzh report writes a file; move the "
+                           "folder away")
     try:
         written = write_report(path)
     except (KeyError, TypeError, ValueError, IndexError) as exc:
@@ -1122,6 +1159,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.scheduler is not None:
         _scheduler_answers(args.scheduler)
     out = Path(args.out or Path("out") / f"sweep-{Path(args.spec).stem}")
+    if args.out is None:
+        _check_default_out(out)
     backend = "dask" if args.scheduler else args.backend
     run = run_sweep(spec, out, backend=backend, jobs=args.jobs, scheduler=args.scheduler,
                     progress=not args.quiet)
@@ -1235,7 +1274,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_param_args(syn)
     syn.add_argument("--pattern", default="one-sided-B")
     syn.add_argument("--freq", type=_frequency, default=50.0)
-    syn.add_argument("--cycles", type=_number(0, 1e4, "", "5"), default=5)
+    syn.add_argument("--cycles", type=_whole(1, 10_000, 5), default=5,
+                     help="recorded drive cycles, a whole number (5)")
     syn.add_argument("--settle-cycles", type=_whole(0, 10_000, 0), default=0,
                      help="cycles run before the recording starts (0: recorded from rest; "
                           "the description then states the piston's start_position)")
@@ -1386,7 +1426,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except OSError as exc:  # a file that cannot be read or written
         name = f"{exc.filename}: " if exc.filename else ""
-        print(f"pzh: error: {name}{exc.strerror or exc}", file=sys.stderr)
+        fix = ("a file stands where pzh makes a folder; move it away or give another --out"
+               if isinstance(exc, (FileExistsError, NotADirectoryError)) else
+               "check the path, its permissions and the free space")
+        print(f"pzh: error: {name}{exc.strerror or exc}; {fix}", file=sys.stderr)
         return 2
     except MemoryError:
         print("pzh: error: out of memory; shorten the record, lower conditioning.resample or "

@@ -26,6 +26,9 @@ def write_atomic(path: str | os.PathLike, write: Callable[[Path], None]) -> Path
     path = Path(path)
     if path.is_symlink():  # write through the link to its file; the link stays
         path = Path(os.path.realpath(path))
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder where pzh writes a file; move the folder away "
+                          "or write elsewhere")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:64]}.", dir=path.parent)
     os.close(fd)
@@ -96,15 +99,16 @@ def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "-
     is given. Nothing is created: the nearest folder that exists must be writable (the
     writers make the folders below it)."""
     text = os.fspath(path)
+    example = suffix or (".png" if flag == "--plot" else ".csv")
     if not text.strip():
         raise OutputError(f"{flag} '': give a {'folder' if folder else 'file'} name")
     if not folder and text.endswith(("/", os.sep)):
         raise OutputError(f"{flag} {text}: ends with a slash, so names a folder; give a file "
-                          f"name, e.g. {text}result{suffix or '.csv'}")
+                          f"name, e.g. {text}result{example}")
     path = Path(path)
     if not folder and path.name in ("", ".", ".."):
         raise OutputError(f"{flag} {text}: names a folder; give a file name, e.g. "
-                          f"{(path / ('result' + (suffix or '.csv'))).as_posix()}")
+                          f"{(path / ('result' + example)).as_posix()}")
     if not folder and suffix and path.suffix.lower() != suffix:
         raise OutputError(f"{flag} {text}: this output is a {suffix.lstrip('.').upper()} file; "
                           f"give a name ending {suffix}, e.g. {path.with_suffix(suffix)}")
@@ -121,9 +125,9 @@ def check_writable(path: str | os.PathLike, folder: bool = False, flag: str = "-
     where = path if folder else path.parent
     if not folder and path.is_dir():
         raise OutputError(f"{flag} {path}: is a folder; give a file name, e.g. "
-                          f"{path / ('result' + (path.suffix or '.csv'))}")
+                          f"{path / ('result' + (path.suffix or example))}")
     if folder and path.exists() and not path.is_dir():
-        raise OutputError(f"{flag} {path}: is a file; give a folder")
+        raise OutputError(f"{flag} {path}: is a file; give a folder, or move the file away")
     if not folder and flag == "--plot":
         import matplotlib.figure
 

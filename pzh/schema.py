@@ -291,6 +291,16 @@ def describe(model: type[BaseModel], err: dict) -> str:
         return f"{key}: required; add {loc[-1]} = ... there"
     msg = err["msg"].removeprefix("Value error, ")
     got = err.get("input")
+    if err["type"] == "list_type" and isinstance(got, dict) and loc[0] == "parameters":
+        inner = next(iter(got), None)
+        if inner is not None and isinstance(got[inner], (dict, list)):  # dots not quoted
+            dotted = ".".join(map(str, (*loc[1:], inner)))
+            return (f"{key}: TOML reads the unquoted dots of {dotted} as nested tables; "
+                    f"quote the name and give a list under [parameters], e.g. \"{dotted}\" "
+                    "= [0.007, 0.07] ([low, high] for sobol and morris)")
+        return (f"{key}: a swept parameter is a list, not a table: grid values, or [low, "
+                f"high] for sobol and morris, e.g. \"{'.'.join(map(str, loc[1:]))}\" = "
+                "[0.007, 0.07] under [parameters]")
     if err["type"] == "list_type" and isinstance(got, dict):
         name = key.rsplit(".", 1)[-1]
         return (f"{key}: written as one table; write each entry as [[{name}]] (an array of "

@@ -296,8 +296,8 @@ def spec_from_dict(raw: dict, source: Path | None = None) -> SweepSpec:
             f"{', '.join(motion)}{'' if 'outputs' in raw else ' (the default)'} are the net "
             "motion of pumping; use a pumping pattern (onset50, offset25, duty:B=...,A=...) "
             f"or outputs from {', '.join(o for o in OUTPUTS if o not in PUMPING_OUTPUTS)}")
-    if method == "grid" and ("samples" in raw or "levels" in raw):
-        key = "samples" if "samples" in raw else "levels"
+    if method == "grid" and ("samples" in raw or "levels" in raw or log):
+        key = "samples" if "samples" in raw else "levels" if "levels" in raw else "[log]"
         raise SweepError(f"{src}: {key} is used by sobol and morris sampling only; a grid runs "
                          "every combination of the [parameters] lists: remove it")
     samples = int(raw.get("samples", 16))

@@ -524,6 +524,53 @@ def _report_cases(tmp: Path) -> list[Case]:
     return out
 
 
+def _other_kind_cases(tmp: Path) -> list[Case]:
+    """Files of one kind given where another belongs, names that would leave their folder,
+    priors the bounds contradict, keys that do nothing where they are written, flags whose
+    sum or product is beyond a limit, a report whose file is a folder."""
+    exp = str(FORMATS / "csv" / "osc-B-50Hz.toml")
+    out = []
+
+    def spec(name: str, text: str, *names: str) -> None:
+        f = tmp / f"{name}.toml"
+        f.write_text(text)
+        out.append(Case("fit spec", ("fit", str(f), "--out", str(tmp / f"out-{name}")),
+                        (f.name, *names)))
+
+    good = SPEC.format(exp=exp, entry="", params="", tail="")
+    for i, bad in enumerate(("../../x", "lab/run1", "", " a", ".", "a\\b")):
+        spec(f"name{i}", good.replace('name = "bad"', f'name = "{bad}"'), "fit.name")
+    for i, mean in enumerate(("0.5", "1e-5", "-1")):
+        spec(f"prior{i}", good.replace("{tail}", "") + f'\n[priors]\n"air.pipe_B" = '
+             f"{{ mean = {mean}, sd = 0.001 }}\n", "priors.air.pipe_B")
+    spec("sweep-as-fit", (ROOT / "notebooks" / "sobol.toml").read_text(), "pzh sweep")
+    csv = FORMATS / "csv" / "osc-B-50Hz.csv"
+    spec("experiment-as-fit", Path(exp).read_text().replace('"osc-B-50Hz.csv"', f'"{csv}"'),
+         "pzh inspect")
+    for i, (extra, params) in enumerate((
+            ('[log]\n"air.pipe_A" = true\n', '"air.pipe_A" = [0.01, 0.02]'),
+            ("", '"air.pipe_A" = { low = 0.01, high = 0.02 }'),
+            ("", "air.pipe_A = [0.01, 0.02]"))):
+        f = tmp / f"sweep-kind{i}.toml"
+        f.write_text(SWEEP.format(method="grid", extra="", params=params) + extra)
+        out.append(Case("sweep spec", ("sweep", str(f), "--quiet", "--backend", "serial",
+                                       "--out", str(tmp / f"sw{i}")),
+                        ("[log]", "parameters.air")))
+    syn = ("synth", "--freq", "50", "--out", str(tmp / "syn"))
+    for extra, name in ((("--cycles", "0.5"), "--cycles"), (("--cycles", "0.1"), "--cycles"),
+                        (("--cycles", "9999", "--settle-cycles", "2"), "--settle-cycles"),
+                        (("--cycles", "5000", "--settle-cycles", "6000"), "--settle-cycles"),
+                        (("--rate", "1 GHz"), "--rate"), (("--rate", "300 MHz"), "--rate"),
+                        (("--pattern", "one-sided-C"), "--pattern")):
+        out.append(Case("command-line flags", (*syn, *extra), (name,)))
+    folder = tmp / "report-folder"
+    folder.mkdir()
+    shutil.copy(ROOT / "identification" / "results" / "lab" / "result.json", folder)
+    (folder / "report.md").mkdir()
+    out.append(Case("output path", ("report", str(folder)), ("report.md",)))
+    return out
+
+
 def _probe_cases(tmp: Path) -> list[Case]:
     """Results, outputs and flags a new user gets subtly wrong (a result.json altered by hand,
     an output that loops, a name that leaves its folder, sizes that would run for ever)."""
@@ -825,6 +872,7 @@ def cases(tmp_path_factory) -> list[Case]:
                        ("bin", _binary_cases), ("spec", _spec_cases), ("sweep", _sweep_cases),
                        ("rig", _rig_cases), ("out", _output_cases),
                        ("report", _report_cases), ("probe", _probe_cases),
+                       ("other-kind", _other_kind_cases),
                        ("command", _command_cases)):
         d = t / name
         d.mkdir()

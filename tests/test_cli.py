@@ -245,3 +245,36 @@ def test_a_uniform_air_override_says_what_it_replaces():
     assert r.stderr.startswith("pzh: warning: --set fluid.air_fraction=0.01 is the air of every")
     assert "(A/SPA)" in r.stderr and "--param air.GROUP=VALUE" in r.stderr
     assert r.stderr.count("\n") == 1
+
+
+def test_a_default_output_in_the_way_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
+    """A file where a default output folder goes (out/, out/fit-NAME, out/sweep-NAME) is
+    refused before anything runs, naming the default and the flag that gives another."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(tmp_path)
+    Path("out").write_text("")
+    rc = main(["inspect", str(root / "measurements" / "formats" / "csv" / "osc-B-50Hz.toml")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "(the default; give --plot FILE" in err, err
+    Path("out").unlink()
+    Path("out").mkdir()
+    Path("out/fit-lab").write_text("")
+    rc = main(["fit", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--out out/fit-lab (the default; give --out FOLDER" in err, err
+    assert Path("out/fit-lab").read_text() == ""
+
+
+def test_simulate_drives_a_voltage_controlled_stack_by_voltage(tmp_path, capsys):
+    """With stack.control = "voltage" the triangular drive is a voltage: the stack's voltage
+    in the run spans the --amplitude given, from 0 V."""
+    out = tmp_path / "v.csv"
+    rc = main(["simulate", "--pattern", "one-sided-B", "--freq", "50", "--cycles", "2",
+               "--set", "stack.control=voltage", "--amplitude", "100V", "--out", str(out),
+               "--plot", str(tmp_path / "v.png")])
+    printed = capsys.readouterr().out
+    assert rc == 0
+    assert "triangular voltage 100 V p-p" in printed
+    assert "100.0 V p-p" in printed, printed

@@ -274,10 +274,38 @@ def _value(name: str, value: object, source: str) -> float:
         raise SpecError(str(exc)) from None
 
 
+def _not_another_kind(raw: dict[str, Any], src: Path) -> None:
+    """Refuse a sweep spec or an experiment description given as a fit spec, by its keys."""
+    if "experiment" in raw or "columns" in raw:
+        raise SpecError(f"{src}: an experiment description ([experiment], [columns]), not a "
+                        f"fit spec; run pzh inspect {src}, or list it in a fit spec's "
+                        "[[experiments]] (see docs/identification.md)")
+    sweep_keys = [k for k in ("method", "samples", "operating", "levels", "log") if k in raw]
+    params = raw.get("parameters")
+    ranges = isinstance(params, dict) and any(isinstance(v, list) for v in params.values())
+    if "fit" not in raw and "experiments" not in raw and (sweep_keys or ranges):
+        raise SpecError(f"{src}: a sweep spec ({', '.join(sweep_keys) or 'parameter ranges'}), "
+                        f"not a fit spec; run pzh sweep {src}, or write a fit spec "
+                        "(see docs/identification.md)")
+
+
+def _fit_name(name: object, src: Path) -> str:
+    """``fit.name``, the name of the result folder (``out/fit-NAME``): a file name."""
+    text = str(name)
+    if (not text.strip() or text in (".", "..") or any(c in text for c in "/\\")
+            or text != text.strip() or not text.isprintable()):
+        raise SpecError(f"{src}: fit.name = {name!r}: the result folder's name (out/fit-NAME), "
+                        "so a name without folders, slashes, outer spaces or control "
+                        "characters, e.g. name = \"lab-run1\"; give the folder with pzh fit "
+                        "--out")
+    return text
+
+
 def load_spec(path: str | Path) -> FitSpec:
     """Read and check a fit specification (TOML) before anything is simulated."""
     src = Path(path)
     raw = read_toml(src, SpecError, "fit specification (TOML)")
+    _not_another_kind(raw, src)
     for table in ("experiments", "validation"):  # before the schema, whose union says less
         entries = raw.get(table)
         for i, e in enumerate(entries if isinstance(entries, list) else []):
@@ -339,14 +367,21 @@ def load_spec(path: str | Path) -> FitSpec:
     for name, p in raw.get("priors", {}).items():
         if name not in params:
             raise SpecError(f"{src}: priors.{name}: a prior needs a free parameter of that name")
-        priors[name] = (_value(name, p["mean"], f"{src}: priors.{name}.mean"), float(p["sd"]))
+        mean = _value(name, p["mean"], f"{src}: priors.{name}.mean")
+        lo, hi = next((f.lower, f.upper) for f in free if f.name == name)
+        if not lo <= mean <= hi:
+            raise SpecError(f"{src}: priors.{name}.mean = {mean:g} lies outside the "
+                            f"parameter's bounds [{lo:g}, {hi:g}] (parameters.{name}); give a "
+                            "mean inside them, or widen min and max")
+        priors[name] = (mean, float(p["sd"]))
     sol = raw.get("solver", {})
     budget = _q(sol["time_budget"], "time", "solver.time_budget", src) \
         if "time_budget" in sol else 600.0
     if not (math.isfinite(budget) and budget > 0):
         raise SpecError(f"{src}: solver.time_budget = {sol['time_budget']!r}: give a time > 0, "
                         "e.g. \"10 min\"")
-    spec = FitSpec(name=fit.get("name", src.stem), source=src, rig=rig, experiments=especs,
+    spec = FitSpec(name=_fit_name(fit.get("name", src.stem), src), source=src, rig=rig,
+                   experiments=especs,
                    summaries=summaries,
                    free=free, validation=vspecs, fixed=fixed, priors=priors,
                    max_nfev=int(sol.get("max_nfev", 40)),
