@@ -543,6 +543,9 @@ def _other_kind_cases(tmp: Path) -> list[Case]:
     for i, mean in enumerate(("0.5", "1e-5", "-1")):
         spec(f"prior{i}", good.replace("{tail}", "") + f'\n[priors]\n"air.pipe_B" = '
              f"{{ mean = {mean}, sd = 0.001 }}\n", "priors.air.pipe_B")
+    for i, steady in enumerate(("true", '"every-cycle"')):  # a steady period, a drive as taken
+        spec(f"steady{i}", SPEC.format(exp=exp, entry=f'steady = {steady}\ndrive = "recorded"',
+                                       params="", tail=""), "experiments[0]: steady")
     spec("sweep-as-fit", (ROOT / "notebooks" / "sobol.toml").read_text(), "pzh sweep")
     csv = FORMATS / "csv" / "osc-B-50Hz.csv"
     spec("experiment-as-fit", Path(exp).read_text().replace('"osc-B-50Hz.csv"', f'"{csv}"'),

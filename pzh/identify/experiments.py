@@ -144,10 +144,14 @@ def _steady_plan(pe: PreparedExperiment, rig: Rig | None) -> SteadyPlan | None:
     d = decide(exp.t - exp.t[0], exp.xc_um, exp.freq, pe.sigma, stated)
     if d.steady and pe.amplifier is None:
         if stated is True:
-            raise SpecError(f"{pe.spec.path}: steady = true needs a periodic drive, the "
-                            f"square wave estimated from the current (drive = \"auto\", "
-                            f"\"current-fit\" or \"commanded\"), not drive = "
-                            f"\"{pe.spec.drive}\"; set steady = false or change the drive")
+            said = ("steady" if pe.spec.steady is not None else
+                    f"experiment.steady in {pe.spec.path.name}")
+            value = '"every-cycle"' if every else "true"
+            raise SpecError(f"{pe.spec.origin or pe.spec.path}: {said} = {value} needs a "
+                            "periodic drive, the square wave estimated from the current (drive = "
+                            f"\"auto\", \"current-fit\" or \"commanded\"), not drive = "
+                            f"\"{pe.spec.drive}\"; set steady = false there or change the "
+                            "entry's drive")
         exp.report.append("simulated from rest: the drive taken as recorded is not periodic "
                           f"(steady = \"auto\"; {d.reason.split('(', 1)[-1].rstrip(')')})")
         return None

@@ -124,6 +124,8 @@ class ExperimentSpec:
     """Standard deviation [s] of the drive's delay: above 0 the fit estimates a shift
     ``drive.delay[NAME]`` with that prior (the estimate's error where the phase came from
     the current; 0, held, where the valve commands fixed it)."""
+    origin: str = ""
+    """Where the entry is written, for messages: ``"fit.toml: experiments[0]"``."""
 
 
 @dataclass
@@ -188,7 +190,7 @@ def _experiment_entry(e: dict, where: str, src: Path) -> ExperimentSpec:
     steady = e.get("steady")  # its value checked before the schema (load_spec)
     return ExperimentSpec((src.parent / e["file"]).resolve(), w, win,
                           int(e.get("points_per_cycle", 100)), drive, gain_sd,
-                          steady=steady)
+                          steady=steady, origin=f"{src}: {where}")
 
 
 def _ratio(v: Any, key: str, src: Path) -> float:
