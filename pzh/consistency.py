@@ -137,6 +137,16 @@ def resample_fits(n: int, duration: float, freq: float | None, rate: float, requ
             + f", e.g. the recording's own rate, \"{1.0 / step:.6g} Hz\"")
 
 
+SPECTRUM_LINE = 10.0
+SPECTRUM_SHARE = 0.5
+"""The drive's spectrum contradicts the declared frequency where its peak, outside the
+declared frequency's bins (5 % of it, or two bins of the record's resolution), is a line
+(at least ``SPECTRUM_LINE`` times the spectrum's median, its noise) and the declared
+frequency carries under ``SPECTRUM_SHARE`` of it (a square current's 3rd harmonic carries
+a third of its fundamental): a drive lost in noise, or a peak at a harmonic beside the
+fundamental, says nothing against it."""
+
+
 def plausibility_warnings(rig: Any, t: np.ndarray, sig: dict[str, np.ndarray],
                   charge: np.ndarray | None, freq: float | None,
                   meta: dict[str, str]) -> list[str]:
@@ -144,7 +154,7 @@ def plausibility_warnings(rig: Any, t: np.ndarray, sig: dict[str, np.ndarray],
     twice what the stack holds at the amplifier's voltage limit (up to
     :data:`CHARGE_BEYOND` times, beyond which :func:`drive_moves_displacement` refuses
     it), and a declared frequency that the header's ``frequency_Hz`` or the
-    drive's own spectrum contradicts."""
+    drive's own spectrum contradicts (:data:`SPECTRUM_SHARE`)."""
     out = []
     stack = rig.stack
     room = stack.max_voltage - stack.min_voltage
@@ -173,19 +183,24 @@ def plausibility_warnings(rig: Any, t: np.ndarray, sig: dict[str, np.ndarray],
             y = ref - np.polyval(np.polyfit(tn, ref, 1), tn)
             spec = np.abs(np.fft.rfft(y * np.hanning(n)))
             f = np.fft.rfftfreq(n, d=(t[-1] - t[0]) / (n - 1))
+            df = f[1]
+            near = np.abs(f - freq) <= max(0.05 * freq, 2 * df)  # the resolution's reach
             # mains pickup on the shunt (50/60 Hz and harmonics) is not the drive: its
-            # bands are left out unless the declared frequency is in one
+            # bands are left out unless the declared frequency is in one, and never over
+            # the declared frequency's own bins (a band two bins wide on a record of a few
+            # cycles reaches from 60 Hz over a drive at 50 Hz)
             for fm in (50.0, 60.0):
                 for h in (1, 2, 3):
-                    band = np.abs(f - h * fm) <= max(0.02 * h * fm, 2 * f[1])
+                    band = np.abs(f - h * fm) <= max(0.02 * h * fm, 2 * df)
                     if abs(h * fm - freq) > 0.05 * freq:
-                        spec[band] = 0.0
+                        spec[band & ~near] = 0.0
             if spec.size > 2:
-                peak = f[1 + int(np.argmax(spec[1:]))]
-                df = f[1]
-                if abs(peak - freq) > max(0.05 * freq, 2 * df):
+                i = 1 + int(np.argmax(spec[1:]))
+                line = spec[i] >= SPECTRUM_LINE * float(np.median(spec[1:]))
+                declared = float(spec[near].max()) if near.any() else 0.0
+                if not near[i] and line and declared < SPECTRUM_SHARE * spec[i]:
                     out.append(f"experiment.frequency = {freq:g} Hz but the drive's spectrum "
-                               f"peaks at {peak:.3g} Hz: check the declared frequency")
+                               f"peaks at {f[i]:.3g} Hz: check the declared frequency")
     return out
 
 

@@ -610,3 +610,33 @@ def test_a_record_of_exactly_one_period_loads(tmp_path):
                    settings=SynthSettings(rate=1e4, seed=1, current_noise=0.45))
     e = load_experiment(p["toml"])
     assert (e.t[-1] - e.t[0]) * 3.0 < 1.0 < (e.t[-1] - e.t[0] + 2 / e.rate) * 3.0
+
+
+@pytest.mark.parametrize("pattern, freq, cycles", [
+    ("one-sided-B", 50.0, 2), ("one-sided-B", 50.0, 3), ("one-sided-A", 200.0, 5),
+    ("offset25-BA", 9.0, 2)])
+def test_a_short_valid_record_says_nothing_of_its_frequency(tmp_path, capsys, pattern, freq,
+                                                            cycles):
+    """A valid record of a few cycles inspects with exit 0 and no word against its declared
+    frequency: on it the mains bands, two bins of a coarse resolution wide, reach over the
+    drive's own frequency (60 Hz over 50 Hz), and the spectrum's peak elsewhere is a
+    harmonic of the square current, not a contradiction."""
+    from pzh.cli import main
+    from pzh.synth import synthesize
+
+    p = synthesize(tmp_path, "short", pattern=pattern, freq=freq, cycles=cycles)
+    assert main(["inspect", str(p["toml"]), "--plot", str(tmp_path / "p.png")]) == 0
+    assert "spectrum" not in capsys.readouterr().out
+    assert not [w for w in load_experiment(p["toml"]).warnings if "spectrum" in w]
+
+
+@pytest.mark.parametrize("declared", ["10 Hz", "20 Hz", "45 Hz", "90 Hz"])
+def test_a_frequency_the_drive_contradicts_is_said(tmp_path, declared):
+    """A record of ten cycles (the 30 Hz oscillation test) declared at another frequency,
+    below, between or at a harmonic of the drive's: the spectrum's peak at 30 Hz is said."""
+    r = Recording(ROOT / "measurements" / "caseII" / "osc-B-30Hz")
+    r.meta.pop("frequency_Hz", None)
+    r.toml = r.toml.replace('frequency = "30 Hz"', f'frequency = "{declared}"')
+    e = load_experiment(r.write(tmp_path, "csv"))
+    said = [w for w in e.warnings if "spectrum" in w]
+    assert len(said) == 1 and "peaks at 30 Hz" in said[0], e.warnings
