@@ -150,18 +150,20 @@ fundamental, says nothing against it."""
 def plausibility_warnings(rig: Any, t: np.ndarray, sig: dict[str, np.ndarray],
                   charge: np.ndarray | None, freq: float | None,
                   meta: dict[str, str]) -> list[str]:
-    """Warnings (not errors) against the rig (a :class:`pzh.rig.Rig`): a charge swing beyond
-    twice what the stack holds at the amplifier's voltage limit (up to
-    :data:`CHARGE_BEYOND` times, beyond which :func:`drive_moves_displacement` refuses
-    it), and a declared frequency that the header's ``frequency_Hz`` or the
-    drive's own spectrum contradicts (:data:`SPECTRUM_SHARE`)."""
+    """Warnings (not errors) against the rig (a :class:`pzh.rig.Rig`): a charge swing in a
+    period (:func:`_period_span`) beyond twice what the stack holds at the amplifier's
+    voltage limit (up to :data:`CHARGE_BEYOND` times, beyond which
+    :func:`drive_moves_displacement` refuses it), and a declared frequency that the
+    header's ``frequency_Hz`` or the drive's own spectrum contradicts
+    (:data:`SPECTRUM_SHARE`)."""
     out = []
     stack = rig.stack
     room = stack.max_voltage - stack.min_voltage
     rated = stack.capacitance * room
-    if charge is not None and np.ptp(charge) > 2 * rated:
-        out.append(f"the charge spans {np.ptp(charge) * 1e3:.4g} mC, {np.ptp(charge) / rated:.3g}"
-                   f" times what the stack holds over its {room:g} V range "
+    swing = _period_span(t, charge, freq) if charge is not None else 0.0
+    if swing > 2 * rated:  # (a period's: a charge that drifts over the record is not off)
+        out.append(f"the charge swings {swing * 1e3:.4g} mC a period, {swing / rated:.3g} "
+                   f"times what the stack holds over its {room:g} V range "
                    f"({rated * 1e3:.3g} mC): check the current's or charge's unit")
     if freq:
         for key in ("frequency_Hz", "frequency"):
