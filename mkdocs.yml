@@ -97,6 +97,7 @@ nav:
       - pzh.drives: api/drives.md
       - pzh.valves: api/valves.md
       - pzh.simulate: api/simulate.md
+      - pzh.solver: api/solver.md
       - pzh.results: api/results.md
       - pzh.sensitivity: api/sensitivity.md
       - pzh.steady: api/steady.md

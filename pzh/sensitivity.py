@@ -10,7 +10,7 @@ drive's own parameters (its gain, delay and the amplifier's lag,
 grid. The opening is continuous in time, so no jump terms are needed.
 
 This is the one sensitivity path: :func:`forward_sensitivities` serves the fit
-(:mod:`pzh.identify`) and :func:`pzh.simulate.final_output_gradient`. CasADi's own forward
+(:mod:`pzh.identify`) and :func:`pzh.sensitivity.final_output_gradient`. CasADi's own forward
 derivative of the integrator (the ``jacobian`` of an MX graph through it) gives the same
 numbers but cost 28-42 s per evaluation of a pumping test of the default fit, against
 0.5-0.7 s for the variational equations here (docs/identification.md).
@@ -18,15 +18,25 @@ numbers but cost 28-42 s per evaluation of a pumping test of the default fit, ag
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 
 from pzh.drives import Drive
+from pzh.errors import InputError
 from pzh.model import UnitModel
-from pzh.simulate import SimulationError, SolverOptions, idas, idas_failure, native_stderr
-from pzh.valves import TIMING_PARAMS, ValveSchedule, input_grid, timing_symbols, timing_value
+from pzh.parameters import is_drive_parameter
+from pzh.solver import SimulationError, SolverOptions, idas, idas_failure, native_stderr
+from pzh.valves import (
+    TIMING_PARAMS,
+    Pattern,
+    ValveSchedule,
+    input_grid,
+    make_schedule,
+    timing_symbols,
+    timing_value,
+)
 
 
 def sensitivity_dae(model: UnitModel, free: list[str],
@@ -76,7 +86,7 @@ def sensitivity_dae(model: UnitModel, free: list[str],
     for name in free:
         if name in directions:
             cols.append(ca.jacobian(f, s_sym[names.index(name)]))
-        elif name in TIMING_PARAMS or name.startswith("drive."):
+        elif name in TIMING_PARAMS or is_drive_parameter(name):
             cols.append(ca.SX.zeros(model.nx, 1))
         else:
             cols.append(fp[:, model.p_names.index(name)])
@@ -174,3 +184,52 @@ def forward_sensitivities(model: UnitModel, drive: Drive, schedule: ValveSchedul
                           du_end=dU_all[:, :, -1])
 
     return evaluate
+
+
+def final_output_gradient(
+    model: UnitModel,
+    drive: Drive,
+    valves: str | Pattern | ValveSchedule,
+    output: str = "xc_um",
+    wrt: list[str] | tuple[str, ...] = ("valves.transition_time",),
+    params: dict[str, float] | None = None,
+    solver: SolverOptions | None = None,
+    freq: float | None = None,
+    transition_time: float | None = None,
+) -> tuple[float, dict[str, float]]:
+    """An output at the end of a run and its exact derivatives (the variational equations of
+    :mod:`pzh.sensitivity`, integrated by IDAS with the run).
+
+    ``wrt`` may name model parameters and the timing parameters of :data:`TIMING_PARAMS`. The
+    transition times move the ramp ends; the opening is continuous in time, so the
+    derivative needs no jump terms and is exact up to the integrator's tolerance.
+    """
+    freq = freq if freq is not None else drive.freq
+    schedule = make_schedule(valves, model.rig, freq, float(drive.t[-1]), transition_time)
+    solver = solver or SolverOptions()
+    wrt = list(wrt)
+    for n in wrt:
+        if n not in model.p_names and n not in TIMING_PARAMS:
+            raise InputError(f"unknown parameter {n!r}; model parameters are "
+                           f"{', '.join(model.p_names)}; timing: {', '.join(TIMING_PARAMS)}")
+    p = model.params(params)
+    values = dict(zip(model.p_names, map(float, p), strict=True))
+    values.update({n: timing_value(n, schedule.times) for n in wrt if n in TIMING_PARAMS})
+    tr = forward_sensitivities(model, drive, schedule, wrt, values,
+                               replace(solver, keep_algebraic=False))(
+        np.array([values[n] for n in wrt]))
+    # the output's own derivative at the end: through the states, the parameters and the
+    # inputs of the last interval (the valve flows eliminated)
+    U = ca.SX.sym("u", model.u.numel())
+    z = ca.substitute(model.z_explicit, model.u, U)
+    y = ca.substitute(model.outputs(model.t, model.x, model.z, U, model.p)[model.output(output)],
+                      model.z, z)
+    fy = ca.Function("y", [model.t, model.x, U, model.p],
+                     [y, ca.jacobian(y, model.x), ca.jacobian(y, model.p), ca.jacobian(y, U)])
+    val, yx, yp, yu = (np.asarray(a) for a in fy(tr.t[-1], tr.x[:, -1], tr.u_end, p))
+    dy = yx @ tr.dx[:, :, -1] + yu @ tr.du_end
+    grad = {}
+    for j, n in enumerate(wrt):
+        grad[n] = float(dy[0, j] + (yp[0, model.p_names.index(n)] if n in model.p_names
+                                    else 0.0))
+    return float(val.ravel()[0]), grad

@@ -7,15 +7,7 @@ IDAS restarts only at the grid points.
 
 from __future__ import annotations
 
-import contextlib
-import io
-import os
-import sys
-import tempfile
 import warnings
-from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
-from typing import Literal
 
 import casadi as ca
 import numpy as np
@@ -27,69 +19,26 @@ from pzh.errors import InputError
 from pzh.fastcall import call
 from pzh.model import UnitModel
 from pzh.results import SimResult
+from pzh.solver import (
+    TIGHT,
+    SimulationError,
+    SolverOptions,
+    idas,
+    idas_failure,
+    native_stderr,
+)
 from pzh.valves import (
-    TIMING_PARAMS,
     Pattern,
     ValveSchedule,
     input_grid,
     make_schedule,
-    timing_value,
     valve_modes,
 )
 
-
-class SimulationError(RuntimeError):
-    """The integrator failed; the message says where and what to try."""
-
-
-@dataclass(frozen=True)
-class SolverOptions:
-    """Integrator settings; the IDAS ones in one dict near the call, as in CasADi's examples.
-
-    BDF order is capped at 2 by default: the lumped network has many lightly damped modes at
-    5-250 kHz (short wide lumps have little resistance), which lie outside the stability
-    wedge of BDF orders 3-5 and force IDAS into steps of a microsecond. BDF2 is A-stable;
-    with it a 50 Hz run needs 5x fewer steps at the same accuracy (docs/numerics.md).
-
-    ``method``: ``"idas"``; ``"modal"`` (:mod:`pzh.modal`: the linear network integrated
-    exactly in its eigenbasis, the nonlinear rows iterated; fixed valve states only); or
-    ``"auto"`` (the default): modal for runs at a fixed valve state when ``atol >= 1e-4``,
-    IDAS for every switching run, for tighter tolerances (the modal method's own error, from
-    its interpolation of the nonlinear terms, does not shrink with the tolerance) and
-    whenever the modal iteration does not converge.
-    """
-
-    method: Literal["auto", "idas", "modal"] = "auto"
-    rtol: float = 1e-5
-    atol: float = 1e-3  # on scaled states: MPa, cm^3/s, um, mm/s, mC
-    max_order: int = 2
-    max_num_steps: int = 1_000_000
-    keep_algebraic: bool = False
-    """Integrate the valve flows as algebraic states. Off by default: they are explicit
-    (``q = G(s) dp``), and eliminating them keeps the forward sensitivities consistent when a
-    valve input jumps (IDAS does not re-initialise algebraic sensitivities at a restart)."""
-    sens_error_control: bool = True  # include forward sensitivities in IDAS's error test
-    modal_options: modal.ModalOptions = field(default_factory=modal.ModalOptions)
-    """Steps, passes and refinements of the modal integrator (:class:`pzh.modal.ModalOptions`)."""
-
-    def casadi(self) -> dict:
-        return {
-            "reltol": self.rtol,
-            "abstol": self.atol,
-            "max_order": self.max_order,
-            "max_num_steps": self.max_num_steps,
-            "linear_solver": "csparse",
-            "fsens_err_con": self.sens_error_control,
-            # SUNDIALS's and CasADi's own lines on stderr (IDAS's "mxstep steps taken", one
-            # "Inf detected" per Jacobian evaluation) would come before, and bury, the one
-            # line pzh gives for a failed run
-            "disable_internal_warnings": True,
-            "show_eval_warnings": False,
-        }
-
-
-TIGHT = SolverOptions(method="idas", rtol=1e-8, atol=1e-8, max_order=5)
-"""Tolerances for references and conservation checks."""
+__all__ = ["TIGHT", "SimResult", "SimulationError", "SolverOptions", "integrator", "simulate",
+           "stack_voltage_check", "uses_modal"]
+"""The solver's settings and errors live in :mod:`pzh.solver`; they are named here too, as
+what a simulation takes and raises."""
 
 
 def uses_modal(solver: SolverOptions, schedule: ValveSchedule) -> bool:
@@ -106,63 +55,6 @@ def _check_drive(model: UnitModel, drive: Drive) -> None:
             f"the model is {model.control}-controlled, so it needs a {want} drive "
             f"(got a {drive.kind} drive); build the model with ModelOptions(control=...)"
         )
-
-
-@contextlib.contextmanager
-def native_stderr(lines: list[str]) -> Iterator[None]:
-    """Inside, what CasADi and SUNDIALS write to stderr is kept in ``lines`` instead: IDAS
-    prints "At t = ..., mxstep steps taken" before it raises, which would come before, and
-    bury, the one line pzh gives. CasADi's Python bindings write through ``sys.stderr``;
-    native code writing to the process's fd 2 is caught too."""
-    kept = io.StringIO()
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError):  # no fd 2 to redirect
-        saved = None
-    with tempfile.TemporaryFile() as tmp, contextlib.redirect_stderr(kept):
-        if saved is not None:
-            os.dup2(tmp.fileno(), 2)
-        try:
-            yield
-        finally:
-            if saved is not None:
-                os.dup2(saved, 2)
-                os.close(saved)
-            tmp.seek(0)
-            text = kept.getvalue() + tmp.read().decode(errors="replace")
-            lines.extend(line.strip(" ,") for line in text.splitlines() if line.strip())
-
-
-def idas_failure(exc: RuntimeError, lines: list[str]) -> str:
-    """IDAS's reason for a failed run, in one line: its return flag and where it stopped."""
-    text = str(exc)
-    flag = text[text.find("returned"):].split(".")[0] if "returned" in text else text[-120:]
-    where = next((line.replace(", ,", ",").rstrip(".").replace("At t", "at t", 1)
-                  for line in lines if line.startswith("At t")), "")
-    return " ".join(part for part in ("IDAS " + flag.strip(), where) if part)
-
-
-FIRST_TIME = 1.0
-"""The latest first requested time [s] after a run's start that IDAS's initial-condition
-iteration is scaled by (:func:`idas`)."""
-
-
-def idas(name: str, dae: dict, t: np.ndarray, solver: SolverOptions) -> ca.Function:
-    """The IDAS integrator of a CasADi DAE dict with outputs at ``t[1:]``: the one factory
-    for simulation (:func:`integrator`) and sensitivities (:mod:`pzh.sensitivity`).
-
-    IDAS's consistent initial conditions (``IDACalcIC``) take a first requested time to
-    scale their Newton iteration; CasADi's default puts it at the end of the whole run,
-    and from about 4 s of a 50 Hz run (200 cycles) that iteration fails at once
-    (``IDA_LINESEARCH_FAIL``; 2 s pass). It is held to at most :data:`FIRST_TIME` after
-    the start; shorter runs keep CasADi's default (at the first output time instead, tight
-    runs' central differences moved by 0.2-0.9 %)."""
-    t = np.asarray(t, float)
-    opts = solver.casadi()
-    if t.size > 1 and t[-1] - t[0] > FIRST_TIME:
-        opts["first_time"] = float(FIRST_TIME / (t[-1] - t[0]))
-    return ca.integrator(name, "idas", dae, float(t[0]), t[1:], opts)
 
 
 def integrator(model: UnitModel, t: np.ndarray, solver: SolverOptions,
@@ -220,7 +112,7 @@ def simulate(
     t, U, pieces = input_grid(drive, schedule)
     if x0 is None:
         x0, _ = model.rest_state(w0=float(drive.w[0]))
-    X, used, stats = None, "", {}
+    X, used, stats, fallback, method = None, "", {}, "", "idas"
     fixed = not schedule.windows and not solver.keep_algebraic
     if solver.method == "modal" or uses_modal(solver, schedule):
         if not fixed:
@@ -229,7 +121,7 @@ def simulate(
         try:
             run = modal.integrate(model, t, U, np.asarray(x0, float), p, tol=solver.atol,
                                  rtol=solver.rtol, options=solver.modal_options)
-            stats = run.stats()
+            stats, method = run.stats(), "modal"
             X, used = run.X, (f"modal, {run.passes} passes, {run.steps} steps"
                               + (f" ({run.refinements} refinements)" if run.refinements else ""))
         except modal.ModalError as exc:
@@ -237,6 +129,7 @@ def simulate(
                 raise SimulationError(f"modal integration failed on {drive.label or 'the drive'}"
                                       f" with valves {schedule.label}: {exc}; use method='idas'"
                                       ) from None
+            fallback = str(exc)
             used = f"IDAS (modal did not converge: {exc})"
     if X is None:
         X = _integrate_idas(model, t, U, x0, p, solver, drive, schedule)
@@ -257,6 +150,7 @@ def simulate(
         x_names=model.x_names, x_scale=model.x_scale,
         label=f"{model.rig.name}: {drive.label}, valves {schedule.label}",
         modes=valve_modes(pieces, float(t[-1])), solver=used, solver_stats=stats,
+        method=method, fallback=fallback,
         regions={r.name: r.valves + (("reservoir",) if r.reservoir else ())
                  for r in model.regions},
     )
@@ -370,54 +264,3 @@ def _pressure_warnings(model: UnitModel, result: SimResult) -> None:
                "cavitate, so results there are not physical (thesis sec. 6.1)")
         result.warnings.append(msg)
         warnings.warn(msg, stacklevel=3)
-
-
-def final_output_gradient(
-    model: UnitModel,
-    drive: Drive,
-    valves: str | Pattern | ValveSchedule,
-    output: str = "xc_um",
-    wrt: list[str] | tuple[str, ...] = ("valves.transition_time",),
-    params: dict[str, float] | None = None,
-    solver: SolverOptions | None = None,
-    freq: float | None = None,
-    transition_time: float | None = None,
-) -> tuple[float, dict[str, float]]:
-    """An output at the end of a run and its exact derivatives (the variational equations of
-    :mod:`pzh.sensitivity`, integrated by IDAS with the run).
-
-    ``wrt`` may name model parameters and the timing parameters of :data:`TIMING_PARAMS`. The
-    transition times move the ramp ends; the opening is continuous in time, so the
-    derivative needs no jump terms and is exact up to the integrator's tolerance.
-    """
-    from pzh.sensitivity import forward_sensitivities
-
-    freq = freq if freq is not None else drive.freq
-    schedule = make_schedule(valves, model.rig, freq, float(drive.t[-1]), transition_time)
-    solver = solver or SolverOptions()
-    wrt = list(wrt)
-    for n in wrt:
-        if n not in model.p_names and n not in TIMING_PARAMS:
-            raise InputError(f"unknown parameter {n!r}; model parameters are "
-                           f"{', '.join(model.p_names)}; timing: {', '.join(TIMING_PARAMS)}")
-    p = model.params(params)
-    values = dict(zip(model.p_names, map(float, p), strict=True))
-    values.update({n: timing_value(n, schedule.times) for n in wrt if n in TIMING_PARAMS})
-    tr = forward_sensitivities(model, drive, schedule, wrt, values,
-                               replace(solver, keep_algebraic=False))(
-        np.array([values[n] for n in wrt]))
-    # the output's own derivative at the end: through the states, the parameters and the
-    # inputs of the last interval (the valve flows eliminated)
-    U = ca.SX.sym("u", model.u.numel())
-    z = ca.substitute(model.z_explicit, model.u, U)
-    y = ca.substitute(model.outputs(model.t, model.x, model.z, U, model.p)[model.output(output)],
-                      model.z, z)
-    fy = ca.Function("y", [model.t, model.x, U, model.p],
-                     [y, ca.jacobian(y, model.x), ca.jacobian(y, model.p), ca.jacobian(y, U)])
-    val, yx, yp, yu = (np.asarray(a) for a in fy(tr.t[-1], tr.x[:, -1], tr.u_end, p))
-    dy = yx @ tr.dx[:, :, -1] + yu @ tr.du_end
-    grad = {}
-    for j, n in enumerate(wrt):
-        grad[n] = float(dy[0, j] + (yp[0, model.p_names.index(n)] if n in model.p_names
-                                    else 0.0))
-    return float(val.ravel()[0]), grad

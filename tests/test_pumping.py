@@ -10,7 +10,8 @@ from pzh.drives import triangular_charge
 from pzh.metrics import displacement_per_cycle, return_per_cycle
 from pzh.model import ModelOptions, build_model
 from pzh.rig import load_rig
-from pzh.simulate import TIGHT, SolverOptions, final_output_gradient, simulate
+from pzh.sensitivity import final_output_gradient
+from pzh.simulate import TIGHT, SolverOptions, simulate
 from pzh.twostage import simulate_two_stage
 from pzh.valves import PatternError
 
