@@ -80,7 +80,7 @@ def case(name, model, drive, valves, repeat, budget_s):
     t_pzh, res = best_of(lambda: simulate(model, drive, valves), repeat)
     err_pzh = np.abs(res.xc_um - ref).max()
     rows = [(f"pzh default: {res.solver}"[:44], t_pzh, err_pzh)]
-    if res.solver.startswith("modal"):
+    if res.method == "modal":
         rows.append(("  first call on a new model (see comment)", t_cold, err_pzh))
         t_idas, r_idas = best_of(lambda: simulate(model, drive, valves, solver=IDAS), 1)
         rows.append(("pzh IDAS (rtol 1e-5, BDF<=2)", t_idas, np.abs(r_idas.xc_um - ref).max()))

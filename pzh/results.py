@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pandas as pd
@@ -34,7 +35,11 @@ class SimResult:
     label: str = ""
     warnings: list[str] = field(default_factory=list)
     modes: list[tuple[float, float, str]] = field(default_factory=list)
-    solver: str = ""  # which integrator ran, e.g. "IDAS (BDF <= 2)" or "modal, 4 passes"
+    method: Literal["idas", "modal"] = "idas"
+    """Which integrator ran: IDAS, or the modal integrator (:mod:`pzh.modal`)."""
+    fallback: str = ""
+    """Why the modal integrator gave way to IDAS (``method = "auto"``), or empty."""
+    solver: str = ""  # the run described for people, e.g. "IDAS (BDF <= 2)", "modal, 4 passes"
     solver_stats: dict[str, float] = field(default_factory=dict)
     """The modal integrator's run: ``passes``, ``steps``, ``refinements``, ``error_estimate``
     (its estimated global error over the tolerances); empty for IDAS."""

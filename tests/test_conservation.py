@@ -95,7 +95,7 @@ def test_piston_does_not_creep_against_a_closed_volume(law, solver):
     r = simulate(m, triangular_charge(50.0, 6.5e-3, cycles=cycles), "one-sided-B",
                  solver=SolverOptions(method=solver))
     if solver == "modal":
-        assert r.solver.startswith("modal")
+        assert r.method == "modal"
     means = _cycle_means(r, 50.0, cycles)
     k = np.arange(5, cycles)
     slope = np.polyfit(k, means[5:], 1)[0]

@@ -30,7 +30,7 @@ def test_linear_unit_is_exact_on_a_coarse_grid(rig):
     d = triangular_charge(50.0, 6.5e-3, cycles=3, points_per_cycle=20)
     ref = simulate(m, d, "one-sided-B", solver=TIGHT)
     r = simulate(m, d, "one-sided-B", solver=MODAL)
-    assert r.solver.startswith("modal")
+    assert r.method == "modal"
     e_xc, e_all = _errors(r, ref)
     assert np.ptp(ref.xc_um) > 30  # a real stroke
     assert e_xc < 1e-5 and e_all < 1e-6
@@ -61,7 +61,7 @@ def test_default_rig_matches_tight_idas_better_than_idas_default(rig, valves):
     d = triangular_charge(50.0, 6.5e-3, cycles=4)
     ref = simulate(m, d, valves, solver=TIGHT)
     r = simulate(m, d, valves)  # auto: modal at a fixed valve state
-    assert r.solver.startswith("modal")
+    assert r.method == "modal"
     idas = simulate(m, d, valves, solver=IDAS)
     e_xc, e_all = _errors(r, ref)
     i_xc, i_all = _errors(idas, ref)
@@ -116,7 +116,7 @@ def test_strong_nonlinearity_falls_back_to_idas(rig):
     m = build_model(rig, ModelOptions(pumping=True))
     d = triangular_charge(50.0, 6.5e-3, cycles=2)
     r = simulate(m, d, "one-sided-B")
-    assert r.solver.startswith("IDAS (modal did not converge")
+    assert r.method == "idas" and r.fallback
     with pytest.raises(SimulationError, match="method='idas'"):
         simulate(m, d, "one-sided-B", solver=MODAL)
 
@@ -131,7 +131,7 @@ def test_tight_tolerances_use_idas(rig):
     m = build_model(rig)
     r = simulate(m, triangular_charge(50.0, 6.5e-3, cycles=1), "one-sided-B",
                  solver=SolverOptions(rtol=1e-8, atol=1e-8))
-    assert r.solver.startswith("IDAS")
+    assert r.method == "idas"
 
 
 def test_phi_functions_against_their_integrals():
@@ -241,7 +241,7 @@ def test_error_estimate_is_honest(rig, freq, valves):
         assert true > 0.5  # an error worth estimating
         assert run.error >= 0.5 * true, (h_max, run.error, true)
     r = simulate(m, d, valves)
-    assert r.solver.startswith("modal")
+    assert r.method == "modal"
     assert _wrms(r.x, ref, opts) <= 2 * modal.ModalOptions().error_factor
 
 
@@ -330,7 +330,7 @@ def test_fixed_point_holds_its_tolerance_with_more_lumps():
     ref = simulate(m, d, solver=TIGHT)
     r = simulate(m, d, solver=MODAL)
     # x_c's scale is 1 um: the tolerance on its fixed point is atol um
-    assert r.solver.startswith("modal")
+    assert r.method == "modal"
     assert np.abs(r.xc_um - ref.xc_um).max() < MODAL.atol
 
 
@@ -342,7 +342,7 @@ def test_a_first_mixed_pass_that_overshoots_does_not_end_the_iteration():
     measured by benchmarks/fixed_point.py (6.3e-4 um over 10 cycles, docs/numerics.md)."""
     m = build_model(load_rig(), ModelOptions(lump_factor=8))
     r = simulate(m, triangular_charge(50.0, 6.5e-3, cycles=50), solver=MODAL)
-    assert r.solver.startswith("modal"), r.solver
+    assert r.method == "modal", r.solver
     assert r.solver_stats["passes"] <= 8
 
 

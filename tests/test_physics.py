@@ -238,7 +238,7 @@ def test_default_solver_agrees_with_tight_reference(model):
     d = triangular_charge(50.0, 6.5e-3, cycles=2)
     fast = simulate(model, d)
     ref = simulate(model, d, solver=SolverOptions(rtol=1e-9, atol=1e-9, max_order=5))
-    assert fast.solver.startswith("modal")
+    assert fast.method == "modal"
     assert SolverOptions().atol == 1e-3 and np.ptp(ref.xc_um) > 30
     assert np.abs(fast.xc_um - ref.xc_um).max() < SolverOptions().atol
 
