@@ -18,7 +18,8 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
-from typing import Annotated, Any
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, TypeAdapter, ValidationError
 
@@ -28,6 +29,36 @@ from pzh.units import SI_UNIT, UnitError, parse_quantity
 
 class ParameterError(InputError):
     """A parameter value outside its physical range, of the wrong dimension, or not a number."""
+
+
+@dataclass(frozen=True)
+class DriveParameter:
+    """A nuisance parameter of the drive, which a fit estimates beside the physical ones:
+    one test's ``gain`` (on its charge, 1 +- its prior) or ``delay`` [s] (a shift against
+    the current's estimate), or the amplifier's ``lag`` [s] (its time constant, shared by
+    every test, so ``test`` is None). Its name in fit results and specs is :attr:`name`:
+    ``drive.gain[TEST]``, ``drive.delay[TEST]``, ``drive.lag``."""
+
+    kind: Literal["gain", "delay", "lag"]
+    test: str | None = None
+
+    @property
+    def name(self) -> str:
+        return "drive.lag" if self.kind == "lag" else f"drive.{self.kind}[{self.test}]"
+
+    @classmethod
+    def parse(cls, name: str) -> DriveParameter | None:
+        """The drive parameter named ``name``; None for any other parameter."""
+        if name == "drive.lag":
+            return cls("lag")
+        m = re.fullmatch(r"drive\.(gain|delay)\[(.+)\]", name)
+        return cls(m.group(1), m.group(2)) if m else None  # type: ignore[arg-type]
+
+
+def is_drive_parameter(name: str) -> bool:
+    """Whether ``name`` is a drive's nuisance parameter (:class:`DriveParameter`), not a
+    physical one."""
+    return DriveParameter.parse(name) is not None
 
 
 MAX_LOSS = 1e4
