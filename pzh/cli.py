@@ -10,6 +10,7 @@ Bad input ends in one line naming the file or key and the fix, and exit code 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import typing
@@ -171,8 +172,6 @@ MAX_RANGE = 10_000
 def _drive_from_args(args: argparse.Namespace, stack):
     """The triangular drive of ``--amplitude``: a charge p-p for a charge- or
     current-controlled stack (fig. 2.5), a voltage p-p for a voltage-controlled one."""
-    import dataclasses
-
     from pzh.drives import check_request, triangular_charge
 
     set_control = next((item for item in args.overrides
@@ -479,7 +478,7 @@ def _check_default_out(path: Path, flag: str = "--out", folder: bool = True) -> 
 def cmd_simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from pzh.metrics import displacement_per_cycle, return_per_cycle
+    from pzh.metrics import displacement_per_cycle, pumping_speed, return_per_cycle
     from pzh.model import ModelOptions, build_model
     from pzh.simulate import SolverOptions, simulate
     from pzh.twostage import simulate_two_stage
@@ -531,7 +530,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print("  displacement per cycle [um]: " + " ".join(f"{v:.2f}" for v in dx))
         print("  return per cycle [um]:       " + " ".join(f"{v:.2f}" for v in ret))
         if dx.size:
-            print(f"  speed (last cycle): {dx[-1] * args.freq / 1e3:.3f} mm/s")
+            print(f"  speed (last cycle): {pumping_speed(res.t, x, args.freq):.3f} mm/s")
     else:
         n = args.points_per_cycle
         last = x[-(n + 1):] if x.size > n else x
@@ -790,6 +789,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     from pzh.metrics import (
         displacement_per_cycle,
         harmonics,
+        pumping_speed,
         return_per_cycle,
     )
 
@@ -828,7 +828,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             print("    displacement per cycle [um]: " + " ".join(f"{v:.2f}" for v in d))
             print("    return per cycle [um]: " + " ".join(f"{v:.2f}" for v in r))
             if d.size:
-                print(f"    speed: {np.mean(d) * e.freq / 1e3:.4f} mm/s")
+                print(f"    speed (last cycle): {pumping_speed(e.t, x, e.freq):.4f} mm/s")
     if e.charge is not None:
         print(f"    charge: {e.charge.min() * 1e3:.3f} to {e.charge.max() * 1e3:.3f} mC")
     if "current" in e.raw and e.freq:
@@ -869,11 +869,11 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             print(f"  warning: {w.message}")
         row = pred.row
         print(f"  simulated on {rig.name} with the drive {pred.prepared.spec.drive!r} and the "
-              f"recorded commands: rms {row['rms_um']:.3g} um = "
-              f"{row['rms_um'] / row['noise_um']:.2f}x the noise ({row['noise_um']:.3g} um), "
-              f"offset {row['offset_um']:.3g} um")
-        if "table_5_1_5_2" in row:
-            table = pd.DataFrame([row["table_5_1_5_2"]])
+              f"recorded commands: rms {row.rms_um:.3g} um = "
+              f"{row.rms_um / row.noise_um:.2f}x the noise ({row.noise_um:.3g} um), "
+              f"offset {row.offset_um:.3g} um")
+        if row.table_5_1_5_2 is not None:
+            table = pd.DataFrame([dataclasses.asdict(row.table_5_1_5_2)])
             print("  tables 5.1/5.2 layout (simulated/measured - 1 in %):")
             with pd.option_context("display.width", 160):
                 print("    " + table.round(2).to_string(index=False).replace("\n", "\n    "))
@@ -933,37 +933,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     result = fit(spec, progress=not args.quiet, jobs=args.jobs, scheduler=args.scheduler)
     path = write_result(result, out)
     rep = write_report(path)
-    print(f"\n{result.status}: cost {result.cost:.6g} after {result.nfev} evaluations, "
-          f"{result.wall_s:.1f} s")
-    print(result.table())
-    for w in result.warnings:
-        print(f"warning: {w}")
-    if result.plausibility:
-        print("plausibility of the fitted set (each test simulated at the estimate):")
-    for w in result.plausibility:
-        print(f"  {w}")
-    if result.experiments:
-        print("fit quality (residual rms against the trace's noise level):")
-    for e in result.experiments:
-        print(f"  {e['name']:24s} rms {e['rms_um']:.3g} um = {e['rms_over_noise']:.2f}x the "
-              f"noise ({e['noise_um']:.3g} um), lag-1 autocorrelation {e['residual_lag1']:+.2f}")
-    if result.summaries:
-        print("tabulated tests (fitted against target, in standard deviations):")
-    for sm in result.summaries:
-        print(f"  {sm['name']:24s} " + ", ".join(
-            f"{tg['metric']} {tg['fitted']:.4g} vs {tg['value']:.4g} ({tg['z']:+.1f} sd)"
-            for tg in sm["targets"]))
-    if result.validation:
-        print("validation (simulated with the fitted parameters, not fitted):")
-    for v in result.validation:
-        if "rms_um" not in v:
-            continue  # could not be simulated: its warning is above
-        line = (f"  {v['name']:24s} rms {v['rms_um']:.3g} um = {v['rms_over_noise']:.2f}x the "
-                f"noise, drive gain {v['drive_gain']:.4g}")
-        if "dx_per_cycle_predicted_um" in v:
-            line += (f", {v['dx_per_cycle_predicted_um']:.2f} um/cycle predicted, "
-                     f"{v['dx_per_cycle_measured_um']:.2f} measured")
-        print(line)
+    print()
+    print(result.summary())
     print(f"wrote {path} and {rep}")
     return 0
 
@@ -1315,7 +1286,7 @@ def build_parser() -> argparse.ArgumentParser:
     ins.set_defaults(func=cmd_inspect)
 
     ft = sub.add_parser("fit", help="identify parameters from experiments (default: the "
-                                    "bundled case-II set)")
+                                    "bundled lab set, identification/lab.toml)")
     ft.add_argument("spec", nargs="?", default=None, help="fit specification (TOML)")
     ft.add_argument("--out", default=None, help="result folder (out/fit-NAME)")
     ft.add_argument("--multistart", type=_whole(0, MAX_MULTISTART, 8), default=None,

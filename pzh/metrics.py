@@ -5,6 +5,8 @@ All take plain arrays, so the same functions score a simulation and a lab file.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pandas as pd
 
@@ -93,11 +95,18 @@ def return_per_cycle(t: np.ndarray, x: np.ndarray, freq: float, direction: float
     return out
 
 
-def speed(t: np.ndarray, x: np.ndarray, freq: float, skip: int = 1) -> float:
-    """Mean pumping speed over the whole cycles after the first ``skip`` (units of x per s)."""
-    d = displacement_per_cycle(t, x, freq)
-    d = d[skip:] if d.size > skip else d
-    return float(np.mean(d) * freq)
+def pumping_speed(t: np.ndarray, x_um: np.ndarray, freq: float) -> float:
+    """The pumping speed [mm/s]: the net displacement of the last whole cycle
+    (:func:`displacement_per_cycle`, x in um) times the frequency; the start-up has passed
+    by then. The one speed pzh reports (``simulate``, ``inspect``, ``predict``, sweeps);
+    NaN without a whole cycle.
+
+    >>> t = np.arange(401) / 100.0; x = 5.0 * t + np.sin(2 * np.pi * t)  # 5 um a 1 s cycle
+    >>> round(pumping_speed(t, x, 1.0) * 1e3, 6)
+    5.0
+    """
+    d = displacement_per_cycle(t, x_um, freq)
+    return float(d[-1] * freq / 1e3) if d.size else math.nan
 
 
 def harmonics(t: np.ndarray, x: np.ndarray, freq: float, orders=(1, 2, 3, 5)) -> dict[int, float]:

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import warnings
@@ -28,8 +29,9 @@ from scipy.optimize import minimize
 
 from pzh.drives import triangular_charge
 from pzh.files import save_figure
-from pzh.metrics import displacement_per_cycle, return_per_cycle
+from pzh.metrics import displacement_per_cycle, pumping_speed, return_per_cycle
 from pzh.model import ModelOptions, UnitModel, build_model
+from pzh.parameters import is_drive_parameter
 from pzh.rig import Rig
 from pzh.simulate import SimulationError, simulate, stack_voltage_check
 from pzh.valves import (
@@ -60,7 +62,7 @@ def params_from_result(path: str | Path) -> dict[str, float]:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"{table}.{k} = {v!r} is not a finite number")
     # drive gains and lags belong to their experiments, not to a rig
-    estimates = {k: v for k, v in every.items() if not k.startswith("drive.")}
+    estimates = {k: v for k, v in every.items() if not is_drive_parameter(k)}
     both = sorted(set(fixed) & set(estimates))
     if both:
         raise ValueError(f"{both[0]} is both fixed and estimated")
@@ -103,7 +105,7 @@ def parameter_samples(path: str | Path, n: int, seed: int = 0) -> list[dict[str,
     fixed = {k: float(v) for k, v in doc.get("fixed", {}).items()}
     return [{**fixed, **{nme: float(math.exp(x) if lg else x)
                          for nme, x, lg in zip(names, row, logs, strict=True)
-                         if not nme.startswith("drive.")}}
+                         if not is_drive_parameter(nme)}}
             for row in draws]
 
 
@@ -127,10 +129,32 @@ def _cycle_integral(t: np.ndarray, y: np.ndarray, t0: float) -> float:
     return float(np.trapezoid(y[m], t[m]))
 
 
-NAN_POINT = {"dx_per_cycle_um": np.nan, "return_um": np.nan, "speed_mm_s": np.nan,
-             "overlap": np.nan, "max_voltage_V": np.nan, "max_current_A": np.nan,
-             "limits_exceeded": "", "electrical_energy_mJ": np.nan,
-             "hydraulic_work_mJ": np.nan, "efficiency": np.nan, "min_pressure_kPa": np.nan}
+@dataclass(frozen=True)
+class OperatingPoint:
+    """Steady pumping at one operating point (:func:`pumping_point`): the last simulated
+    cycle. Metrics are NaN, and ``status`` says why, where the valves cannot follow the
+    pattern or the integrator fails."""
+
+    pattern: str
+    freq_hz: float
+    overlap_free_limit_hz: float  # the highest frequency without valve overlap [Hz]
+    dx_per_cycle_um: float = math.nan  # the piston's net displacement a cycle [um]
+    return_um: float = math.nan  # its travel back within the cycle [um]
+    speed_mm_s: float = math.nan  # :func:`pzh.metrics.pumping_speed` [mm/s]
+    overlap: bool | float = math.nan  # the valves were both open at some time (NaN: failed)
+    # (the fields are named as the CSV columns of pzh predict, units included)
+    max_voltage_V: float = math.nan  # noqa: N815
+    max_current_A: float = math.nan  # noqa: N815
+    limits_exceeded: str = ""  # "voltage", "current" or both, comma-separated
+    electrical_energy_mJ: float = math.nan  # noqa: N815  (delivered while V I > 0)
+    hydraulic_work_mJ: float = math.nan  # noqa: N815  ((A_B p_B - A_A p_A) v_c a cycle)
+    efficiency: float = math.nan  # their ratio
+    min_pressure_kPa: float = math.nan  # noqa: N815  (the lowest node's, absolute)
+    status: str = "ok"
+
+    def row(self) -> dict[str, float | str | bool]:
+        """The point as a table row (a pandas DataFrame's, a sweep's)."""
+        return dataclasses.asdict(self)
 
 
 def pumping_point(
@@ -142,7 +166,7 @@ def pumping_point(
     amplitude: float = 6.5e-3,
     transition_time: float | None = None,
     load_force: float = 0.0,
-) -> dict[str, float | str | bool]:
+) -> OperatingPoint:
     """Steady pumping at one operating point; the last of ``cycles`` cycles is taken as steady.
 
     ``load_force`` [N] opposes the pumping direction (it sets ``load.force`` with the sign
@@ -164,9 +188,9 @@ def pumping_point(
     if load_force:
         model_params["load.force"] = sign * load_force
     t_nom = t_tr if t_tr is not None else rig.valves.transition_time
-    row: dict = {"pattern": pattern.name, "freq_hz": float(freq),
-                 "overlap_free_limit_hz": overlap_free_limit(pattern, t_nom)
-                 if pattern.is_pumping else np.nan}
+    where = dict(pattern=pattern.name, freq_hz=float(freq),
+                 overlap_free_limit_hz=overlap_free_limit(pattern, t_nom)
+                 if pattern.is_pumping else np.nan)
     model = pumping_model(rig)
     d = triangular_charge(float(freq), amplitude, cycles=cycles)
     try:
@@ -175,7 +199,7 @@ def pumping_point(
             warnings.simplefilter("ignore")
             r = simulate(model, d, valves=sched, params=model_params)
     except (PatternError, SimulationError) as exc:
-        return {**row, **NAN_POINT, "status": f"{type(exc).__name__}: {exc}"}
+        return OperatingPoint(**where, status=f"{type(exc).__name__}: {exc}")
     dx = displacement_per_cycle(r.t, r.xc_um, float(freq))[-1]
     ret = return_per_cycle(r.t, r.xc_um, float(freq), sign)[-1]
     t0 = float(r.t[-1]) - 1.0 / freq
@@ -186,13 +210,14 @@ def pumping_point(
     voltage_warning, _ = stack_voltage_check(rig.stack, np.asarray(V), level_known=False)
     exceeded = (["voltage"] if voltage_warning else []) + \
         (["current"] if imax > rig.stack.max_current else [])
-    return {**row, "dx_per_cycle_um": float(dx), "return_um": float(ret),
-            "speed_mm_s": float(dx * freq / 1e3),
-            "overlap": any(m == "overlap" for _, _, m in r.modes),
-            "max_voltage_V": vmax, "max_current_A": imax, "limits_exceeded": ",".join(exceeded),
-            "electrical_energy_mJ": e_in * 1e3, "hydraulic_work_mJ": w_h * 1e3,
-            "efficiency": w_h / e_in if e_in > 0 else np.nan,
-            "min_pressure_kPa": min(r.min_pressures().values()) / 1e3, "status": "ok"}
+    return OperatingPoint(
+        **where, dx_per_cycle_um=float(dx), return_um=float(ret),
+        speed_mm_s=pumping_speed(r.t, r.xc_um, float(freq)),
+        overlap=any(m == "overlap" for _, _, m in r.modes),
+        max_voltage_V=vmax, max_current_A=imax, limits_exceeded=",".join(exceeded),
+        electrical_energy_mJ=e_in * 1e3, hydraulic_work_mJ=w_h * 1e3,
+        efficiency=w_h / e_in if e_in > 0 else np.nan,
+        min_pressure_kPa=min(r.min_pressures().values()) / 1e3)
 
 
 def performance_curve(
@@ -209,7 +234,7 @@ def performance_curve(
     Frequencies the valves cannot follow (transition time over half a period) are listed
     with NaN.
     """
-    rows = [pumping_point(rig, pat, float(f), params, cycles, amplitude, transition_time)
+    rows = [pumping_point(rig, pat, float(f), params, cycles, amplitude, transition_time).row()
             for pat in patterns for f in freqs]
     return pd.DataFrame(rows)
 
@@ -293,7 +318,7 @@ def optimise_timing(
         phase, duty = float(x[0]) % 1.0, float(np.clip(x[1], 0.05, 0.5))
         pat = duty_pattern(phase, duty, direction)
         r = pumping_point(rig, pat, freq, params, cycles, amplitude, t_tr)
-        s = r["speed_mm_s"]
+        s = r.speed_mm_s
         s = 0.0 if not np.isfinite(s) else s * (1.0 if direction == "BA" else -1.0)
         seen.append({"phase": phase, "duty": duty, "speed_mm_s": s})
         return s
@@ -330,8 +355,8 @@ def force_curve(
     rows = []
     for F in forces:
         r = pumping_point(rig, pattern, freq, params, cycles, amplitude, load_force=float(F))
-        rows.append({"load_force_N": float(F), **r,
-                     "load_power_mW": float(F) * abs(r["speed_mm_s"])})
+        rows.append({"load_force_N": float(F), **r.row(),
+                     "load_power_mW": float(F) * abs(r.speed_mm_s)})
     return pd.DataFrame(rows)
 
 
@@ -373,7 +398,7 @@ def blocked_force(
 
     def margins(F: float) -> tuple[float, float]:
         r = pumping_point(rig, pattern, freq, params, cycles, amplitude, load_force=F)
-        return sign * r["dx_per_cycle_um"], (r["min_pressure_kPa"] * 1e3 - p_v) / (p_i - p_v)
+        return sign * r.dx_per_cycle_um, (r.min_pressure_kPa * 1e3 - p_v) / (p_i - p_v)
 
     dx0, pm0 = margins(0.0)
     if not (dx0 > 0 and pm0 > 0):
@@ -408,13 +433,19 @@ def blocked_force(
 
 
 def plot_performance(df: pd.DataFrame, path: str | Path) -> Path:
-    """Speed and displacement per cycle against frequency, one curve per pattern."""
+    """Speed and displacement per cycle against frequency, one curve per pattern, with the
+    2.5-97.5 % bands of :func:`performance_bands` shaded where the table has them."""
     from pzh.plots import subplots
 
     fig, (a, b) = subplots(2, 1, sharex=True, figsize=(8, 6))
+    banded = False
     for pat, g in df.groupby("pattern"):
-        a.plot(g.freq_hz, g.speed_mm_s, "o-", label=pat)
-        b.plot(g.freq_hz, g.dx_per_cycle_um, "o-", label=pat)
+        for ax, col in ((a, "speed_mm_s"), (b, "dx_per_cycle_um")):
+            ax.plot(g.freq_hz, g[col], "o-", label=pat)
+            if f"{col}_lo" in g:
+                ax.fill_between(g.freq_hz, g[f"{col}_lo"], g[f"{col}_hi"], alpha=0.25,
+                                color=ax.lines[-1].get_color(), lw=0)
+                banded = True
         lim = g.overlap_free_limit_hz.iloc[0]
         if g.freq_hz.min() <= lim <= g.freq_hz.max():
             a.axvline(lim, ls=":", color=a.lines[-1].get_color(), lw=1)
@@ -424,7 +455,9 @@ def plot_performance(df: pd.DataFrame, path: str | Path) -> Path:
     for ax in (a, b):
         ax.grid(True, alpha=0.3)
     a.legend(fontsize=8)
-    a.set_title("performance (dotted: overlap-free limit, table 5.3)", fontsize=10)
+    a.set_title("performance (dotted: overlap-free limit, table 5.3"
+                + ("; shaded: 95 % band from the fit's covariance)" if banded else ")"),
+                fontsize=10)
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     return Path(path)

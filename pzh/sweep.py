@@ -442,8 +442,9 @@ def run_case(spec: SweepSpec, case: dict[str, Any]) -> dict[str, Any]:
                                       for k, v in overrides.items())))
     res = pumping_point(rig, case["pattern"], case["freq_hz"], params, spec.cycles,
                         values.get("amplitude", spec.amplitude))
-    row = {**case, **{o: res[o] for o in spec.outputs}, "overlap": res["overlap"],
-           "limits_exceeded": res["limits_exceeded"], "status": res["status"],
+    got = res.row()
+    row = {**case, **{o: got[o] for o in spec.outputs}, "overlap": res.overlap,
+           "limits_exceeded": res.limits_exceeded, "status": res.status,
            "seconds": time.perf_counter() - t0, "worker": os.getpid()}
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
             for k, v in row.items()}

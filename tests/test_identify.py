@@ -167,7 +167,7 @@ def test_the_default_fit_raises_no_shape_warning_at_its_estimate():
     spec.free = [replace(p, guess=est[p.name]) if p.name in est else p for p in spec.free]
     spec.max_nfev, spec.validation = 1, []
     r = fit(spec, progress=False, jobs=2)
-    assert max(e["rms_over_noise"] for e in r.experiments) < 1.5
+    assert max(e.rms_over_noise for e in r.experiments) < 1.5
     shape = [w for w in r.warnings if "correlated" in w or "periodic residual" in w]
     assert not shape, shape
 
@@ -356,13 +356,14 @@ max_nfev = 15
 profile = 2
 """)
     r = fit(load_spec(tmp_path / "spec.toml"), progress=False, jobs=1)
-    assert set(r.profile) == {"air.pipe_B", "air.cylinder"}
-    for n, pr in r.profile.items():
-        (a, b), (c, d) = pr["interval95"], pr["gauss_newton95"]
+    assert {pr.name for pr in r.profile} == {"air.pipe_B", "air.cylinder"}
+    for pr in r.profile:
+        n = pr.name
+        (a, b), (c, d) = pr.interval95, pr.gauss_newton95
         assert a < r.estimate[n] < b
-        dc = np.array(pr["delta_cost"])
-        assert dc.min() > -1e-3 * pr["threshold"]
-        inner, outer = dc[[1, 3]] / pr["threshold"], dc[[0, 4]] / pr["threshold"]
+        dc = np.array(pr.delta_cost)
+        assert dc.min() > -1e-3 * pr.threshold
+        inner, outer = dc[[1, 3]] / pr.threshold, dc[[0, 4]] / pr.threshold
         assert np.all(outer > 1.0), outer
         if n == "air.pipe_B":
             width = d - c
@@ -417,7 +418,7 @@ def test_a_fit_says_when_the_model_does_not_explain_the_data(tmp_path, mass, war
                  + fixed)
     r = fit(load_spec(f), progress=False)
     lof = [w for w in r.warnings if "do not explain" in w]
-    ratio = r.experiments[0]["rms_over_noise"]
+    ratio = r.experiments[0].rms_over_noise
     shape = [w for w in r.warnings if "correlated from sample to sample" in w]
     if warned == "size":
         assert ratio > 1.5 and len(lof) == 1 and "osc50" in lof[0]
@@ -448,11 +449,11 @@ def test_validation_experiments_are_predicted_not_fitted(tmp_path):
                                            "drive.delay[oB]"]  # not oA's
     r = fit(spec, progress=False)
     (v,) = r.validation
-    assert v["name"] == "oA" and v["kind"] == "oscillation"
-    assert v["rms_over_noise"] < 1.5 and not any("validation" in w for w in r.warnings)
+    assert v.name == "oA" and v.kind == "oscillation"
+    assert v.rms_over_noise < 1.5 and not any("validation" in w for w in r.warnings)
     # the gain takes up the drive's error and what the fitted air does to this test's stroke
-    assert abs(v["drive_gain"] - 1) < 0.05 and v["drive_gain_se"] > 0
-    assert abs(v["table_5_1_5_2"]["fund_pct"]) < 1.0  # the fundamental within 1 %
+    assert abs(v.drive_gain - 1) < 0.05 and v.drive_gain_se > 0
+    assert abs(v.table_5_1_5_2.fund_pct) < 1.0  # the fundamental within 1 %
     out = tmp_path / "out"
     assert "## Validation" in write_report(write_result(r, out)).read_text()
 
@@ -629,7 +630,7 @@ max_nfev = 30
     for n in ("valves.transition_time", "fluid.viscosity"):
         assert abs(r.estimate[n] / truth[n] - 1) < 0.05, (n, r.estimate[n], truth[n])
     (v,) = r.validation
-    assert v["rms_over_noise"] < 2.0, v
+    assert v.rms_over_noise < 2.0, v
 
 
 def test_a_recorded_stack_voltage_drives_a_voltage_controlled_stack(tmp_path):
@@ -673,7 +674,7 @@ max_nfev = 20
     r = fit(spec, progress=False, jobs=2)
     for n, v in truth.items():
         assert abs(r.estimate[n] / v - 1) < 0.02, (n, r.estimate[n])
-    assert all(e["drive"]["source"] == "voltage" for e in r.experiments)
+    assert all(e.drive.source == "voltage" for e in r.experiments)
 
 
 def test_a_low_frequency_pumping_tests_transition_time_interval_covers_the_truth(tmp_path):

@@ -356,16 +356,18 @@ def test_a_junction_with_one_connection_is_refused():
     assert "paths.A: junction 'junction_a' has one connection" in str(err.value)
 
 
-def test_implausible_against_the_rig_is_a_warning(tmp_path):
-    """A current in mA declared as A: a charge 1000 times what the stack holds; a declared
-    frequency the header and the current's spectrum contradict."""
+def test_implausible_against_the_rig_is_refused_or_warned(tmp_path):
+    """A current in mA declared as A (a charge 1000 times what the stack holds) is refused,
+    naming the unit that fits; a declared frequency the header and the current's spectrum
+    contradict is a warning."""
+
     (tmp_path / "f.csv").write_bytes(BASE.with_suffix(".csv").read_bytes())
     f = _description(tmp_path, "f.csv")
     text = f.read_text()
     f.write_text(text.replace('column = "current_mA", unit = "mA"',
                               'column = "current_mA", unit = "A"'))
-    e = load_experiment(f)
-    assert any("times what the stack holds" in w and "unit" in w for w in e.warnings)
+    with pytest.raises(ExperimentError, match=r'set columns\.current\.unit = "mA"'):
+        load_experiment(f)
     f.write_text(text.replace('frequency = "30 Hz"', 'frequency = "20 Hz"'))
     e = load_experiment(f)
     assert any("header says frequency_Hz: 30" in w for w in e.warnings)

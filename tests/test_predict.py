@@ -86,26 +86,26 @@ def test_load_work_balances_the_pressure_work_and_the_blocked_force():
     rig = load_rig()
     for F in (100.0, 200.0):
         r = pumping_point(rig, "offset25-BA", 3.0, cycles=3, load_force=F)
-        assert r["hydraulic_work_mJ"] == pytest.approx(F * r["dx_per_cycle_um"] * 1e-3,
+        assert r.hydraulic_work_mJ == pytest.approx(F * r.dx_per_cycle_um * 1e-3,
                                                        rel=5e-3)
-        assert 0 < r["efficiency"] < 0.05  # the stack's reactive energy is not recovered
+        assert 0 < r.efficiency < 0.05  # the stack's reactive energy is not recovered
     lim = blocked_force(rig, "offset25-BA", 3.0, cycles=3)
     from pzh.network import build_network
 
     A = build_network(rig).piston_area("cylinder.B")
     assert 100.0 < lim.force < 2 * rig.fluid.fill_pressure * A  # closed unit: p_i bounds it
     ok = pumping_point(rig, "offset25-BA", 3.0, cycles=3, load_force=lim.force)
-    assert 0 < ok["dx_per_cycle_um"] < lim.dx_free_um
-    assert ok["min_pressure_kPa"] * 1e3 > rig.fluid.vapour_pressure
+    assert 0 < ok.dx_per_cycle_um < lim.dx_free_um
+    assert ok.min_pressure_kPa * 1e3 > rig.fluid.vapour_pressure
     bad = pumping_point(rig, "offset25-BA", 3.0, cycles=3,
                         load_force=lim.force + lim.resolution)
     assert 0 < lim.resolution < 1.0
-    assert (bad["dx_per_cycle_um"] <= 0 if lim.limited_by == "stall"
-            else bad["min_pressure_kPa"] * 1e3 <= rig.fluid.vapour_pressure)
+    assert (bad.dx_per_cycle_um <= 0 if lim.limited_by == "stall"
+            else bad.min_pressure_kPa * 1e3 <= rig.fluid.vapour_pressure)
     # AB pumps the other way: the same load magnitude opposes it
     ab = pumping_point(rig, "offset25-AB", 3.0, cycles=3, load_force=150.0)
     ab0 = pumping_point(rig, "offset25-AB", 3.0, cycles=3)
-    assert ab0["dx_per_cycle_um"] < ab["dx_per_cycle_um"] < 0
+    assert ab0.dx_per_cycle_um < ab.dx_per_cycle_um < 0
 
 
 def test_timing_optimiser_beats_the_thesis_patterns():
@@ -124,26 +124,26 @@ def test_timing_optimiser_beats_the_thesis_patterns():
     assert (0.0, 0.5) in seen  # onset50 is on the grid
     probes = [(0.2, 0.25), (0.04, 0.46), (0.96, 0.46), (0.15, 0.1), (0.23, 0.07)]
     assert not seen & set(probes)
-    speed = {pq: pumping_point(rig, duty_pattern(*pq), 5.0, cycles=3)["speed_mm_s"]
+    speed = {pq: pumping_point(rig, duty_pattern(*pq), 5.0, cycles=3).speed_mm_s
              for pq in probes}
-    offset25 = pumping_point(rig, "offset25-BA", 5.0, cycles=3)["speed_mm_s"]
+    offset25 = pumping_point(rig, "offset25-BA", 5.0, cycles=3).speed_mm_s
     assert offset25 == pytest.approx(speed[(0.2, 0.25)], rel=1e-6)  # the family holds it
-    onset50 = pumping_point(rig, "onset50-BA", 5.0, cycles=3)["speed_mm_s"]
+    onset50 = pumping_point(rig, "onset50-BA", 5.0, cycles=3).speed_mm_s
     on_grid = opt.table[(opt.table.phase == 0.0) & (opt.table.duty == 0.5)].speed_mm_s
     assert on_grid.iloc[0] == pytest.approx(onset50, rel=1e-6)  # and onset50
     assert all(v > 0 for v in speed.values())  # all pump towards side A
     assert max(speed.values()) <= 1.01 * opt.speed_mm_s, (speed, opt.speed_mm_s)
     assert opt.speed_mm_s > 2 * offset25 and opt.speed_mm_s > 1.5 * onset50
-    again = pumping_point(rig, opt.pattern, 5.0, cycles=3)["speed_mm_s"]
+    again = pumping_point(rig, opt.pattern, 5.0, cycles=3).speed_mm_s
     assert again == pytest.approx(opt.speed_mm_s, rel=1e-3)
 
 
 def test_amplifier_limits_are_flagged():
     rig = load_rig()
     r = pumping_point_at(rig, 3e-3)
-    assert r["limits_exceeded"] == ""
+    assert r.limits_exceeded == ""
     hot = pumping_point_at(rig, 7e-3)  # 7 mC on 39 uF is ~180 V > 150 V
-    assert "voltage" in hot["limits_exceeded"] and hot["max_voltage_V"] > 150
+    assert "voltage" in hot.limits_exceeded and hot.max_voltage_V > 150
 
 
 def pumping_point_at(rig, amplitude):

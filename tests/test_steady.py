@@ -230,10 +230,10 @@ def test_inspect_simulates_a_steady_recording_as_the_fit_does(tmp_path):
     truth = None  # the recording was made at the rig's own values
     steady = predict_test(load_experiment(paths["toml"]), load_rig(), truth)
     assert steady.prepared.steady is not None
-    assert steady.row["rms_um"] < 1.2 * steady.row["noise_um"]
+    assert steady.row.rms_um < 1.2 * steady.row.noise_um
     text = paths["toml"].read_text().replace('frequency = "50 Hz"',
                                              'frequency = "50 Hz"\nsteady = false')
     paths["toml"].write_text(text)
     rest = predict_test(load_experiment(paths["toml"]), load_rig(), truth)
     assert rest.prepared.steady is None
-    assert rest.row["rms_um"] > steady.row["rms_um"]
+    assert rest.row.rms_um > steady.row.rms_um

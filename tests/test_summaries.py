@@ -85,7 +85,7 @@ targets."h3/h1" = {{ value = {h[3] / h[1]:.6g}, sd = "5 %" }}
         assert abs(res.estimate[n] / v - 1) < 0.1, (n, res.estimate[n])
         lo, hi = res.interval95[n]
         assert lo < v < hi, (n, lo, hi)
-    assert all(abs(tg["z"]) < 2 for sm in res.summaries for tg in sm["targets"])
+    assert all(abs(tg.z) < 2 for sm in res.summaries for tg in sm.targets)
 
 
 def test_a_resonance_placed_on_a_harmonic_is_flagged(tmp_path):

@@ -51,7 +51,7 @@ def test_grid_cases_are_the_product_and_each_row_is_pumping_point(tmp_path):
     for _, row in run.table.iterrows():
         ref = pumping_point(rig, "offset25-BA", 3.0, {"air.cylinder": row["air.cylinder"]},
                             cycles=2, transition_time=row["valves.transition_time"])
-        assert row.speed_mm_s == pytest.approx(ref["speed_mm_s"], rel=1e-12)
+        assert row.speed_mm_s == pytest.approx(ref.speed_mm_s, rel=1e-12)
     # faster valves pump more per cycle at 3 Hz (less of the window spent opening)
     t = run.table
     for air in (0.002, 0.02):

@@ -126,8 +126,8 @@ def run(name: str, out: Path, truths: dict, jobs: int) -> dict:
         row[n] = res.estimate[n] / truth[n] - 1
         inside += lo <= truth[n] <= hi
     row["inside"] = f"{inside}/{len(FREE)}"
-    row["rms/noise"] = [round(e["rms_over_noise"], 2) for e in res.experiments]
-    row["held_out"] = res.validation[0].get("rms_over_noise") if res.validation else None
+    row["rms/noise"] = [round(e.rms_over_noise, 2) for e in res.experiments]
+    row["held_out"] = getattr(res.validation[0], "rms_over_noise", None) if res.validation else None
     row["warnings"] = res.warnings
     drives = []
     for e in res.experiments:

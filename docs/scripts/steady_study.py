@@ -90,7 +90,7 @@ def fit_one(folder: Path, steady: str, out: Path) -> dict:
         rows[n] = {"estimate": r.estimate[n], "se": r.std_error[n],
                    "inside": bool(lo <= truth[n] <= hi)}
     return {"wall_s": r.wall_s, "evaluations": r.nfev, "status": r.status,
-            "validation_rms_over_noise": [v["rms_over_noise"] for v in r.validation],
+            "validation_rms_over_noise": [getattr(v, "rms_over_noise", None) for v in r.validation],
             "parameters": rows}
 
 

@@ -19,6 +19,7 @@ from pzh.amplifier import estimate_square_drive
 from pzh.conditioning import square_current_charge
 from pzh.drives import AmplifierDrive, Drive
 from pzh.identify import summaries
+from pzh.identify.records import Comparison, HarmonicTable
 from pzh.identify.spec import (
     LAG_NAME,
     ExperimentSpec,
@@ -32,6 +33,7 @@ from pzh.identify.summaries import SummaryTest
 from pzh.io import Experiment, load_experiment
 from pzh.metrics import comparison_table, noise_level
 from pzh.model import ModelOptions, UnitModel, build_model
+from pzh.parameters import DriveParameter
 from pzh.results import SimResult
 from pzh.rig import Rig, load_rig
 from pzh.sensitivity import forward_sensitivities
@@ -388,7 +390,7 @@ def modal_sensitivities(model: UnitModel, pe: PreparedExperiment, free: list[str
             y, plan = trace(v)
             J = np.zeros((y.size, len(free)))
             for j, n in enumerate(free):
-                if n.startswith("drive.delay[") or n == LAG_NAME:
+                if getattr(DriveParameter.parse(n), "kind", None) in ("delay", "lag"):
                     h = DRIVE_TIME_STEP  # times of the drive: a fixed step in seconds
                 else:
                     h = FD_STEP * (abs(v[n]) or 1.0)
@@ -479,22 +481,23 @@ def _evaluate_experiment(exps, models, i: int, names: list[str], vals: dict[str,
     return np.asarray(y).ravel(), np.asarray(J)
 
 
-def compare(pe: PreparedExperiment, y: np.ndarray) -> tuple[dict, np.ndarray]:
+def compare(pe: PreparedExperiment, y: np.ndarray) -> tuple[Comparison, np.ndarray]:
     """A simulated trace against its experiment, the displacement offset removed as in the
-    fit: the row every report shows (the experiment and its file, noise, offset, rms, NRMSE,
-    and the table 5.1/5.2 comparison for an oscillation test) and the shifted trace."""
+    fit: the comparison every report shows (the experiment and its file, noise, offset, rms,
+    NRMSE, and the table 5.1/5.2 figures for an oscillation test) and the shifted trace."""
     off = float(np.mean((pe.y - y)[pe.sel]))
     ysim = y + off
     rms = float(np.sqrt(np.mean(((ysim - pe.y)[pe.sel]) ** 2)))
-    row = {"name": pe.exp.name, "file": str(pe.exp.csv), "sha256": pe.exp.sha256,
-           "kind": pe.exp.kind, "freq_hz": pe.exp.freq, "samples": int(pe.sel.sum()),
-           "noise_um": pe.sigma, "offset_um": off, "rms_um": rms,
-           "nrmse": rms / max(float(np.ptp(pe.y[pe.sel])), 1e-12)}
+    table = None
     if pe.exp.kind == "oscillation":
         tab = comparison_table([dict(freq=pe.exp.freq, t_meas=pe.t, x_meas=pe.y,
                                      t_sim=pe.t, x_sim=ysim)])
-        row["table_5_1_5_2"] = {k: float(v) for k, v in tab.iloc[0].items()}
-    return row, ysim
+        table = HarmonicTable(**{k: float(v) for k, v in tab.iloc[0].items()})
+    return Comparison(name=pe.exp.name, file=str(pe.exp.csv), sha256=pe.exp.sha256,
+                      kind=pe.exp.kind, freq_hz=pe.exp.freq, samples=int(pe.sel.sum()),
+                      noise_um=pe.sigma, offset_um=off, rms_um=rms,
+                      nrmse=rms / max(float(np.ptp(pe.y[pe.sel])), 1e-12),
+                      table_5_1_5_2=table), ysim
 
 
 @dataclass
@@ -502,7 +505,7 @@ class TestPrediction:
     """A recorded test simulated as a fit sees it (:func:`predict_test`)."""
 
     prepared: PreparedExperiment
-    row: dict  # :func:`compare`'s row: noise, offset, rms, NRMSE, the table 5.1/5.2 figures
+    row: Comparison  # :func:`compare`'s: noise, offset, rms, NRMSE, the table 5.1/5.2 figures
     simulated: np.ndarray  # x_c [um] at the test's samples, offset removed
     result: SimResult
 

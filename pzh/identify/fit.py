@@ -8,7 +8,7 @@ import contextlib
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -26,9 +26,21 @@ from pzh.identify.experiments import (
     prepare,
 )
 from pzh.identify.plausibility import plausibility
+from pzh.identify.records import (
+    DriveRecord,
+    ExperimentRecord,
+    FitSummary,
+    ProfileRecord,
+    SummaryRecord,
+    TargetRecord,
+    TraceRecord,
+    ValidationFailure,
+    ValidationRecord,
+)
 from pzh.identify.spec import LAG_NAME, FitSpec, drive_gain_name
 from pzh.io import load_experiment
 from pzh.metrics import displacement_per_cycle
+from pzh.parameters import DriveParameter, is_drive_parameter
 from pzh.simulate import SolverOptions
 from pzh.valves import TIMING_PARAMS
 
@@ -178,26 +190,38 @@ class FitResult:
     nfev: int
     wall_s: float
     status: str
-    experiments: list[dict]
-    traces: list[dict]
-    profile: dict[str, dict] = field(default_factory=dict)
-    validation: list[dict] = field(default_factory=list)
-    summaries: list[dict] = field(default_factory=list)
+    experiments: list[ExperimentRecord]
+    """Per fitted experiment at the estimate: the comparison with its record, the residual
+    against the noise, and where its drive came from."""
+    traces: list[TraceRecord]
+    """Per fitted experiment: measured and fitted x_c on the fit's grid."""
+    profile: list[ProfileRecord] = field(default_factory=list)
+    """The profile likelihood of the ``solver.profile`` worst-determined parameters."""
+    validation: list[ValidationRecord | ValidationFailure] = field(default_factory=list)
+    """Per ``[[validation]]`` experiment: its prediction with the fitted parameters."""
+    summaries: list[SummaryRecord] = field(default_factory=list)
     """Per tabulated test: every target with its value, sd, the fitted metric and z."""
     plausibility: list[str] = field(default_factory=list)
     """What is unphysical or suspect at the estimate (:mod:`pzh.identify.plausibility`)."""
 
+    def summary_record(self) -> FitSummary:
+        """The summary as a record (what :meth:`summary` prints)."""
+        return FitSummary(
+            self.status, self.cost, self.nfev, self.wall_s, tuple(self.names),
+            tuple(self.estimate[n] for n in self.names),
+            tuple(self.std_error[n] for n in self.names),
+            tuple(tuple(self.interval95[n]) for n in self.names), tuple(self.profile),
+            tuple(self.warnings), tuple(self.plausibility), tuple(self.experiments),
+            tuple(self.summaries), tuple(self.validation))
+
+    def summary(self) -> str:
+        """What ``pzh fit`` prints at its end and the report opens with
+        (:class:`~pzh.identify.records.FitSummary`)."""
+        return self.summary_record().text()
+
     def table(self) -> str:
-        lines = [f"{'parameter':28s} {'estimate':>12s} {'std error':>11s} "
-                 f"{'95 % interval':>27s}"]
-        for n in self.names:
-            lo, hi = self.interval95[n]
-            lines.append(f"{n:28s} {self.estimate[n]:12.5g} {self.std_error[n]:11.3g} "
-                         f"[{lo:11.5g}, {hi:11.5g}]")
-        for n, pr in self.profile.items():
-            lo, hi = pr["interval95"]
-            lines.append(f"{n:28s} profile likelihood 95 %:  [{lo:11.5g}, {hi:11.5g}]")
-        return "\n".join(lines)
+        """The parameter table alone: estimate, standard error, 95 % interval."""
+        return self.summary_record().table()
 
 
 class _BudgetError(Exception):
@@ -403,12 +427,12 @@ def fit(spec: FitSpec, solver: SolverOptions | None = None, progress: bool = Tru
                             time.perf_counter() - t_start, status)
         if staged is not None:
             spec.notes.append(staged[2])
-        physical = {k: v for k, v in result.estimate.items() if not k.startswith("drive.")}
+        physical = {k: v for k, v in result.estimate.items() if not is_drive_parameter(k)}
         result.plausibility = plausibility(exps, _models(spec, exps),
                                            {**spec.fixed, **physical}, solver)
         if spec.validation:
             result.validation = validate(spec, result.estimate, solver)
-            result.warnings += [v["warning"] for v in result.validation if v.get("warning")]
+            result.warnings += [v.warning for v in result.validation if v.warning]
             result.wall_s = time.perf_counter() - t_start
         if spec.profile > 0 and not status.startswith(("interrupted", "stopped at the time")):
             objective.bounds = None  # the profiles' re-fits run to their own tolerances
@@ -454,8 +478,8 @@ def _staged_start(spec: FitSpec, exps: list[PreparedExperiment], simulate_all: _
         return None
     own = {n for i in fixed for n in drive_names(exps[i]).values()}
     keep = [k for k, p in enumerate(spec.free) if p.name not in TIMING_PARAMS and
-            (not p.name.startswith("drive.") or p.name in own)]
-    if not any(not spec.free[k].name.startswith("drive.") for k in keep):
+            (not is_drive_parameter(p.name) or p.name in own)]
+    if not any(not is_drive_parameter(spec.free[k].name) for k in keep):
         return None
     sub = replace(spec, free=[spec.free[k] for k in keep],
                   fixed={**spec.fixed, **{p.name: p.from_phi(x) for p, x
@@ -474,14 +498,14 @@ def _staged_start(spec: FitSpec, exps: list[PreparedExperiment], simulate_all: _
     phi = np.array(phi0, dtype=float)
     phi[keep] = objective.best_phi
     names = ", ".join(sub.free[k].name for k in range(len(keep))
-                      if not sub.free[k].name.startswith("drive."))
+                      if not is_drive_parameter(sub.free[k].name))
     return phi, objective.nfev, (
         f"staged start: the {len(fixed)} fixed-valve tests fitted first ({names} and their "
         f"drives, {objective.nfev} evaluations of those tests), the whole fit started there")
 
 
 def validate(spec: FitSpec, estimate: dict[str, float],
-             solver: SolverOptions | None = None) -> list[dict]:
+             solver: SolverOptions | None = None) -> list[ValidationRecord | ValidationFailure]:
     """Simulate the ``[[validation]]`` experiments with the fitted parameters (not fitted;
     a drive from a noisy current has its gain fitted, :func:`_validation_gain`): per
     experiment the residual rms over its noise (the displacement offset removed, as in
@@ -489,36 +513,39 @@ def validate(spec: FitSpec, estimate: dict[str, float],
     peak-to-peak (oscillation). A residual over twice the noise is a warning."""
     solver = solver or SolverOptions()
     vals = dict(spec.fixed)
-    vals.update({k: v for k, v in estimate.items() if not k.startswith("drive.gain[")})
+    vals.update({k: v for k, v in estimate.items()
+                 if getattr(DriveParameter.parse(k), "kind", None) != "gain"})
     vexps = [prepare(load_experiment(e.path), e) for e in spec.validation]
     models = _models(spec, vexps)
-    out = []
+    out: list[ValidationRecord | ValidationFailure] = []
     for i, pe in enumerate(vexps):
         try:
             gain, g, g_se, y = _validation_gain(vexps, models, i, vals, solver)
         except RuntimeError as exc:  # the fit stands; say what could not be predicted
-            out.append({"name": pe.exp.name, "kind": pe.exp.kind, "freq_hz": pe.exp.freq,
-                        "warning": f"validation {pe.exp.name} could not be simulated "
-                                   f"({str(exc).splitlines()[-1][:200]})"})
+            out.append(ValidationFailure(pe.exp.name, pe.exp.kind, pe.exp.freq,
+                                         f"validation {pe.exp.name} could not be simulated "
+                                         f"({str(exc).splitlines()[-1][:200]})"))
             continue
-        row, ysim = compare(pe, y)
-        rms = row["rms_um"]
-        row.update({"rms_over_noise": rms / pe.sigma, "drive": pe.spec.drive,
-                    "drive_gain": g, "drive_gain_se": g_se, "t": pe.t.tolist(),
-                    "measured": pe.y.tolist(), "predicted": ysim.tolist()})
+        cmp, ysim = compare(pe, y)
+        rms = cmp.rms_um
         if pe.exp.kind == "pumping":
-            row["dx_per_cycle_measured_um"] = float(np.mean(
-                displacement_per_cycle(pe.t, pe.y, pe.exp.freq)[1:]))
-            row["dx_per_cycle_predicted_um"] = float(np.mean(
-                displacement_per_cycle(pe.t, ysim, pe.exp.freq)[1:]))
+            meas, pred = (float(np.mean(displacement_per_cycle(pe.t, v, pe.exp.freq)[1:]))
+                          for v in (pe.y, ysim))
         else:
-            row["pp_measured_um"] = row["table_5_1_5_2"]["pp_measured"]
-            row["pp_predicted_um"] = row["table_5_1_5_2"]["pp_simulated"]
-        if rms > 2 * pe.sigma:
-            row["warning"] = (f"validation {pe.exp.name} is predicted {rms / pe.sigma:.1f}x "
-                              "its noise: the identified model does not carry over to it")
-        out.append(row)
+            meas, pred = cmp.table_5_1_5_2.pp_measured, cmp.table_5_1_5_2.pp_simulated
+        warning = (f"validation {pe.exp.name} is predicted {rms / pe.sigma:.1f}x its noise: "
+                   "the identified model does not carry over to it"
+                   if rms > 2 * pe.sigma else None)
+        out.append(ValidationRecord(
+            **_fields_of(cmp), rms_over_noise=rms / pe.sigma, drive=pe.spec.drive,
+            drive_gain=g, drive_gain_se=g_se, measured_um=meas, predicted_um=pred,
+            warning=warning, t=pe.t, measured=pe.y, predicted=ysim))
     return out
+
+
+def _fields_of(record: Any) -> dict[str, Any]:
+    """A record's fields by name, nested records kept (unlike ``asdict``)."""
+    return {f.name: getattr(record, f.name) for f in fields(record)}
 
 
 def _validation_gain(vexps, models, i: int, vals: dict[str, float], solver: SolverOptions
@@ -551,7 +578,7 @@ def _validation_gain(vexps, models, i: int, vals: dict[str, float], solver: Solv
 
 def _profiles(spec: FitSpec, result: FitResult, phi: np.ndarray, n_res: int,
               evaluate: _Objective, lo: np.ndarray, hi: np.ndarray, progress: bool
-              ) -> dict[str, dict]:
+              ) -> list[ProfileRecord]:
     """Profile likelihood of the ``spec.profile`` worst-determined parameters.
 
     Each is fixed at 0.8 and 1.6 times its Gauss-Newton 95 % half-width either side of the
@@ -568,7 +595,7 @@ def _profiles(spec: FitSpec, result: FitResult, phi: np.ndarray, n_res: int,
                        if f.transform == "log" else result.std_error[f.name]
                        for f in spec.free])
     order = [int(i) for i in np.argsort(-se_phi)[:spec.profile]]
-    out = {}
+    out: list[ProfileRecord] = []
     for k in order:
         fp = spec.free[k]
         others = [j for j in range(p) if j != k]
@@ -613,11 +640,9 @@ def _profiles(spec: FitSpec, result: FitResult, phi: np.ndarray, n_res: int,
         lo_v, hi_v = (fp.from_phi(min(max(phi[k] + e, -700.0), 700.0)) if np.isfinite(e)
                       else (0.0 if e < 0 and fp.transform == "log" else
                             float(np.sign(e) * np.inf)) for e in ends)
-        out[fp.name] = {"interval95": [lo_v, hi_v],
-                        "gauss_newton95": list(result.interval95[fp.name]),
-                        "values": [fp.from_phi(phi[k] + x) for x in d],
-                        "delta_cost": c.tolist(), "threshold": target,
-                        "at_bound": bool(bounds_hit)}
+        out.append(ProfileRecord(fp.name, (lo_v, hi_v), tuple(result.interval95[fp.name]),
+                                 tuple(fp.from_phi(phi[k] + x) for x in d),
+                                 tuple(c.tolist()), target, bool(bounds_hit)))
     return out
 
 
@@ -764,7 +789,7 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
                            min(v + 1.96 * se_phi[i], fp.upper))
     # what the data alone can separate: the data rows and the physical parameters (a drive
     # gain is held by its prior by design, and prior rows would set the scale)
-    phys = [j for j, nm in enumerate(names) if not nm.startswith("drive.")]
+    phys = [j for j, nm in enumerate(names) if not is_drive_parameter(nm)]
     n_data = sum(_rows(pe) for pe in exps)
     _, S, Vt = np.linalg.svd(J[:n_data][:, phys], full_matrices=False)
     if S.size and S[-1] < 1e-3 * S[0]:
@@ -787,32 +812,29 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
         if abs(phi[i] - spec.free[i].to_phi(spec.free[i].lower)) < 1e-6 or \
                 abs(phi[i] - spec.free[i].to_phi(spec.free[i].upper)) < 1e-6:
             warn.append(f"{nme} is at a bound ({est[nme]:.4g}); its interval is not valid")
-        elif spec.free[i].transform == "linear" and not nme.startswith("drive.") and (
+        elif spec.free[i].transform == "linear" and not is_drive_parameter(nme) and (
                 ci[nme][0] == spec.free[i].lower or ci[nme][1] == spec.free[i].upper):
             warn.append(f"{nme}: its 95 % interval is cut at a bound ({ci[nme][0]:.4g} to "
                         f"{ci[nme][1]:.4g}); the Gauss-Newton interval reaches past it "
                         "(--profile gives a profile-likelihood one)")
     # per-experiment metrics and traces at the estimate
-    exp_rows, traces, tab_rows = [], [], []
+    exp_rows: list[ExperimentRecord] = []
+    traces: list[TraceRecord] = []
+    tab_rows: list[SummaryRecord] = []
     for pe, y in zip(exps, ys, strict=True):
         if pe.summary is not None:
             m, _ = summaries.metrics(pe.summary, y, np.zeros((y.size, 1)))
-            tab_rows.append({"name": pe.exp.name, "pattern": pe.exp.pattern,
-                             "freq_hz": pe.exp.freq, "targets": [
-                                 {"metric": tg.metric, "value": tg.value, "sd": tg.sd,
-                                  "fitted": float(v), "z": float((v - tg.value) / tg.sd)}
-                                 for tg, v in zip(pe.summary.targets, m, strict=True)]})
+            tab_rows.append(SummaryRecord(pe.exp.name, pe.exp.pattern, pe.exp.freq, tuple(
+                TargetRecord(tg.metric, tg.value, tg.sd, float(v), float((v - tg.value) / tg.sd))
+                for tg, v in zip(pe.summary.targets, m, strict=True))))
             continue
-        row, ysim = compare(pe, y)
+        cmp, ysim = compare(pe, y)
         lof = next(f for f in fit_rows if f.name == pe.exp.name)
-        row.update({"rms_over_noise": lof.ratio, "residual_lag1": lof.lag1,
-                    "variance_factor": lof.ratio**2 * lof.inflation,
-                    "drive": {"source": pe.spec.drive, "gain_sd": pe.spec.drive_gain_sd,
-                              "estimate": asdict(pe.spec.drive_estimate)
-                              if pe.spec.drive_estimate is not None else None}})
-        exp_rows.append(row)
-        traces.append({"name": pe.exp.name, "t": pe.t.tolist(), "measured": pe.y.tolist(),
-                       "fitted": ysim.tolist()})
+        exp_rows.append(ExperimentRecord(
+            **_fields_of(cmp), rms_over_noise=lof.ratio, residual_lag1=lof.lag1,
+            variance_factor=lof.ratio**2 * lof.inflation,
+            drive=DriveRecord(pe.spec.drive, pe.spec.drive_gain_sd, pe.spec.drive_estimate)))
+        traces.append(TraceRecord(pe.exp.name, pe.t, pe.y, ysim))
     return FitResult(spec=spec, names=names, estimate=est, std_error=se, interval95=ci,
                      correlation=corr, singular_values=S / S[0] if S.size else S,
                      warnings=warn, cost=cost, nfev=nfev, wall_s=wall, status=status,

@@ -26,7 +26,7 @@ from pzh.errors import InputError
 from pzh.identify.summaries import SummaryTest, Target, check_metric
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.model import parameter_defaults
-from pzh.parameters import ParameterError, check_parameter
+from pzh.parameters import DriveParameter, ParameterError, check_parameter
 from pzh.rig import DEFAULT_RIG, Rig, RigError, load_rig, rig_identity, rig_reference
 from pzh.schema import FitFile, check, check_fit_option
 from pzh.steady import is_steady_value
@@ -58,16 +58,16 @@ DRIVES = ("auto", "recorded", "voltage", "current-fit", "commanded", "square-cur
 
 def drive_gain_name(path: Path) -> str:
     """Name of the drive-gain nuisance parameter of the experiment described in ``path``."""
-    return f"drive.gain[{Path(path).stem}]"
+    return DriveParameter("gain", Path(path).stem).name
 
 
 def drive_delay_name(path: Path) -> str:
     """Name of the drive-delay nuisance parameter [s] of the experiment in ``path``: a
     shift of its drive against the estimate, where the phase came from the current."""
-    return f"drive.delay[{Path(path).stem}]"
+    return DriveParameter("delay", Path(path).stem).name
 
 
-LAG_NAME = "drive.lag"
+LAG_NAME = DriveParameter("lag").name
 """The amplifier's time constant [s] as a parameter of the fit: one amplifier behind every
 test of a fit, its prior the tests' pooled estimate."""
 
@@ -419,7 +419,7 @@ def load_spec(path: str | Path) -> FitSpec:
     spec.notes = pool_lag(spec, loaded)
     for sm in spec.summaries:
         if sm.drive_gain_sd:
-            name = f"drive.gain[{sm.name}]"
+            name = DriveParameter("gain", sm.name).name
             if name in spec.priors:
                 raise SpecError(f"{src}: two tests named {sm.name}; give each a unique name")
             sd = sm.drive_gain_sd
@@ -566,8 +566,9 @@ def resolve_drive(e: ExperimentSpec, ex: Experiment, where: str,
                 f"{where}: {e.path.name}: the stated drive, {c.charge_pp * 1e3:.4g} mC p-p "
                 f"(+-{c.tolerance * 100:g} %), and the shunt current's, "
                 f"{est.charge_pp * 1e3:.4g} +- {est.charge_pp_se * 1e3:.2g} mC, disagree by "
-                f"{abs(c.charge_pp - est.charge_pp) / sd:.0f} standard deviations; check "
-                "[drive] charge and the current column's unit")
+                f"{abs(c.charge_pp - est.charge_pp) / sd:.0f} standard deviations; set "
+                f"{c.key} in {e.path.name} to the amplifier's setting, or check "
+                "columns.current.unit")
         w_c, w_e = 1.0 / (c.tolerance * c.charge_pp) ** 2, 1.0 / est.charge_pp_se**2
         q = (w_c * c.charge_pp + w_e * est.charge_pp) / (w_c + w_e)
         est = replace(est, charge_pp=q, charge_pp_se=1.0 / math.sqrt(w_c + w_e))
