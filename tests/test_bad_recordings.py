@@ -143,14 +143,21 @@ def _time_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
     return out
 
 
-def _valve_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
-    out = []
-    k = 0
+def _adder(out: list[Case], tmp: Path, entry: str, prefix: str):
+    """``add(rec, fmt, *names)``: the recording written to its own numbered folder and its
+    case appended to ``out``."""
+    count = [0]
 
     def add(rec: Recording, fmt: str, *names: str) -> None:
-        nonlocal k
-        k += 1
-        out.append(_case(f"valves {fmt}", rec.write(tmp / f"v{k}", fmt), *names))
+        count[0] += 1
+        out.append(_case(f"{entry} {fmt}", rec.write(tmp / f"{prefix}{count[0]}", fmt),
+                         *names))
+    return add
+
+
+def _valve_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
+    out: list[Case] = []
+    add = _adder(out, tmp, "valves", "v")
 
     for fmt in FORMATS:
         # 2. one valve column mapped
@@ -269,13 +276,8 @@ def _displacement_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
 
 
 def _drive_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
-    out = []
-    k = 0
-
-    def add(rec: Recording, fmt: str, *names: str) -> None:
-        nonlocal k
-        k += 1
-        out.append(_case(f"drive {fmt}", rec.write(tmp / f"d{k}", fmt), *names))
+    out: list[Case] = []
+    add = _adder(out, tmp, "drive", "d")
 
     for fmt in FORMATS:
         # 13. a [drive] setting far from what the recorded current carries
