@@ -45,17 +45,6 @@ def _whole(lo: int, hi: int, example: int) -> typing.Callable[[str], int]:
     return parse
 
 
-def _count(text: str) -> int:
-    """A count flag: a whole number >= 1."""
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number >= 1, e.g. 10")
-    return n
-
-
 def _number(lo: float, hi: float, unit: str, example: str,
             open_lo: bool = True) -> typing.Callable[[str], float]:
     """A finite number flag in (lo, hi], or [lo, hi] when not ``open_lo``."""
@@ -1218,7 +1207,8 @@ def build_parser() -> argparse.ArgumentParser:
     poles = sub.add_parser("poles", help="slowest poles of the unit at rest")
     _add_rig_args(poles)
     poles.add_argument("--valves", default="B-open", choices=["B-open", "A-open", "both", "none"])
-    poles.add_argument("--count", type=_count, default=10, help="poles listed (>= 1)")
+    poles.add_argument("--count", type=_whole(1, 100_000, 10), default=10,
+                       help="poles listed (>= 1)")
     _add_param_args(poles)
     poles.set_defaults(func=cmd_poles)
 
