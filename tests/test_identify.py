@@ -323,11 +323,36 @@ points_per_cycle = 30
 [solver]
 max_nfev = 4
 """)
-    r = fit(load_spec(tmp_path / "spec.toml"), progress=False, jobs=1)
+    spec = load_spec(tmp_path / "spec.toml")
+    r = fit(spec, progress=False, jobs=1)
     assert r.singular_values[-1] < 1e-4
     assert any("cannot separate" in w for w in r.warnings)
     assert any(w.startswith("fluid.viscosity is poorly determined") for w in r.warnings)
     assert r.interval95["fluid.viscosity"][1] / r.interval95["fluid.viscosity"][0] > 100
+    # no interval leaves its parameter's bounds, and the table says which to distrust
+    for fp in spec.free:
+        lo, hi = r.interval95[fp.name]
+        assert fp.lower <= lo <= hi <= fp.upper, (fp.name, lo, hi)
+    assert r.interval_method["fluid.viscosity"] != "gauss-newton"
+    assert "poorly determined" in r.summary() or "at a bound" in r.summary()
+
+
+def test_an_estimate_at_a_bound_is_named_so():
+    """The thesis-tables fit stopped with the pump's air at its lower bound (1e-5, by
+    3.6e-6 in log) and the output mass at its upper one (1 kg, by 1.6e-5): both are at a
+    bound; the viscosity, 29 % above its lower bound, is not."""
+    import math
+
+    from pzh.identify.fit import at_bound
+    from pzh.identify.spec import FreeParameter
+
+    def near(value: float, lo: float, hi: float) -> bool:
+        return at_bound(FreeParameter("p", value, lo, hi, "log"), math.log(value))
+
+    assert near(1.0000358506930085e-05, 1e-5, 0.03)
+    assert near(0.9999843225694982, 0.065, 1.0)
+    assert not near(0.012859761636020216, 0.01, 0.035)
+    assert not near(0.0101, 0.01, 0.035)  # 1 % above in a range of 3.5x
 
 
 def test_profile_likelihood_agrees_with_gauss_newton_where_the_problem_is_linear(tmp_path):

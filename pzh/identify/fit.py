@@ -37,7 +37,7 @@ from pzh.identify.records import (
     ValidationFailure,
     ValidationRecord,
 )
-from pzh.identify.spec import LAG_NAME, FitSpec, drive_gain_name
+from pzh.identify.spec import LAG_NAME, FitSpec, FreeParameter, drive_gain_name
 from pzh.io import load_experiment
 from pzh.metrics import displacement_per_cycle
 from pzh.parameters import DriveParameter, is_drive_parameter
@@ -183,6 +183,7 @@ class FitResult:
     estimate: dict[str, float]
     std_error: dict[str, float]
     interval95: dict[str, tuple[float, float]]
+    """Gauss-Newton 95 % intervals, cut at the parameters' bounds."""
     correlation: np.ndarray
     singular_values: np.ndarray
     warnings: list[str]
@@ -203,6 +204,10 @@ class FitResult:
     """Per tabulated test: every target with its value, sd, the fitted metric and z."""
     plausibility: list[str] = field(default_factory=list)
     """What is unphysical or suspect at the estimate (:mod:`pzh.identify.plausibility`)."""
+    interval_method: dict[str, str] = field(default_factory=dict)
+    """How each interval was found and whether it can be trusted: ``"gauss-newton"``,
+    ``"gauss-newton, cut at a bound"``, ``"gauss-newton, poorly determined"`` (a relative
+    standard error above 50 %) or ``"at a bound: not determined"``."""
 
     def summary_record(self) -> FitSummary:
         """The summary as a record (what :meth:`summary` prints)."""
@@ -211,6 +216,7 @@ class FitResult:
             tuple(self.estimate[n] for n in self.names),
             tuple(self.std_error[n] for n in self.names),
             tuple(tuple(self.interval95[n]) for n in self.names), tuple(self.profile),
+            tuple(self.interval_method.get(n, "gauss-newton") for n in self.names),
             tuple(self.warnings), tuple(self.plausibility), tuple(self.experiments),
             tuple(self.summaries), tuple(self.validation))
 
@@ -222,6 +228,20 @@ class FitResult:
     def table(self) -> str:
         """The parameter table alone: estimate, standard error, 95 % interval."""
         return self.summary_record().table()
+
+
+AT_BOUND = 1e-4
+"""An estimate within this share of its parameter's range (in the fitted space: log for a
+log transform) of a bound is at that bound: the optimiser stopped there, so the Gauss-Newton
+interval around it means nothing."""
+
+
+def at_bound(fp: FreeParameter, phi: float) -> bool:
+    """Whether the fitted value ``phi`` (in the fitted space) sits at one of ``fp``'s bounds
+    (:data:`AT_BOUND`)."""
+    lo, hi = fp.to_phi(fp.lower), fp.to_phi(fp.upper)
+    near = max(AT_BOUND * (hi - lo), 1e-6)
+    return abs(phi - lo) < near or abs(phi - hi) < near
 
 
 class _BudgetError(Exception):
@@ -779,9 +799,9 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
         est[fp.name] = v
         if fp.transform == "log":
             se[fp.name] = v * se_phi[i]
-            # an unidentified parameter has a huge log-space error: its interval is [0, inf)
-            ci[fp.name] = (math.exp(max(phi[i] - 1.96 * se_phi[i], -700.0)),
-                           math.exp(min(phi[i] + 1.96 * se_phi[i], 700.0)))
+            # cut at the bounds: an unidentified parameter's log-space error is huge
+            ci[fp.name] = (max(math.exp(max(phi[i] - 1.96 * se_phi[i], -700.0)), fp.lower),
+                           min(math.exp(min(phi[i] + 1.96 * se_phi[i], 700.0)), fp.upper))
         else:
             se[fp.name] = se_phi[i]
             # cut at the parameter's bounds: an air fraction's interval never goes below 0
@@ -803,20 +823,24 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
                         f"(singular value {S[k] / S[0]:.2g} of the largest): those "
                         "parameters are not identified one by one; their intervals are "
                         "not to be trusted")
+    how: dict[str, str] = {}
     for i, nme in enumerate(names):
-        if spec.free[i].transform == "log" and se_phi[i] > 0.5:
+        fp = spec.free[i]
+        how[nme] = "gauss-newton"
+        if fp.transform == "log" and se_phi[i] > 0.5:
             warn.append(f"{nme} is poorly determined (relative standard error "
                         f"{se_phi[i] * 100:.0f} %)")
+            how[nme] = "gauss-newton, poorly determined"
         if nme == LAG_NAME and est[nme] < 1e-6 * max(spec.priors[nme][1], 1e-12):
             continue  # an amplifier without lag sits at zero by nature
-        if abs(phi[i] - spec.free[i].to_phi(spec.free[i].lower)) < 1e-6 or \
-                abs(phi[i] - spec.free[i].to_phi(spec.free[i].upper)) < 1e-6:
+        if at_bound(fp, float(phi[i])):
             warn.append(f"{nme} is at a bound ({est[nme]:.4g}); its interval is not valid")
-        elif spec.free[i].transform == "linear" and not is_drive_parameter(nme) and (
-                ci[nme][0] == spec.free[i].lower or ci[nme][1] == spec.free[i].upper):
+            how[nme] = "at a bound: not determined"
+        elif not is_drive_parameter(nme) and (ci[nme][0] == fp.lower or ci[nme][1] == fp.upper):
             warn.append(f"{nme}: its 95 % interval is cut at a bound ({ci[nme][0]:.4g} to "
                         f"{ci[nme][1]:.4g}); the Gauss-Newton interval reaches past it "
                         "(--profile gives a profile-likelihood one)")
+            how[nme] = "gauss-newton, cut at a bound"
     # per-experiment metrics and traces at the estimate
     exp_rows: list[ExperimentRecord] = []
     traces: list[TraceRecord] = []
@@ -836,6 +860,7 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
             drive=DriveRecord(pe.spec.drive, pe.spec.drive_gain_sd, pe.spec.drive_estimate)))
         traces.append(TraceRecord(pe.exp.name, pe.t, pe.y, ysim))
     return FitResult(spec=spec, names=names, estimate=est, std_error=se, interval95=ci,
+                     interval_method=how,
                      correlation=corr, singular_values=S / S[0] if S.size else S,
                      warnings=warn, cost=cost, nfev=nfev, wall_s=wall, status=status,
                      experiments=exp_rows, traces=traces, summaries=tab_rows)

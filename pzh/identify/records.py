@@ -267,6 +267,7 @@ class FitSummary:
     std_error: tuple[float, ...]
     interval95: tuple[tuple[float, float], ...]
     profile: tuple[ProfileRecord, ...]
+    interval_method: tuple[str, ...]  # per parameter (:attr:`FitResult.interval_method`)
     warnings: tuple[str, ...]
     plausibility: tuple[str, ...]
     experiments: tuple[ExperimentRecord, ...]
@@ -282,6 +283,7 @@ class FitSummary:
             tuple(v["estimate"] for v in p.values()), tuple(v["std_error"] for v in p.values()),
             tuple(tuple(v["interval95"]) for v in p.values()),
             tuple(ProfileRecord.from_json(n, v) for n, v in (doc.get("profile") or {}).items()),
+            tuple(v.get("interval", "gauss-newton") for v in p.values()),
             tuple(doc.get("warnings", ())), tuple(doc.get("plausibility", ())),
             tuple(ExperimentRecord.from_json(e) for e in doc.get("experiments", ())),
             tuple(SummaryRecord.from_json(s) for s in doc.get("summaries", ())),
@@ -292,9 +294,10 @@ class FitSummary:
         below it."""
         lines = [f"{'parameter':28s} {'estimate':>12s} {'std error':>11s} "
                  f"{'95 % interval':>27s}"]
-        for n, v, se, (lo, hi) in zip(self.names, self.estimate, self.std_error,
-                                      self.interval95, strict=True):
-            lines.append(f"{n:28s} {v:12.5g} {se:11.3g} [{lo:11.5g}, {hi:11.5g}]")
+        for n, v, se, (lo, hi), how in zip(self.names, self.estimate, self.std_error,
+                                           self.interval95, self.interval_method, strict=True):
+            note = "" if how == "gauss-newton" else f"  ({how.removeprefix('gauss-newton, ')})"
+            lines.append(f"{n:28s} {v:12.5g} {se:11.3g} [{lo:11.5g}, {hi:11.5g}]{note}")
         for pr in self.profile:
             lo, hi = pr.interval95
             lines.append(f"{pr.name:28s} profile likelihood 95 %:  [{lo:11.5g}, {hi:11.5g}]")

@@ -41,7 +41,9 @@ def write_result(result: FitResult, out_dir: str | Path) -> Path:
         "status": result.status, "cost": result.cost, "evaluations": result.nfev,
         "wall_s": result.wall_s,
         "parameters": {n: {"estimate": result.estimate[n], "std_error": result.std_error[n],
-                           "interval95": list(result.interval95[n])} for n in result.names},
+                           "interval95": list(result.interval95[n]),
+                           "interval": result.interval_method.get(n, "gauss-newton")}
+                       for n in result.names},
         "fixed": spec.fixed,
         "correlation": {"names": result.names, "matrix": result.correlation.tolist()},
         "singular_values_scaled": result.singular_values.tolist(),
@@ -96,11 +98,12 @@ def write_report(result_json: str | Path) -> Path:
              f"{doc['evaluations']} evaluations, {doc['wall_s']:.1f} s, cost {doc['cost']:.6g}",
              "", "## Summary", "", "What `pzh fit` printed:", "", "```text", summary.text(),
              "```", "", "## Parameters", "",
-             "| parameter | estimate | std error | 95 % interval |", "|---|---|---|---|"]
+             "| parameter | estimate | std error | 95 % interval | interval from |",
+             "|---|---|---|---|---|"]
     for n, v in doc["parameters"].items():
         lo, hi = v["interval95"]
         lines.append(f"| `{n}` | {v['estimate']:.5g} | {v['std_error']:.3g} | "
-                     f"[{lo:.5g}, {hi:.5g}] |")
+                     f"[{lo:.5g}, {hi:.5g}] | {v.get('interval', 'gauss-newton')} |")
     if doc["fixed"]:
         lines += ["", "Held fixed: " + ", ".join(f"`{k}` = {v:g}"
                                                   for k, v in doc["fixed"].items())]
