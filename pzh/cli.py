@@ -63,14 +63,21 @@ def _number(lo: float, hi: float, unit: str, example: str,
 
 
 def _frequency(text: str) -> float:
-    """A drive frequency flag: a finite number of Hz in the drives' range."""
+    """A drive frequency flag: a number of Hz, or a frequency with its unit ("0.5 kHz",
+    "180 rpm"), in the drives' range."""
     from pzh.drives import FREQ_RANGE
 
+    lo, hi = FREQ_RANGE
     try:
         f = float(text)
     except ValueError:
-        f = math.nan
-    lo, hi = FREQ_RANGE
+        try:
+            f = parse_quantity(text, "frequency", "--freq")
+        except UnitError as exc:
+            what = str(exc).removeprefix("--freq: ").split("; write")[0]
+            raise argparse.ArgumentTypeError(
+                f"{what}; give a number of Hz from {lo:g} to {hi:g}, e.g. 50, or a frequency "
+                "with its unit, e.g. '50 Hz'") from None
     if not (math.isfinite(f) and lo <= f <= hi):
         raise argparse.ArgumentTypeError(f"{text!r}: give a drive frequency from {lo:g} to "
                                          f"{hi:g} Hz, e.g. 50")
@@ -330,8 +337,11 @@ def _params_file(path: str) -> dict[str, float]:
         doc = read_toml(path, RigError, "parameter file (TOML)")
         nested = [k for k, v in doc.items() if isinstance(v, dict)]
         if nested:
-            raise RigError(f"--params {path}: [{nested[0]}] is a table; write each parameter "
-                           "as one line, \"air.pipe_A\" = 0.02, in SI units")
+            inner = next(iter(doc[nested[0]]), "NAME")
+            raise RigError(f"--params {path}: {nested[0]}.{inner} is read by TOML as a table "
+                           f"[{nested[0]}] (unquoted dots nest); write each parameter as one "
+                           f"line with its name quoted, \"{nested[0]}.{inner}\" = 0.02, in SI "
+                           "units")
         if not doc:
             raise RigError(f"--params {path}: the file sets no parameter; write NAME = VALUE "
                            "lines, e.g. \"air.pipe_A\" = 0.02")
@@ -932,7 +942,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from pzh.identify import write_report
 
     given = Path(args.dir)
-    path = given if given.is_file() and given.name == "result.json" else given / "result.json"
+    path = given if given.is_file() else given / "result.json"  # a folder, or the file
     args.dir = str(path.parent)
     if not path.exists():
         raise RigError(f"{path}: no result.json in {args.dir}; give the folder pzh fit --out "
@@ -993,7 +1003,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         cols[3:3] = ["speed_mm_s_lo", "speed_mm_s_hi"]
     else:
         params = _param_values(args) or None
-        _valves_follow(rig, params, freqs)
+        _valves_follow(rig, params, freqs, overrides=args.overrides)
         df = performance_curve(rig, patterns, freqs, params, cycles=args.cycles)
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     flagged = df[df.limits_exceeded.astype(str) != ""]
@@ -1023,7 +1033,7 @@ def cmd_timing(args: argparse.Namespace) -> int:
                        f"shorter than half the period, {500 / args.freq:.4g} ms at "
                        f"{args.freq:g} Hz")
     params = _param_values(args) or None
-    _valves_follow(rig, params, [args.freq], t_tr)
+    _valves_follow(rig, params, [args.freq], t_tr, overrides=args.overrides)
     if t_tr is None and params and "valves.transition_time" in params:
         t_tr = params["valves.transition_time"]  # a fitted value applies here too
     opt = optimise_timing(rig, args.freq, t_tr, params, direction=args.direction)
@@ -1034,15 +1044,20 @@ def cmd_timing(args: argparse.Namespace) -> int:
     return 0
 
 
-def _valves_follow(rig: Rig, params: dict | None, freqs, t_tr: float | None = None) -> None:
-    """A transition time (``t_tr``, else ``--param``/``--params``', else the rig's) shorter
-    than half the period at one frequency at least: at none, no pumping pattern can run and
-    every result would be empty."""
+def _valves_follow(rig: Rig, params: dict | None, freqs, t_tr: float | None = None,
+                   overrides: Sequence[str] = ()) -> None:
+    """A transition time (``t_tr``, else ``--param``/``--params``', else the rig's, which a
+    ``--set`` in ``overrides`` may have given) shorter than half the period at one frequency
+    at least: at none, no pumping pattern can run and every result would be empty."""
     source = "--transition-time" if t_tr is not None else None
     if t_tr is None and params and "valves.transition_time" in params:
         t_tr, source = params["valves.transition_time"], "--param/--params valves.transition_time"
     if t_tr is None:
-        t_tr, source = rig.valves.transition_time, f"rig {rig.name}'s valves.transition_time"
+        t_tr = rig.valves.transition_time
+        said = next((o for o in overrides if o.split("=", 1)[0].strip()
+                     == "valves.transition_time"), None)
+        source = (f"--set {said}, so valves.transition_time" if said else
+                  f"rig {rig.name}'s valves.transition_time")
     lowest = float(min(freqs))
     if t_tr >= 0.5 / lowest:
         raise RigError(f"{source} = {t_tr * 1e3:.4g} ms: not shorter than half the period at "
@@ -1071,7 +1086,7 @@ def cmd_force(args: argparse.Namespace) -> int:
     _pumping_pattern(args.pattern)
     rig = _rig(args)
     params = _param_values(args) or None
-    _valves_follow(rig, params, [args.freq])
+    _valves_follow(rig, params, [args.freq], overrides=args.overrides)
     forces = _range(args.forces, "--forces")
     stack_force = rig.stack.stiffness * rig.stack.free_stroke  # the stack's blocked force
     if forces.max() > 100 * stack_force:
@@ -1337,7 +1352,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.set_defaults(func=cmd_sweep)
 
     rp = sub.add_parser("report", help="re-render the report of a fit folder")
-    rp.add_argument("dir")
+    rp.add_argument("dir", help="the folder pzh fit --out wrote, or its result.json (the report is "
+                    "written beside it)")
     rp.set_defaults(func=cmd_report)
     return parser
 
@@ -1352,10 +1368,47 @@ def _interrupted_note(args: argparse.Namespace) -> str:
     return "nothing written"
 
 
+def _negative_values(argv: list[str]) -> list[str]:
+    """``--flag -6.5mC`` as ``--flag=-6.5mC``: argparse takes a value that starts with a
+    minus and is not a plain number for another flag, and says the flag has no value."""
+    out: list[str] = []
+    for tok in argv:
+        if (out and out[-1].startswith("--") and "=" not in out[-1]
+                and len(tok) > 1 and tok[0] == "-" and (tok[1].isdigit() or tok[1] == ".")):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
+def _unrecognized(parser: argparse.ArgumentParser, args: argparse.Namespace,
+                  extra: list[str]) -> typing.NoReturn:
+    """Arguments the command does not take, refused by the command's own parser (its help
+    is the one to read), with the nearest of its flags."""
+    import difflib
+
+    def command_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                chosen = getattr(args, action.dest, None)
+                if chosen in action.choices:
+                    return command_parser(action.choices[chosen])
+        return p
+
+    p = command_parser(parser)
+    flags = [o for a in p._actions for o in a.option_strings if o.startswith("--")]
+    near = [difflib.get_close_matches(e.split("=")[0], flags, n=1) for e in extra
+            if e.startswith("-")]
+    hint = next((f" (did you mean {m[0]}?)" for m in near if m), "")
+    p.error(f"unrecognized arguments: {' '.join(extra)}{hint}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(_negative_values(argv))
+    if extra:
+        _unrecognized(parser, args, extra)
     args.argv = argv
     shown, warnings.formatwarning = warnings.formatwarning, _warning_line
     from pzh.errors import InputError

@@ -50,11 +50,17 @@ FIT_STATUSES = ("converged", "stopped at", "interrupted")
 def params_from_result(path: str | Path) -> dict[str, float]:
     """Estimates and fixed values of a ``result.json`` written by ``pzh fit``."""
     doc = json.loads(Path(path).read_text())
-    status = doc.get("status", "converged")
+    if "status" not in doc:
+        raise ValueError("it has no status (pzh fit writes one: converged, stopped at ..., "
+                         "interrupted ...)")
+    status = doc["status"]
     if not isinstance(status, str) or not status.startswith(FIT_STATUSES):
         raise ValueError(f"status {status!r} is not one pzh fit writes")
     if not doc["parameters"]:
         raise ValueError("parameters is empty: the result holds no estimate")
+    for k, v in doc["parameters"].items():
+        if not isinstance(v, dict) or "estimate" not in v:
+            raise ValueError(f"parameters.{k} has no estimate")
     fixed = doc.get("fixed", {})
     every = {k: v["estimate"] for k, v in doc["parameters"].items()}
     for table, values in (("fixed", fixed), ("parameters", every)):

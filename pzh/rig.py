@@ -635,6 +635,15 @@ def rig_identity(rig: Rig) -> str:
 
 
 def _read_toml(rig: str | Path, _seen: tuple[str, ...] = ()) -> tuple[dict[str, Any], str]:
+    data, text_source, path = _own_toml(rig)
+    if "base" in data:
+        data = _with_base(data, path, text_source, _seen)
+    return data, text_source
+
+
+def _own_toml(rig: str | Path) -> tuple[dict[str, Any], str, Path | None]:
+    """A rig file's own keys (its base not merged), how to name it, and its path (None for a
+    built-in rig)."""
     text_source: str
     path = Path(rig)
     if path.suffix == ".toml" or path.exists():
@@ -655,10 +664,28 @@ def _read_toml(rig: str | Path, _seen: tuple[str, ...] = ()) -> tuple[dict[str, 
         text_source = f"built-in rig {name}"
         raw = resources.files("pzh.rigs").joinpath(f"{name}.toml").read_bytes()
     data = toml_text(raw, text_source, RigError)
-    if "base" in data:
-        data = _with_base(data, path if text_source == str(path) else None, text_source,
-                          _seen)
-    return data, text_source
+    return data, text_source, path if text_source == str(path) else None
+
+
+def _written_in(rig: str | Path, loc: tuple[Any, ...]) -> str:
+    """The file of a rig's chain of bases that writes the key at ``loc`` (a rig file's own
+    key wins over its base's; ``paths`` is replaced whole)."""
+    seen: set[str] = set()
+    while True:
+        data, source, path = _own_toml(rig)
+        node: Any = data
+        for item in loc[:2]:
+            if not isinstance(node, dict) or item not in node:
+                node = None
+                break
+            node = node[item]
+        if node is not None or "base" not in data or source in seen:
+            return source
+        seen.add(source)
+        try:
+            rig = rig_reference(str(data["base"]), path)
+        except RigError:
+            return source
 
 
 def _with_base(data: dict[str, Any], path: Path | None, source: str,
@@ -688,13 +715,22 @@ def _with_base(data: dict[str, Any], path: Path | None, source: str,
 
 
 def _format_errors(source: str, exc: ValidationError, data: Mapping[str, Any],
-                   overrides: Mapping[str, Any] | None = None, origin: str | None = None) -> str:
+                   overrides: Mapping[str, Any] | None = None, origin: str | None = None,
+                   rig: str | Path | None = None) -> str:
     lines = [f"{source}: invalid rig ({exc.error_count()} problem(s))"]
     for err in exc.errors():
         key = _dotted(err["loc"], data)
+        if rig is not None and "base" in _own_toml(rig)[0]:
+            where = _written_in(rig, tuple(err["loc"]))
+            if where != source:
+                key = f"{key} (in its base, {where})"
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = _unknown_key(err["loc"])
+        elif err["type"] == "list_type" and isinstance(err.get("input"), dict):
+            name = str(err["loc"][-1])
+            msg = (f"written as one table [{name}]; each entry is a table of the array "
+                   f"[[{name}]], e.g. [[{name}]] with name = ... below it")
         elif err["type"] in ("int_type", "int_parsing", "int_from_float"):
             msg = (f"give a whole number without quotes, e.g. {err['loc'][-1]} = 4 "
                    f"(got {err['input']!r})")
@@ -856,7 +892,7 @@ def load_rig(rig: str | Path = DEFAULT_RIG, overrides: Mapping[str, Any] | None 
         try:
             out = Rig.model_validate(data)
         except ValidationError as exc:
-            raise RigError(_format_errors(source, exc, data, overrides, origin)) from None
+            raise RigError(_format_errors(source, exc, data, overrides, origin, rig)) from None
     for w in said:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return out

@@ -110,6 +110,9 @@ def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
     if isinstance(value, bool) or not isinstance(value, (str, int, float)):
         raise UnitError(f"{key}: expected a quantity with a unit such as {example}, got {value!r}")
     if isinstance(value, (int, float)):
+        if not math.isfinite(value):
+            raise UnitError(f"{key}: {value!r} is not finite; give a finite number with its "
+                            f"unit, e.g. {example}")
         if value == 0:
             return 0.0
         raise UnitError(
@@ -138,6 +141,7 @@ def parse_quantity(value: object, dimension: str, key: str = "value") -> float:
         )
     out = _hertz(q) if dimension == "frequency" else float(q.to(SI_UNIT[dimension]).magnitude)
     if not math.isfinite(out):
-        raise UnitError(f"{key}: {value!r} is not finite")
+        raise UnitError(f"{key}: {value!r} is not finite; give a finite number with its unit, "
+                        f"e.g. {example}")
     return out
 

@@ -566,6 +566,55 @@ def _other_kind_cases(tmp: Path) -> list[Case]:
                         (("--rate", "1 GHz"), "--rate"), (("--rate", "300 MHz"), "--rate"),
                         (("--pattern", "one-sided-C"), "--pattern")):
         out.append(Case("command-line flags", (*syn, *extra), (name,)))
+    # a rig whose error is in its base; the array of paths written as one table; infinity
+    parent = tmp / "parent.toml"
+    parent.write_text('base = "nasser2000-double-ended"\nname = "p"\n[mechanics]\n'
+                      'rod_mass = "0.05 kgs"\n')
+    child = tmp / "child.toml"
+    child.write_text('base = "parent.toml"\nname = "c"\n')
+    out.append(Case("rig file", ("rig", "show", str(child)), ("in its base", "parent.toml")))
+    full = (ROOT / "pzh" / "rigs" / "nasser2000-double-ended.toml").read_text()
+    flat = tmp / "paths-table.toml"
+    flat.write_text(full[:full.index("[[paths]]")] + '[paths]\nname = "pump"\n')
+    out.append(Case("rig file", ("rig", "show", str(flat)), ("[[paths]]",)))
+    inf = tmp / "inf.toml"
+    inf.write_text('base = "nasser2000-double-ended"\nname = "c"\n[fluid]\nviscosity = inf\n')
+    out.append(Case("rig file", ("rig", "show", str(inf)), ("fluid.viscosity",)))
+    # result.json without its status or an estimate; a TOML parameter file's unquoted dots
+    good_json = json.loads((ROOT / "identification" / "results" / "lab" / "result.json")
+                           .read_text())
+    for i, cut in enumerate(("status", "estimate")):
+        doc = json.loads(json.dumps(good_json))
+        if cut == "status":
+            del doc["status"]
+        else:
+            del doc["parameters"]["air.pipe_A"]["estimate"]
+        f = tmp / f"cut{i}" / "result.json"
+        f.parent.mkdir()
+        f.write_text(json.dumps(doc))
+        out.append(Case("--params result.json", ("poles", "--count", "3", "--params", str(f)),
+                        ("status", "parameters.air.pipe_A")))
+    dotted = tmp / "dotted.toml"
+    dotted.write_text("air.pipe_A = 0.02\n")
+    out.append(Case("--params TOML", ("poles", "--count", "3", "--params", str(dotted)),
+                    ('"air.pipe_A"',)))
+    # bounds swapped; a rig given as a fit spec; a --set behind a refused transition time
+    spec("swapped", good.replace("min = 0.0005, max = 0.05", "min = 0.05, max = 0.0005"),
+         "min")
+    spec("rig-as-fit", full, "a rig file")
+    out.append(Case("command-line flags", ("timing", "--freq", "3", "--set",
+                                           "valves.transition_time=0.4 s"),
+                    ("--set valves.transition_time",)))
+    # flags the command does not take: named by the command's own parser; a negative value
+    for argv, name in ((("simulate", "--frequency", "3"), "did you mean --freq"),
+                       (("rig", "list", "extra"), "pzh rig list --help"),
+                       (("simulate", "--cycles", "1", "--amplitude", "-6.5mC"), "--amplitude"),
+                       (("simulate", "--freq", "3 m"), "--freq"),
+                       (("synth", "--freq", "50 kg", "--out", str(tmp / "s")), "--freq")):
+        out.append(Case("command-line flags", argv, (name,)))
+    notres = tmp / "r.json"
+    notres.write_text('{"a": 1}')
+    out.append(Case("output path", ("report", str(notres)), ("r.json",)))
     folder = tmp / "report-folder"
     folder.mkdir()
     shutil.copy(ROOT / "identification" / "results" / "lab" / "result.json", folder)

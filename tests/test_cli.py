@@ -278,3 +278,12 @@ def test_simulate_drives_a_voltage_controlled_stack_by_voltage(tmp_path, capsys)
     assert rc == 0
     assert "triangular voltage 100 V p-p" in printed
     assert "100.0 V p-p" in printed, printed
+
+
+def test_a_drive_frequency_flag_takes_a_unit(tmp_path, capsys):
+    """--freq is a number of Hz or a frequency with its unit: 180 rpm is 3 Hz (a turn a
+    cycle, not 2 pi radians), 0.005 kHz is 5 Hz."""
+    for given, hz in (("180rpm", "3"), ("0.005 kHz", "5"), ("7", "7")):
+        assert main(["simulate", "--pattern", "one-sided-B", "--freq", given, "--cycles", "1",
+                     "--out", str(tmp_path / "s.csv"), "--plot", str(tmp_path / "s.png")]) == 0
+        assert f"p-p at {hz} Hz" in capsys.readouterr().out

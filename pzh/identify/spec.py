@@ -282,6 +282,11 @@ def _not_another_kind(raw: dict[str, Any], src: Path) -> None:
         raise SpecError(f"{src}: an experiment description ([experiment], [columns]), not a "
                         f"fit spec; run pzh inspect {src}, or list it in a fit spec's "
                         "[[experiments]] (see docs/identification.md)")
+    rig_tables = [k for k in ("stack", "mechanics", "paths", "base") if k in raw]
+    if rig_tables and "fit" not in raw and "experiments" not in raw:
+        raise SpecError(f"{src}: a rig file ({', '.join(rig_tables)}), not a fit spec; name it "
+                        f"in a fit spec as [fit] rig = \"{src.name}\", or run pzh rig show "
+                        f"{src}")
     sweep_keys = [k for k in ("method", "samples", "operating", "levels", "log") if k in raw]
     params = raw.get("parameters")
     ranges = isinstance(params, dict) and any(isinstance(v, list) for v in params.values())
@@ -347,6 +352,9 @@ def load_spec(path: str | Path) -> FitSpec:
                             "max = ... } in SI units")
         g, lo, hi = (_value(name, p[k], f"{src}: parameters.{name}.{k}")
                      for k in ("guess", "min", "max"))
+        if not lo < hi:
+            raise SpecError(f"{src}: parameters.{name}: min {lo:g} is not below max {hi:g}; "
+                            "give min < max (swapped?)")
         if not lo < g < hi:
             raise SpecError(f"{src}: parameters.{name}: the guess {g:g} must lie strictly "
                             f"between min {lo:g} and max {hi:g}")
