@@ -65,10 +65,13 @@ matched against to say what they show."""
 
 
 def sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
-                       recording: Path, column: str = "") -> None:
+                       recording: Path, column: str = "",
+                       unit: tuple[Any, float] | None = None) -> None:
     """A sample rate the recording's header states (``sample_rate_Hz``) against the one its
-    time column gives as declared: more than a factor of 2 apart, the time column's unit is
-    wrong (ms declared for s reads 1000x off), and the file is refused."""
+    time column gives as declared (``unit``: the time column's unit and its factor to s):
+    more than a factor of 2 apart, either the time column's unit is wrong (ms declared for s
+    reads 1000x off) or the header's rate is, and the file is refused with both fixes: the
+    time unit that gives the header's rate, and the rate the time column shows."""
     if "sample_rate_Hz" not in meta or t.size < 3:
         return
     try:
@@ -83,10 +86,28 @@ def sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
                                   f"{meta['sample_rate_Hz']}; fix the channels' wf_increment "
                                   "(the sample interval in s) or map a time channel as "
                                   "columns.time")
-        raise ExperimentError(f"{src}: columns.time.unit: the time column reads {rate:.4g} "
-                              f"samples a second, the header of {recording.name} says "
-                              f"sample_rate_Hz = {meta['sample_rate_Hz']}; fix the time "
-                              "column's unit")
+        name, factor = unit if unit is not None else (None, 1.0)
+        read = f" read in {name!r}" if isinstance(name, str) and name.strip() else ""
+        need = factor * rate / stated  # [s] the unit that gives the header's rate
+        match = next((u for u, f in TIME_UNITS.items()
+                      if f != factor and 0.5 < need / f < 2.0), None)
+        unit_fix = (f"declare columns.time.unit = \"{match}\" if the column is written in "
+                    f"{match} (it then reads {rate * factor / TIME_UNITS[match]:.6g} samples a "
+                    "second)" if match else
+                    "declare the unit the time column is written in as columns.time.unit "
+                    f"(a unit of {need:.4g} s would give {stated:.6g} samples a second; no "
+                    f"common one does)")
+        where = "metadata" if recording.suffix.lower() in (".tdms", ".mat") else "header"
+        raise ExperimentError(f"{src}: columns.time.unit: the time column{read} gives "
+                              f"{rate:.6g} samples a second, the {where} of {recording.name} "
+                              f"says sample_rate_Hz = {meta['sample_rate_Hz']}; if the "
+                              f"{where} is wrong, set its sample_rate_Hz to {rate:.6g}; if "
+                              f"the unit is, {unit_fix}")
+
+
+TIME_UNITS = {"ns": 1e-9, "us": 1e-6, "ms": 1e-3, "s": 1.0, "min": 60.0, "h": 3600.0}
+"""[s] The time units a time column is commonly written in, for the fix of a rate the
+header contradicts."""
 
 
 def time_axis_fits(t: np.ndarray, freq: float | None, recording: Path, column: str,

@@ -63,9 +63,11 @@ from pzh import consistency
 from pzh.csvfile import CsvError, CsvFormat, read_columns, sniff, time_quantum
 from pzh.errors import ExperimentError
 from pzh.recordings import (
+    FORMAT_OF,
     TIME_FROM_WAVEFORM,
     RecordingError,
     check_kind,
+    identify,
     read_mat,
     read_tdms,
     resolve_unit,
@@ -336,13 +338,101 @@ def _unit_factor(unit: Any, dim: str, key: str, src: Path) -> float:
     return _q(f"1 {unit}", dim, key, src)
 
 
+RECORDING_SUFFIXES = {".csv": "a CSV recording", ".tdms": "a TDMS recording",
+                      ".mat": "a MAT recording"}
+RIG_TABLES = ("base", "fluid", "stack", "mechanics", "cylinder", "load", "friction", "valves",
+              "reservoirs", "paths")
+"""A rig file's top-level keys (:class:`pzh.rig.Rig`, and ``base`` of a derived rig)."""
+
+
+def _read_description(src: Path) -> dict[str, Any]:
+    """The experiment description's TOML. A recording given in its place (by its suffix, or
+    a file that is not TOML and reads as a CSV, a TDMS or a MAT file) and a rig file (rig
+    tables, no ``[experiment]``) are refused as what they are."""
+    if src.suffix.lower() in RECORDING_SUFFIXES and src.is_file():
+        raise _a_recording(src, RECORDING_SUFFIXES[src.suffix.lower()])
+    try:
+        spec = read_toml(src, ExperimentError, "experiment description (TOML)")
+    except ExperimentError:
+        what = _recording_content(src) if src.is_file() else None
+        if what:
+            raise _a_recording(src, what) from None
+        raise
+    rig = [k for k in RIG_TABLES if k in spec]
+    if rig and "experiment" not in spec:
+        tables = ", ".join(f"[{k}]" if isinstance(spec[k], dict) else k for k in rig)
+        raise ExperimentError(
+            f"{src}: a rig file ({tables}), not an experiment description; give the "
+            "experiment's .toml, which names its recording (experiment.csv or "
+            "experiment.file) and its rig with experiment.rig = \"FILE\" (a rig file, "
+            "relative to the description, or a built-in rig's name); see docs/lab-files.md")
+    return spec
+
+
+def _a_recording(src: Path, what: str) -> ExperimentError:
+    """The refusal of a recording given where its experiment description belongs."""
+    beside = _description_beside(src)
+    named = (f" ({beside} beside it)" if beside is not None else
+             " (it names the recording in experiment.csv or experiment.file, maps its "
+             "columns and names the rig)")
+    return ExperimentError(f"{src}: {what}, not its experiment description; give the .toml "
+                           f"that describes it{named}; see docs/lab-files.md")
+
+
+def _description_beside(src: Path) -> Path | None:
+    """The .toml of the recording's stem beside it, else one beside it that names the
+    recording (``csv = "NAME"`` or ``file = "NAME"``), or None."""
+    same = src.with_suffix(".toml")
+    if same != src and same.is_file():
+        return same
+    try:
+        others = sorted(src.parent.glob("*.toml"))[:200]
+        for f in others:
+            if f != src and f.stat().st_size < 1 << 20:
+                text = f.read_text(errors="replace")
+                if "[experiment]" in text and f'"{src.name}"' in text:
+                    return f
+    except OSError:
+        pass
+    return None
+
+
+def _recording_content(src: Path) -> str | None:
+    """``"a CSV recording"`` (or TDMS, MAT) where the file's first bytes read as one, else
+    None. A CSV: at least two lines (after any ``#`` lines) with the same number, one or
+    more, of one delimiter, the first no TOML key or table."""
+    try:
+        kind, _ = identify(src)
+        if FORMAT_OF.get(kind):
+            return RECORDING_SUFFIXES["." + FORMAT_OF[kind]]
+        with src.open("rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return None
+    if head.startswith((b"\xff\xfe", b"\xfe\xff")):
+        text = head.decode("utf-16", errors="replace")
+    else:
+        text = head.decode("utf-8-sig", errors="replace")
+    lines = [line for line in text.splitlines()[:200]
+             if line.strip() and not line.lstrip().startswith("#")][:6]
+    if len(lines) < 2 or "=" in lines[0] or lines[0].lstrip().startswith("["):
+        return None
+    if len(lines) > 2:
+        lines = lines[:-1]  # (the last may be cut by the sample)
+    for sep in (",", ";", "\t"):
+        n = lines[0].count(sep)
+        if n and all(line.count(sep) == n for line in lines):
+            return "a CSV recording"
+    return None
+
+
 def load_experiment(path: str | Path) -> Experiment:
     """Read an experiment description and its CSV, validate, condition and report.
 
     Fails before anything is simulated, naming the key, line or column at fault.
     """
     src = Path(path)
-    spec = read_toml(src, ExperimentError, "experiment description (TOML)")
+    spec = _read_description(src)
     table = spec.get("experiment")
     steady = table.get("steady", "auto") if isinstance(table, dict) else "auto"
     if not is_steady_value(steady):
@@ -359,7 +449,11 @@ def load_experiment(path: str | Path) -> Experiment:
         raise ExperimentError(f"{src}: missing [experiment] table (name, csv, rig, kind)")
     if "kind" not in exp:
         raise ExperimentError(f"{src}: experiment.kind is required")
-    if ("csv" in exp) == ("file" in exp):
+    if "csv" in exp and "file" in exp:
+        raise ExperimentError(f"{src}: experiment.csv = {exp['csv']!r} and experiment.file = "
+                              f"{exp['file']!r} both name a recording; give only one of them "
+                              "(csv for a CSV, file for a .csv, .tdms or .mat recording)")
+    if "csv" not in exp and "file" not in exp:
         raise ExperimentError(f"{src}: experiment.csv (a CSV) or experiment.file (a .csv, "
                               ".tdms or .mat recording) is required, one of them")
     key = "file" if "file" in exp else "csv"
@@ -500,6 +594,13 @@ def load_experiment(path: str | Path) -> Experiment:
                               "missing; time may have no gaps")
     for role, v in sig.items():
         nan = np.isnan(v)
+        if nan.any() and nan.sum() > v.size - 2:  # nothing to fill from, whatever the gaps
+            n = v.size - int(nan.sum())
+            raise ExperimentError(
+                f"{csv}, column {roles[role][0]!r} (columns.{role}): "
+                + ("holds no numbers" if n == 0 else "holds one number") + f" ({v.size} rows, "
+                + ("all" if n == 0 else "the others") + " missing); check the export, or the "
+                "column mapping in [columns] against the recording's header")
         if nan.any():
             if gaps == "error":
                 i = int(np.flatnonzero(nan)[0])
@@ -508,8 +609,6 @@ def load_experiment(path: str | Path) -> Experiment:
                     f"or empty), {int(nan.sum())} in all; fill it or set conditioning.gaps = "
                     "\"interpolate\"")
             ok = ~nan
-            if ok.sum() < 2:
-                raise ExperimentError(f"{csv}, column {roles[role][0]!r}: fewer than two values")
             sig[role] = np.interp(t, t[ok], v[ok])
             report.append(f"{role}: {int(nan.sum())} missing value(s) interpolated")
     for role, v in sig.items():
@@ -534,7 +633,8 @@ def load_experiment(path: str | Path) -> Experiment:
     if med < 1e-9:
         raise ExperimentError(f"{csv}, column {roles['time'][0]!r}: a sample every {med:.3g} s "
                               "(faster than 1 GHz); check the time column's unit")
-    consistency.sample_rate_agrees(t, meta, src, recording, roles["time"][0])
+    consistency.sample_rate_agrees(t, meta, src, recording, roles["time"][0],
+                                   (units.get("time"), roles["time"][1]))
     # a uniform grid printed with few digits varies its steps by up to two print quanta
     # from their median
     quantum = time_quantum(csv, roles["time"][0], fmt) * roles["time"][1] if fmt else 0.0

@@ -9,7 +9,10 @@ displacement in another unit or beyond the vibrometer's range, valve commands th
 contradict the declared kind or pattern (windows of another pattern, a drive at another
 frequency, or a mapping the wrong way round), a header naming another rig, channels at
 different rates, logical data for a measured signal, a unit that is not text, a recording
-named for another format. Beside them, the same changes reversed (or made consistently) load.
+named for another format, a column with no numbers, a header's sample rate the time column
+contradicts, both experiment.csv and experiment.file; and in the description's place a
+recording (given to pzh inspect or a fit spec) or a rig file. Beside them, the same changes
+reversed (or made consistently) load.
 """
 
 from __future__ import annotations
@@ -390,13 +393,88 @@ def _file_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
     return out
 
 
+def _description_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
+    """What is given as the experiment description, and what it names: a recording in its
+    place (by pzh inspect and by a fit spec), a rig file in its place, both experiment.csv
+    and experiment.file; a column with no numbers; a header's rate against the time column."""
+    out: list[Case] = []
+    add = _adder(out, tmp, "files", "e")
+    osc = b["osc"]
+    k = 0
+
+    def folder() -> Path:
+        nonlocal k
+        k += 1
+        d = tmp / f"g{k}"
+        d.mkdir()
+        return d
+
+    for fmt in FORMATS:
+        # a recording given where its description belongs: with its .toml beside, or alone
+        d = folder()
+        f = osc.write(d, fmt)
+        out.append(_case("files recording", d / f"{osc.name}.{fmt}", f.name))
+        d = folder()
+        f = osc.write(d, fmt)
+        f.unlink()
+        out.append(_case("files recording", d / f"{osc.name}.{fmt}", ".toml"))
+        # both experiment.csv and experiment.file
+        d = folder()
+        f = osc.write(d, fmt)
+        f.write_text(f.read_text().replace("[experiment]\n",
+                                           f'[experiment]\ncsv = "{osc.name}.csv"\n'))
+        out.append(_case("files csv and file", f, "experiment.file"))
+        # a column that holds no numbers, whatever conditioning.gaps says
+        for column in ("valve_A_V", "x_um", "current_mA"):
+            for gaps in ("interpolate", "error"):
+                r = osc.copy()
+                r.cols[column] = np.full_like(r.cols[column], np.nan)
+                r.toml += f'gaps = "{gaps}"\n'
+                add(r, fmt, column)
+        r = osc.copy()  # one number left
+        r.cols["x_um"] = np.where(np.arange(r.cols["x_um"].size) == 7, 1.0, np.nan)
+        r.toml += 'gaps = "interpolate"\n'
+        add(r, fmt, "x_um")
+        # a header's sample rate the time column contradicts (either may be wrong)
+        for stated in ("1000", "10", "1e7"):
+            r = osc.copy()
+            r.meta["sample_rate_Hz"] = stated
+            add(r, fmt, "sample_rate_Hz")
+    # a recording's content under a name that is not a recording's (no .toml of its stem)
+    for fmt, suffix in (("csv", ".txt"), ("csv", ".toml"), ("tdms", ".dat"), ("mat", ".dat")):
+        d = folder()
+        f = osc.write(d, fmt)
+        f.unlink()
+        data = d / f"{osc.name}.{fmt}"
+        given = data.rename(d / f"run{suffix}")
+        out.append(_case("files recording", given, given.name))
+    # the same by a fit spec's [[experiments]] file
+    for fmt in FORMATS:
+        d = folder()
+        osc.write(d, fmt)
+        spec = d / "spec.toml"
+        spec.write_text(f'[fit]\nname = "mini"\nrig = "nasser2000-double-ended"\n'
+                        f'[[experiments]]\nfile = "{osc.name}.{fmt}"\n'
+                        '[parameters]\n"air.pipe_B" = { guess = 0.009, min = 1e-6, max = 0.2 }\n')
+        out.append(Case("files fit", ("fit", str(spec), "--jobs", "1", "--quiet", "--out",
+                                      str(d / "out")), (f"{osc.name}.toml",)))
+    # a rig file given where the description belongs (built-in, derived, one table)
+    rig = ROOT / "pzh" / "rigs" / "nasser2000-double-ended.toml"
+    for text in (rig.read_text(), 'base = "nasser2000-double-ended"\nname = "bench"\n',
+                 '[fluid]\nviscosity = "0.03 Pa*s"\n'):
+        f = folder() / "bench.toml"
+        f.write_text(text)
+        out.append(_case("files rig file", f, "experiment.rig"))
+    return out
+
+
 @pytest.fixture(scope="module")
 def cases(tmp_path_factory, bases) -> list[Case]:
     t = tmp_path_factory.mktemp("badrec")
     out = []
     for name, make in (("time", _time_cases), ("valves", _valve_cases),
                        ("x", _displacement_cases), ("drive", _drive_cases),
-                       ("files", _file_cases)):
+                       ("files", _file_cases), ("described", _description_cases)):
         (t / name).mkdir()
         out += make(t / name, bases)
     return out
@@ -517,6 +595,48 @@ def _good(tmp: Path, bases: dict[str, Recording]) -> list[tuple[str, Path]]:
     f.write_text(f.read_text().replace(f"{r.name}.csv", f"{r.name}.dat"))
     out.append(("a CSV named .dat", f))
     return out
+
+
+@pytest.mark.parametrize("change, says", [
+    ("recording", "osc-B-50Hz.csv: a CSV recording, not its experiment description; give the "
+                  ".toml that describes it ("),
+    ("rig", 'a rig file ([fluid], [stack], [mechanics], [cylinder], [valves], paths), not an '
+            'experiment description; give the experiment\'s .toml, which names its recording '
+            '(experiment.csv or experiment.file) and its rig with experiment.rig = "FILE"'),
+    ("both", "both name a recording; give only one of them"),
+    ("no numbers", "column 'valve_A_V' (columns.valve_A): holds no numbers (1001 rows, all "
+                   "missing); check the export, or the column mapping in [columns]"),
+    ("header rate", "gives 10000 samples a second, the header of osc-B-50Hz.csv says "
+                    "sample_rate_Hz = 1000; if the header is wrong, set its sample_rate_Hz to "
+                    "10000; if the unit is, declare the unit the time column is written in as "
+                    "columns.time.unit (a unit of 10 s"),
+    ("header rate ms", 'sample_rate_Hz = 1e7; if the header is wrong, set its sample_rate_Hz '
+                       'to 10000; if the unit is, declare columns.time.unit = "ms"'),
+])
+def test_what_is_given_is_named_with_its_fix(tmp_path, bases, change, says):
+    """A recording or a rig file given as the experiment description, both experiment.csv
+    and experiment.file, a column with no numbers under conditioning.gaps = "interpolate",
+    a header's sample rate the time column contradicts: each is said as what it is, with
+    the fix (for the rate, both: the header's rate and the time column's unit)."""
+    from pzh.errors import ExperimentError
+
+    r = bases["osc"].copy()
+    if change == "no numbers":
+        r.cols["valve_A_V"] = np.full_like(r.cols["valve_A_V"], np.nan)
+        r.toml += 'gaps = "interpolate"\n'
+    elif change.startswith("header rate"):
+        r.meta["sample_rate_Hz"] = "1e7" if change.endswith("ms") else "1000"
+    f = r.write(tmp_path, "csv")
+    if change == "recording":
+        f = f.with_suffix(".csv")
+    elif change == "rig":
+        f.write_text((ROOT / "pzh" / "rigs" / "nasser2000-double-ended.toml").read_text())
+    elif change == "both":
+        f.write_text(f.read_text().replace("[experiment]\n",
+                                           f'[experiment]\ncsv = "{r.name}.csv"\n'))
+    with pytest.raises(ExperimentError) as exc:
+        load_experiment(f)
+    assert says in str(exc.value), str(exc.value)
 
 
 def test_the_changes_reversed_load(tmp_path, bases):
