@@ -173,8 +173,8 @@ def _command(monkeypatch, func) -> None:
     import pzh.cli as cli
 
     class Parser:
-        def parse_args(self, argv):
-            return argparse.Namespace(func=func)
+        def parse_known_args(self, argv):
+            return argparse.Namespace(func=func), []
 
     monkeypatch.setattr(cli, "build_parser", Parser)
 
