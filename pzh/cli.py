@@ -279,6 +279,9 @@ def _covariance_result(path: str) -> None:
     import numpy as np
 
     fix = "give the result.json pzh fit wrote (--bands draws from its covariance)"
+    if Path(path).suffix.lower() == ".toml":
+        raise RigError(f"--params {path}: a TOML parameter file holds values, not their "
+                       f"covariance; {fix}, or leave out --bands")
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
         names = doc["correlation"]["names"]
@@ -335,13 +338,29 @@ def _params_file(path: str) -> dict[str, float]:
         from pzh.tomlfile import read_toml
 
         doc = read_toml(path, RigError, "parameter file (TOML)")
+        kind = next((what for keys, what in (
+            (("experiment", "columns"), "an experiment description"),
+            (("fit", "experiments", "summaries"), "a fit spec"),
+            (("stack", "mechanics", "paths", "base"), "a rig file"),
+            (("operating", "method", "samples"), "a sweep spec")) if any(k in doc for k in keys)),
+            None)
+        if kind:
+            raise RigError(f"--params {path}: {kind}, not a parameter file; give the result.json "
+                           "pzh fit wrote or a TOML file of NAME = VALUE lines, e.g. "
+                           "\"air.pipe_A\" = 0.02" + (", and the rig as --rig FILE"
+                                                        if kind == "a rig file" else ""))
         nested = [k for k, v in doc.items() if isinstance(v, dict)]
         if nested:
+            import re
+
             inner = next(iter(doc[nested[0]]), "NAME")
-            raise RigError(f"--params {path}: {nested[0]}.{inner} is read by TOML as a table "
-                           f"[{nested[0]}] (unquoted dots nest); write each parameter as one "
-                           f"line with its name quoted, \"{nested[0]}.{inner}\" = 0.02, in SI "
-                           "units")
+            header = re.search(rf"^\s*\[{re.escape(nested[0])}\]", Path(path).read_text(
+                encoding="utf-8", errors="replace"), re.M)
+            how = (f"[{nested[0]}] is a table" if header else
+                   f"{nested[0]}.{inner} is read by TOML as a table [{nested[0]}] (unquoted "
+                   "dots nest)")
+            raise RigError(f"--params {path}: {how}; write each parameter as one line with "
+                           f"its name quoted, \"{nested[0]}.{inner}\" = 0.02, in SI units")
         if not doc:
             raise RigError(f"--params {path}: the file sets no parameter; write NAME = VALUE "
                            "lines, e.g. \"air.pipe_A\" = 0.02")
@@ -580,7 +599,10 @@ def _range(text: str, flag: str = "--freqs", log: bool = False,
         if not (0 < lo < hi) or n < 2:
             raise RigError(f"{flag} {text!r}: need 0 < FROM < TO and COUNT >= 2")
     elif not (0 <= lo <= hi) or n < 1:
-        raise RigError(f"{flag} {text!r}: need 0 <= FROM <= TO and COUNT >= 1")
+        ends = (f"both ends from {bounds[0]:g} to {bounds[1]:g} Hz" if bounds is not None
+                else "FROM >= 0")
+        raise RigError(f"{flag} {text!r}: need FROM <= TO, {ends}, and COUNT >= 1, e.g. "
+                       f"{example}")
     if bounds is not None and not (bounds[0] <= lo and hi <= bounds[1]):
         raise RigError(f"{flag} {text!r}: both ends must lie from {bounds[0]:g} to "
                        f"{bounds[1]:g} Hz, e.g. {example}")
@@ -1397,7 +1419,7 @@ def _unrecognized(parser: argparse.ArgumentParser, args: argparse.Namespace,
 
     p = command_parser(parser)
     flags = [o for a in p._actions for o in a.option_strings if o.startswith("--")]
-    near = [difflib.get_close_matches(e.split("=")[0], flags, n=1) for e in extra
+    near = [difflib.get_close_matches(e.split("=")[0], flags, n=1, cutoff=0.7) for e in extra
             if e.startswith("-")]
     hint = next((f" (did you mean {m[0]}?)" for m in near if m), "")
     p.error(f"unrecognized arguments: {' '.join(extra)}{hint}")

@@ -428,7 +428,17 @@ def read_mat(path: Path, names: list[str], logic: Collection[str] = ()
     out = {}
     for name in names:
         if name not in variables:
-            have = sorted(k for k, v in variables.items() if np.asarray(v).size > 1)
+            have = sorted(k for k, v in variables.items() if np.asarray(v).size > 1
+                          and np.asarray(v).dtype.names is None and np.asarray(v).dtype != object)
+            structs = sorted(k for k, v in variables.items()
+                             if np.asarray(v).dtype.names is not None
+                             or np.asarray(v).dtype == object)
+            if not have and structs:
+                raise RecordingError(
+                    f"{path}: no variable {name!r}: the vectors are inside the struct "
+                    f"{structs[0]!r} (or a cell), which [columns] cannot reach; save them as "
+                    f"top-level variables (in MATLAB: s = {structs[0]}; save(file, '-struct', "
+                    "'s')) or export a CSV")
             raise RecordingError(f"{path}: no variable {name!r}; the file's vectors are {have}; "
                                  "fix [columns]")
         v = np.asarray(variables[name])

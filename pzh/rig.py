@@ -729,8 +729,16 @@ def _format_errors(source: str, exc: ValidationError, data: Mapping[str, Any],
             msg = _unknown_key(err["loc"])
         elif err["type"] == "list_type" and isinstance(err.get("input"), dict):
             name = str(err["loc"][-1])
-            msg = (f"written as one table [{name}]; each entry is a table of the array "
+            msg = (f"written as one table; a segment's {name} is a list of inline tables: "
+                   f"write {name} = [{{ kind = \"bend\", angle = 90, radius = \"5 mm\" }}]"
+                   if name == "fittings" else
+                   f"written as one table [{name}]; each entry is a table of the array "
                    f"[[{name}]], e.g. [[{name}]] with name = ... below it")
+        elif err["type"] == "dict_type" and isinstance(err.get("input"), list) \
+                and tuple(err["loc"]) == ("reservoirs",):
+            msg = ("written as an array [[reservoirs]]; each reservoir is a table named by "
+                   "its key, e.g. [reservoirs.tank] with pressure = \"2 bar\" below it "
+                   "(a path ends at it as reservoir.tank)")
         elif err["type"] in ("int_type", "int_parsing", "int_from_float"):
             msg = (f"give a whole number without quotes, e.g. {err['loc'][-1]} = 4 "
                    f"(got {err['input']!r})")

@@ -137,14 +137,14 @@ class ExperimentEntry(_Table):
 
 
 class FreeEntry(_Table):
-    guess: Number
-    min: Number
-    max: Number
+    guess: Value
+    min: Value
+    max: Value
     transform: Literal["log", "linear"] | None = None
 
 
 class PriorEntry(_Table):
-    mean: Number
+    mean: Value
     sd: Positive
 
 
@@ -291,6 +291,12 @@ def describe(model: type[BaseModel], err: dict) -> str:
         return f"{key}: required; add {loc[-1]} = ... there"
     msg = err["msg"].removeprefix("Value error, ")
     got = err.get("input")
+    if len(loc) == 2 and err["type"] in ("dict_type", "model_type", "model_attributes_type"):
+        home = [t for t in model.model_fields if t != loc[0]
+                and str(loc[1]) in _fields_at(model, (t,))]
+        if home:  # a key of another table written in this one
+            return (f"{key}: {loc[1]} is a key of [{home[0]}], not of [{loc[0]}]; write it "
+                    f"under [{home[0]}]")
     if err["type"] == "list_type" and isinstance(got, dict) and loc[0] == "parameters":
         inner = next(iter(got), None)
         if inner is not None and isinstance(got[inner], (dict, list)):  # dots not quoted

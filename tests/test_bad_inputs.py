@@ -612,6 +612,37 @@ def _other_kind_cases(tmp: Path) -> list[Case]:
                        (("simulate", "--freq", "3 m"), "--freq"),
                        (("synth", "--freq", "50 kg", "--out", str(tmp / "s")), "--freq")):
         out.append(Case("command-line flags", argv, (name,)))
+    # files of another kind given as --params; a key of [experiment] written in [columns]
+    for other in (ROOT / "pzh" / "rigs" / "nasser2000-double-ended.toml", Path(exp),
+                  ROOT / "identification" / "lab.toml"):
+        f = tmp / f"params-{other.stem}.toml"
+        f.write_text(other.read_text())
+        out.append(Case("--params TOML", ("poles", "--count", "3", "--params", str(f)),
+                        ("not a parameter file",)))
+    out.append(Case("--params TOML", ("predict", "--freqs", "3:3:1", "--bands", "2",
+                                      "--params", str(dotted)), ("covariance",)))
+    moved = tmp / "steady-in-columns" / "osc-B-50Hz.toml"
+    moved.parent.mkdir()
+    shutil.copy(FORMATS / "csv" / "osc-B-50Hz.csv", moved.parent)
+    moved.write_text(Path(exp).read_text().replace("[columns]\n", "[columns]\nsteady = true\n"))
+    out.append(Case("experiment file", ("inspect", str(moved)), ("[experiment]",)))
+    # tabulated tests: a pumping metric on a one-sided pattern; two of one name
+    table = ('[[summaries]]\nname = "t10"\npattern = "one-sided-B"\nfrequency = "10 Hz"\n'
+             'targets.{metric} = {{ value = "45 um", sd = "2 %" }}\n')
+    head = '[fit]\nname = "tab"\n[parameters]\n"air.pipe_B" = { guess = 0.005, min = 0.0005, ' \
+           'max = 0.05 }\n'
+    spec("dx-one-sided", head + table.format(metric="dx"), "summaries[0].targets.dx")
+    spec("twice", head + 2 * table.format(metric="pp"), "two tests are named")
+    # a rig's reservoirs as an array, a segment's fittings as one table
+    res = full.replace("[[paths]]", '[[reservoirs]]\nname = "tank"\npressure = "2 bar"\n\n'
+                       "[[paths]]", 1)
+    f = tmp / "reservoirs-array.toml"
+    f.write_text(res)
+    out.append(Case("rig file", ("rig", "show", str(f)), ("[reservoirs.tank]",)))
+    f = tmp / "fittings-table.toml"
+    f.write_text(full.replace('{ D = "15.875 mm"', '{ fittings = { kind = "bend", angle = 90, '
+                              'radius = "5 mm" }, D = "15.875 mm"', 1))
+    out.append(Case("rig file", ("rig", "show", str(f)), ("fittings = [",)))
     notres = tmp / "r.json"
     notres.write_text('{"a": 1}')
     out.append(Case("output path", ("report", str(notres)), ("r.json",)))

@@ -388,3 +388,28 @@ def test_loading_a_good_sweep_warns_of_nothing(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         _sweep(tmp_path)
+
+
+def test_a_fit_spec_guess_and_bounds_may_carry_units(tmp_path):
+    """parameters.NAME's guess, min and max (and a prior's mean) are quantities as [fixed]'s
+    values are: "30 ms" is 0.03 s, "50 cP" 0.05 Pa s."""
+    from pzh.identify import load_spec
+
+    exp = Path(__file__).resolve().parents[1] / "measurements" / "formats" / "csv" / \
+        "osc-B-50Hz.toml"
+    f = tmp_path / "spec.toml"
+    f.write_text(f"""[fit]
+[[experiments]]
+file = "{exp}"
+[parameters]
+"valves.transition_time" = {{ guess = "30 ms", min = "2 ms", max = 0.09 }}
+"fluid.viscosity" = {{ guess = "50 cP", min = "1 cP", max = "2 Pa*s" }}
+[priors]
+"fluid.viscosity" = {{ mean = "60 cP", sd = 0.5 }}
+""")
+    spec = load_spec(f)
+    free = {p.name: p for p in spec.free}
+    t, v = free["valves.transition_time"], free["fluid.viscosity"]
+    assert (t.guess, t.lower, t.upper) == pytest.approx((0.03, 0.002, 0.09))
+    assert (v.guess, v.lower, v.upper) == pytest.approx((0.05, 0.001, 2.0))
+    assert spec.priors["fluid.viscosity"][0] == pytest.approx(0.06)

@@ -243,6 +243,10 @@ def _summary_entry(e: dict, where: str, src: Path, rig: Rig) -> SummaryTest:
             check_metric(name)
         except ValueError as exc:
             raise SpecError(f"{src}: {key}: {exc}") from None
+        if name == "dx" and not pattern.is_pumping:
+            raise SpecError(f"{src}: {key}: dx is the net displacement per cycle of pumping; "
+                            f"pattern {pattern.name!r} holds the valves, so it has none: use "
+                            "pp or a harmonic (h1, h3/h1) here, or a pumping pattern")
         ratio = "/" in name
         if not isinstance(tg, dict) or set(tg) != {"value", "sd"}:
             raise SpecError(f"{src}: {key}: write {{ value = ..., sd = ... }} (sd absolute "
@@ -331,6 +335,14 @@ def load_spec(path: str | Path) -> FitSpec:
     exps = raw.get("experiments", [])
     summaries = [_summary_entry(e, f"summaries[{i}]", src, the_rig)
                  for i, e in enumerate(raw.get("summaries", []))]
+    names = [sm.name for sm in summaries]
+    twice = next((n for i, n in enumerate(names) if n in names[:i]), None)
+    if twice is not None:
+        first, again = names.index(twice), len(names) - 1 - names[::-1].index(twice)
+        raise SpecError(f"{src}: summaries: two tests are named {twice!r} (summaries[{first}] "
+                        f"and [{again}]); a test's name "
+                        "names its drive gain and its rows: give each its own, or remove the "
+                        "copy")
     if not exps and not summaries:
         raise SpecError(f"{src}: no [[experiments]] and no [[summaries]]; give at least one "
                         "experiment description or one tabulated test")
