@@ -158,6 +158,18 @@ def _adder(out: list[Case], tmp: Path, entry: str, prefix: str):
     return add
 
 
+def _folders(tmp: Path, prefix: str):
+    """``folder()``: a new numbered folder under ``tmp`` at each call."""
+    count = [0]
+
+    def folder() -> Path:
+        count[0] += 1
+        d = tmp / f"{prefix}{count[0]}"
+        d.mkdir()
+        return d
+    return folder
+
+
 def _valve_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
     out: list[Case] = []
     add = _adder(out, tmp, "valves", "v")
@@ -309,14 +321,7 @@ def _file_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
     from scipy.io import savemat
 
     out = []
-    k = 0
-
-    def folder() -> Path:
-        nonlocal k
-        k += 1
-        d = tmp / f"f{k}"
-        d.mkdir()
-        return d
+    folder = _folders(tmp, "f")
 
     # 10. a header naming another rig than experiment.rig
     for fmt in FORMATS:
@@ -400,14 +405,7 @@ def _description_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
     out: list[Case] = []
     add = _adder(out, tmp, "files", "e")
     osc = b["osc"]
-    k = 0
-
-    def folder() -> Path:
-        nonlocal k
-        k += 1
-        d = tmp / f"g{k}"
-        d.mkdir()
-        return d
+    folder = _folders(tmp, "g")
 
     for fmt in FORMATS:
         # a recording given where its description belongs: with its .toml beside, or alone
