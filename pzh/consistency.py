@@ -72,18 +72,31 @@ def sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
     more than a factor of 2 apart, either the time column's unit is wrong (ms declared for s
     reads 1000x off) or the header's rate is, and the file is refused with both fixes: the
     time unit that gives the header's rate, and the rate the time column shows."""
-    if "sample_rate_Hz" not in meta or t.size < 3:
+    key = next((k for k in ("sample_rate_Hz", "sample_rate") if k in meta), None)
+    if key is None or t.size < 3:
         return
+    where = "metadata" if recording.suffix.lower() in (".tdms", ".mat") else "header"
+    value = str(meta[key]).strip()
     try:
-        stated = float(meta["sample_rate_Hz"])
+        stated = float(value)  # a bare number is in Hz
     except ValueError:
-        return
+        try:
+            stated = parse_quantity(value, "frequency", key)
+        except UnitError as exc:
+            raise ExperimentError(
+                f"{recording}: {where} {key} = {value!r} cannot be read as a sample rate "
+                f"({exc}); write it as a number in Hz (e.g. {key}: 10000) or with a frequency "
+                "unit (e.g. 10 kHz), or remove it") from None
+    if not math.isfinite(stated) or stated <= 0:
+        raise ExperimentError(f"{recording}: {where} {key} = {value!r} is not a positive "
+                              f"sample rate; write the rate in Hz (e.g. {key}: 10000) or "
+                              "remove it")
     rate = 1.0 / float(np.median(np.diff(t)))
     if stated > 0 and np.isfinite(rate) and not 0.5 < rate / stated < 2.0:
         if column == TIME_FROM_WAVEFORM:
             raise ExperimentError(f"{recording}: the channels' wf_increment gives {rate:.4g} "
-                                  "samples a second, the file's sample_rate_Hz says "
-                                  f"{meta['sample_rate_Hz']}; fix the channels' wf_increment "
+                                  f"samples a second, the file's {key} says "
+                                  f"{value}; fix the channels' wf_increment "
                                   "(the sample interval in s) or map a time channel as "
                                   "columns.time")
         name, factor = unit if unit is not None else (None, 1.0)
@@ -97,11 +110,10 @@ def sample_rate_agrees(t: np.ndarray, meta: dict[str, str], src: Path,
                     "declare the unit the time column is written in as columns.time.unit "
                     f"(a unit of {need:.4g} s would give {stated:.6g} samples a second; no "
                     f"common one does)")
-        where = "metadata" if recording.suffix.lower() in (".tdms", ".mat") else "header"
         raise ExperimentError(f"{src}: columns.time.unit: the time column{read} gives "
                               f"{rate:.6g} samples a second, the {where} of {recording.name} "
-                              f"says sample_rate_Hz = {meta['sample_rate_Hz']}; if the "
-                              f"{where} is wrong, set its sample_rate_Hz to {rate:.6g}; if "
+                              f"says {key} = {value}; if the "
+                              f"{where} is wrong, set its {key} to {rate:.6g}; if "
                               f"the unit is, {unit_fix}")
 
 

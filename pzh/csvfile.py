@@ -151,6 +151,7 @@ def sniff(path: str | Path, encoding: str | None = None, delimiter: str | None =
                     f"{len(lines) + 1} has no line end there); a CSV is text with a line of "
                     "column names, then one line per sample")
             raw += fh.read(len(raw))
+    _not_labview(path, lines)
     meta: dict[str, str] = {}
     for line in lines[:skip]:
         if line.startswith("#"):
@@ -195,6 +196,21 @@ def sniff(path: str | Path, encoding: str | None = None, delimiter: str | None =
     stated = tuple(k for k, v in given.items() if v is not None)
     return CsvFormat(encoding=enc, delimiter=delimiter, decimal=decimal, skip=skip,
                      header=header, metadata=meta, stated=stated)
+
+
+def _not_labview(path: Path, lines: list[str]) -> None:
+    """Refuses a LabVIEW measurement file (``.lvm``): its first line is ``LabVIEW
+    Measurement`` and a header block ending ``***End_of_Header***`` stands before the
+    column names, which no CSV key skips."""
+    if not lines or not lines[0].lstrip("\ufeff").startswith("LabVIEW Measurement"):
+        return
+    ends = [i + 1 for i, ln in enumerate(lines) if ln.strip().startswith("***End_of_Header***")]
+    block = (f"a header block to line {ends[-1]} (the last ***End_of_Header***)" if ends else
+             "a header block ending ***End_of_Header***")
+    raise CsvError(f"{path}, line 1: a LabVIEW measurement file, with {block} before the "
+                   "column names; export it without the header (Write To Measurement File: "
+                   "Header \"No headers\"), or delete the lines up to the last "
+                   "***End_of_Header***, or save the recording as TDMS")
 
 
 def _one_separator(path: Path, lines: list[str], skip: int, delimiter: str) -> None:

@@ -68,6 +68,7 @@ from pzh.recordings import (
     RecordingError,
     check_kind,
     identify,
+    mat_group_refusal,
     read_mat,
     read_tdms,
     resolve_unit,
@@ -504,6 +505,8 @@ def load_experiment(path: str | Path) -> Experiment:
         if not isinstance(m, dict) or "column" not in m:
             raise ExperimentError(f"{src}: columns.{role}: write {{ column = \"name\", "
                                   "unit = \"...\" }")
+        if source_kind == "mat" and "group" in m:
+            raise ExperimentError(mat_group_refusal(src, recording, role, m["group"]))
         try:  # the file's stated unit where none is declared; both: they must agree
             unit = resolve_unit(recording, str(m["column"]), m.get("unit"), stated.get(role),
                                 dim, f"columns.{role}.unit")

@@ -464,6 +464,31 @@ def read_mat(path: Path, names: list[str], logic: Collection[str] = ()
     return out, meta
 
 
+def mat_group_refusal(src: Path, path: Path, role: str, group: object) -> str:
+    """The refusal of ``group`` in the column mapping of ``role`` for a MAT recording: a MAT
+    file's variables are top level (``group`` is a TDMS key); where the file has a struct
+    of that name, its fields must be saved as top-level variables."""
+    msg = (f"{src}: columns.{role}.group = {group!r}: a MAT file's variables are top level "
+           "and group is a TDMS key; remove it from the mapping")
+    structs: list[str] = []
+    try:
+        if path.is_file() and identify(path)[0] == "mat73":  # (a struct is an HDF5 group)
+            import h5py
+
+            with h5py.File(path, "r") as f:
+                structs = [k for k, v in f.items() if isinstance(v, h5py.Group)]
+        elif path.is_file():
+            structs = [k for k, v in _mat_variables(path).items()
+                       if np.asarray(v).dtype.names is not None or np.asarray(v).dtype == object]
+    except (RecordingError, OSError, ValueError):
+        structs = []
+    if str(group) in structs:
+        msg += (f"; {path.name} has a struct {str(group)!r}, whose fields [columns] cannot "
+                f"reach: save them as top-level variables (in MATLAB: s = {group}; "
+                "save(file, '-struct', 's'))")
+    return msg
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text if len(text) <= 200 else text[:197] + "..."

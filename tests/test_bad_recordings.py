@@ -434,10 +434,21 @@ def _description_cases(tmp: Path, b: dict[str, Recording]) -> list[Case]:
         r.toml += 'gaps = "interpolate"\n'
         add(r, fmt, "x_um")
         # a header's sample rate the time column contradicts (either may be wrong)
-        for stated in ("1000", "10", "1e7"):
+        for stated in ("1000", "10", "1e7", "1 kHz", "fast"):  # a unit read as one
             r = osc.copy()
             r.meta["sample_rate_Hz"] = stated
             add(r, fmt, "sample_rate_Hz")
+    # group (a TDMS key) in a MAT mapping: its variables are top level
+    r = osc.copy()
+    r.toml = r.toml.replace('"x_um", unit = "um"', '"x_um", unit = "um", group = "data"')
+    add(r, "mat", "columns.displacement.group", "TDMS")
+    # a LabVIEW measurement file: its header block before the column names
+    d = folder()
+    f = osc.write(d, "csv")
+    data = d / f"{osc.name}.csv"
+    data.write_text("LabVIEW Measurement\t\nWriter_Version\t2\nReader_Version\t2\n"
+                    "Separator\tTab\n***End_of_Header***\t\n" + data.read_text())
+    out.append(_case("files labview", f, data.name, "End_of_Header", "No headers"))
     # a recording's content under a name that is not a recording's (no .toml of its stem)
     for fmt, suffix in (("csv", ".txt"), ("csv", ".toml"), ("tdms", ".dat"), ("mat", ".dat")):
         d = folder()
