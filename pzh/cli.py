@@ -473,7 +473,10 @@ def _model_params(args: argparse.Namespace) -> tuple[dict[str, float], float | N
     model, timing = split_timing(_param_values(args))
     others = sorted(set(timing) - {"valves.transition_time"})
     if others:
-        raise RigError(f"--param {others[0]}: this command takes the common "
+        given = {item.split("=", 1)[0].strip() for item in args.param}
+        where = (f"--param {others[0]}" if others[0] in given else
+                 f"--params {args.params}: {others[0]}")
+        raise RigError(f"{where}: this command takes the common "
                        "valves.transition_time only")
     return model, timing.get("valves.transition_time")
 

@@ -27,6 +27,7 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    field_validator,
     model_validator,
 )
 
@@ -183,7 +184,19 @@ class Fluid(_Model):
     vapour_pressure: PressureNN = 0.0
     air_law: Literal["linear", "polytropic", "auto"] = "auto"
     pressure_floor: Pressure = 1000.0
-    inertance_correction_frequency: Frequency | None = None
+    inertance_correction_frequency: Annotated[
+        Frequency | None, BeforeValidator(lambda v: None if isinstance(v, str)
+                                          and v.strip().lower() == "off" else v)] = None
+    """Off (the default; ``"off"`` says so too) or the frequency the lumps' inertance is
+    corrected at."""
+
+    @field_validator("inertance_correction_frequency", mode="before")
+    @classmethod
+    def _off(cls, v: Any) -> Any:
+        if isinstance(v, int | float) and not isinstance(v, bool) and v == 0:
+            raise ValueError("0 is no frequency; for no correction leave the key out or "
+                             "write \"off\"")
+        return v
     line_friction: Literal["steady", "unsteady"] = "steady"
     """``steady``: each lump's laminar resistance is Hagen-Poiseuille's at every frequency
     (the thesis's model). ``unsteady``: the exact frequency dependence of laminar pipe flow
@@ -508,7 +521,13 @@ class Rig(_Model):
                 raise ValueError(f"paths: terminal {t!r} is used by more than one path end")
         junction_ends = [p.to for p in self.paths]
         for p in self.paths:
-            for end in (p.from_, p.to):
+            for key, end in (("from", p.from_), ("to", p.to)):
+                named = [t for t in ("pump", "cylinder.A", "cylinder.B", "closed")
+                         if end != t and end.lower() == t.lower()]
+                if named:
+                    raise ValueError(f"paths.{p.name}.{key} = {end!r}: write {named[0]!r} "
+                                     "(terminal names are case-sensitive; this one would be "
+                                     "read as a junction)")
                 if end.startswith("reservoir.") and end.split(".", 1)[1] not in self.reservoirs:
                     raise ValueError(f"paths.{p.name}: {end!r} is not defined in [reservoirs]")
                 if end.startswith("cylinder.") and end not in ("cylinder.A", "cylinder.B"):
@@ -654,6 +673,9 @@ def _own_toml(rig: str | Path) -> tuple[dict[str, Any], str, Path | None]:
             raise RigError(f"{path}: is a folder; give a rig TOML file or one of "
                            f"{', '.join(builtin_rigs())}")
         text_source = str(path)
+        if path.suffix.lower() == ".json":
+            raise RigError(f"{path}: a JSON file, not a rig (a rig is TOML); a fit's "
+                           "result.json is given as --params, which brings its rig")
         raw = path.read_bytes()
     else:
         name = str(rig)
@@ -734,14 +756,29 @@ def _format_errors(source: str, exc: ValidationError, data: Mapping[str, Any],
                    if name == "fittings" else
                    f"written as one table [{name}]; each entry is a table of the array "
                    f"[[{name}]], e.g. [[{name}]] with name = ... below it")
+        elif err["type"] in ("dict_type", "model_type") and len(err["loc"]) == 2 \
+                and err["loc"][0] == "reservoirs" and not isinstance(err.get("input"), dict):
+            msg = ("each reservoir is a table named by its key: write [reservoirs.tank] with "
+                   f"{err['loc'][1]} = ... below it (a path ends at it as reservoir.tank)")
         elif err["type"] == "dict_type" and isinstance(err.get("input"), list) \
                 and tuple(err["loc"]) == ("reservoirs",):
             msg = ("written as an array [[reservoirs]]; each reservoir is a table named by "
                    "its key, e.g. [reservoirs.tank] with pressure = \"2 bar\" below it "
                    "(a path ends at it as reservoir.tank)")
+        elif err["type"] in ("dict_type", "model_type") and not isinstance(err.get("input"),
+                                                                           dict):
+            name = str(err["loc"][-1])
+            example = {"wall": '{ thickness = "0.7 mm", modulus = "190 GPa" }'}.get(
+                name, "{ KEY = VALUE, ... }")
+            msg = (f"must be a table (got {err.get('input')!r}); write {name} = {example}"
+                   + (f", or a [{name}] table" if len(err["loc"]) == 1 else ""))
         elif err["type"] in ("int_type", "int_parsing", "int_from_float"):
             msg = (f"give a whole number without quotes, e.g. {err['loc'][-1]} = 4 "
                    f"(got {err['input']!r})")
+        if (key.startswith(("paths", "(top level)")) and "path" in msg and rig is not None
+                and {"base", "paths"} <= set(_own_toml(rig)[0])):
+            msg += ("; this file's [[paths]] replace its base's paths whole: list every "
+                    "path, not only the one that changes")
         lines.append(f"  {key}: {msg}{_set_by(err['loc'], overrides, origin)}")
     return "\n".join(lines)
 
@@ -907,7 +944,12 @@ def load_rig(rig: str | Path = DEFAULT_RIG, overrides: Mapping[str, Any] | None 
 
 
 def _not_an_experiment(data: Mapping[str, Any], source: str) -> None:
-    """Refuse an experiment description given where a rig belongs, by its tables."""
+    """Refuse an experiment description given where a rig belongs, by its tables; and a
+    ``base`` written inside a table, where it would be read as that table's key."""
+    inside = next((k for k, v in data.items() if isinstance(v, dict) and "base" in v), None)
+    if inside is not None:
+        raise RigError(f"{source}: {inside}.base: base is a key of the file's top level; "
+                       f"write base = {data[inside]['base']!r} above the first table")
     tables = [k for k in ("experiment", "columns", "conditioning") if k in data]
     if tables and "stack" not in data and "base" not in data:
         raise RigError(f"{source}: an experiment description ([{'], ['.join(tables)}]), not a "
@@ -925,5 +967,8 @@ def parse_set(items: Iterable[str]) -> dict[str, str]:
         k, v = item.split("=", 1)
         if k.strip() in out:
             raise RigError(f"--set {k.strip()}: given twice; give each key once")
-        out[k.strip()] = v.strip()
+        v = v.strip()
+        if len(v) >= 2 and v[0] == v[-1] and v[0] in "'\"":  # quotes a shell left in
+            v = v[1:-1].strip()
+        out[k.strip()] = v
     return out

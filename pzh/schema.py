@@ -279,10 +279,23 @@ def describe(model: type[BaseModel], err: dict) -> str:
     """One pydantic error as ``key.path: what is wrong; the fix``."""
     loc = tuple(err["loc"])
     key = _dotted(loc)
+    if err["type"] == "extra_forbidden" and len(loc) > 1 and loc[-1] in model.model_fields:
+        table = loc[-1]
+        many = typing.get_origin(_inner(model.model_fields[str(table)].annotation)) is list
+        form = f"[[{table}]] tables, each with its keys below it" if many else f"a [{table}] table"
+        return (f"{key}: {table} is not a key of [{loc[0]}] but of the file's top level: "
+                f"write it as {form}")
     if err["type"] == "extra_forbidden":
         allowed = _fields_at(model, loc[:-1])
         return (f"{key}: unknown key; allowed here: {', '.join(allowed)}" if allowed
                 else f"{key}: unknown key")
+    if (err["type"] == "missing" and loc[0] == "parameters" and len(loc) == 3
+            and isinstance(err.get("input"), dict) and err["input"]
+            and all(isinstance(v, dict) for v in err["input"].values())):
+        dotted = f"{loc[1]}.{next(iter(err['input']))}"
+        return (f"parameters.{dotted}: TOML reads the unquoted dots of {dotted} as nested "
+                f"tables; write the name quoted, \"{dotted}\" = {{ guess = ..., min = ..., "
+                "max = ... }")
     if err["type"] == "missing":
         inner = _fields_at(model, loc)
         if inner:
@@ -297,6 +310,15 @@ def describe(model: type[BaseModel], err: dict) -> str:
         if home:  # a key of another table written in this one
             return (f"{key}: {loc[1]} is a key of [{home[0]}], not of [{loc[0]}]; write it "
                     f"under [{home[0]}]")
+    if err["type"] == "list_type" and isinstance(got, dict) and loc[-1] == "window":
+        return (f"{key}: a window is a list of its two ends, e.g. window = [\"0 s\", "
+                "\"0.06 s\"] (in the recording's time)")
+    if (err["type"] in ("dict_type", "model_type") and isinstance(got, list)
+            and loc[0] in ("parameters", "priors") and len(loc) == 2):
+        keys = "guess = ..., min = ..., max = ..." if loc[0] == "parameters" else \
+            "mean = ..., sd = ..."
+        return (f"{key}: write a table of named values, \"{loc[1]}\" = {{ {keys} }} "
+                f"(got the list {got!r})")
     if err["type"] == "list_type" and isinstance(got, dict) and loc[0] == "parameters":
         inner = next(iter(got), None)
         if inner is not None and isinstance(got[inner], (dict, list)):  # dots not quoted

@@ -643,6 +643,36 @@ def _other_kind_cases(tmp: Path) -> list[Case]:
     f.write_text(full.replace('{ D = "15.875 mm"', '{ fittings = { kind = "bend", angle = 90, '
                               'radius = "5 mm" }, D = "15.875 mm"', 1))
     out.append(Case("rig file", ("rig", "show", str(f)), ("fittings = [",)))
+    rhead = 'base = "nasser2000-double-ended"\nname = "child"\n'
+    # keys in the wrong place or form: a base inside a table, a wall as a word, a terminal's
+    # case, a derived rig's one path, a bare [reservoirs], a zero correction frequency
+    for i, (text, name) in enumerate((
+            ('name = "c"\n[fluid]\nbase = "nasser2000-double-ended"\n', "fluid.base"),
+            (rhead + '[fluid]\ninertance_correction_frequency = 0\n', '"off"'),
+            (rhead + '[reservoirs]\npressure = "1 bar"\n', "[reservoirs.tank]"),
+            (full.replace('wall = { thickness = "0.7112 mm", modulus = "190 GPa" }',
+                          'wall = "steel"'), "wall = {"),
+            (full.replace('to = "cylinder.B"', 'to = "Cylinder.B"', 1), "case-sensitive"),
+            (rhead + '[[paths]]\nname = "B"\nfrom = "junction"\nto = "cylinder.B"\n'
+             '[[paths.components]]\nname = "SPB"\nsegments = [{ D = "1.75 mm", L = '
+             '"140 mm", valve = "B" }]\n', "replace its base's paths whole"))):
+        f = tmp / f"rig-placed{i}.toml"
+        f.write_text(text)
+        out.append(Case("rig file", ("rig", "show", str(f)), (name,)))
+    result = ROOT / "identification" / "results" / "lab" / "result.json"
+    out.append(Case("rig file", ("simulate", "--cycles", "1", "--rig", str(result)),
+                    ("--params",)))
+    # fit specs: a parameter as a list, unquoted dots, drive parameters listed, a window as a
+    # table, experiments inside [fit]
+    for i, (entry, params, names) in enumerate((
+            ("", '"air.pipe_A" = [0.009, 1e-6, 0.2]', ("guess = ...",)),
+            ("", "air.pipe_A = { guess = 0.009, min = 1e-6, max = 0.2 }", ("name quoted",)),
+            ("", '"drive.lag" = { guess = 1e-4, min = 0, max = 1e-3 }', ("time_constant",)),
+            ("", '[fixed]\n"drive.lag" = 0.0', ("time_constant",)),
+            ('window = { start = "0 s", end = "0.06 s" }', "", ("window = [",)))):
+        spec(f"placed{i}", SPEC.format(exp=exp, entry=entry, params=params, tail=""), *names)
+    spec("experiments-in-fit", f'[fit]\nexperiments = ["{exp}"]\n[parameters]\n'
+         '"air.pipe_B" = { guess = 0.005, min = 0.0005, max = 0.05 }\n', "[[experiments]]")
     notres = tmp / "r.json"
     notres.write_text('{"a": 1}')
     out.append(Case("output path", ("report", str(notres)), ("r.json",)))

@@ -791,7 +791,13 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
     warn += shape_warnings(fit_rows, [pe.spec.drive_estimate for pe in exps
                                       if pe.summary is None])
     se_phi = np.sqrt(np.maximum(np.diag(cov_phi), 0))
-    d = np.where(se_phi > 0, se_phi, 1)
+    # a parameter no fitted row depends on: the pseudo-inverse gives it a zero variance, but
+    # the data say nothing of it (its prior, if any, alone holds it)
+    n_fit = sum(f.samples for f in fit_rows)
+    blind = [j for j in range(len(names)) if not np.any(J[:n_fit, j])
+             and names[j] not in spec.priors]
+    se_phi[blind] = np.inf
+    d = np.where((se_phi > 0) & np.isfinite(se_phi), se_phi, 1)
     corr = cov_phi / np.outer(d, d)
     est, se, ci = {}, {}, {}
     for i, fp in enumerate(spec.free):
@@ -827,6 +833,12 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
     for i, nme in enumerate(names):
         fp = spec.free[i]
         how[nme] = "gauss-newton"
+        if i in blind:
+            warn.append(f"{nme}: no fitted test depends on it (its column of the Jacobian is "
+                        "zero), so the data do not determine it; its interval is its bounds: "
+                        "fix it, or add a test where it acts")
+            how[nme] = "not determined: no test depends on it"
+            continue
         if fp.transform == "log" and se_phi[i] > 0.5:
             warn.append(f"{nme} is poorly determined (relative standard error "
                         f"{se_phi[i] * 100:.0f} %)")
@@ -861,7 +873,8 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
         traces.append(TraceRecord(pe.exp.name, pe.t, pe.y, ysim))
     return FitResult(spec=spec, names=names, estimate=est, std_error=se, interval95=ci,
                      interval_method=how,
-                     correlation=corr, singular_values=S / S[0] if S.size else S,
+                     correlation=corr,
+                     singular_values=S / S[0] if S.size and S[0] > 0 else np.zeros_like(S),
                      warnings=warn, cost=cost, nfev=nfev, wall_s=wall, status=status,
                      experiments=exp_rows, traces=traces, summaries=tab_rows)
 

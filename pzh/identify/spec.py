@@ -26,7 +26,7 @@ from pzh.errors import InputError
 from pzh.identify.summaries import SummaryTest, Target, check_metric
 from pzh.io import Experiment, ExperimentError, load_experiment
 from pzh.model import parameter_defaults
-from pzh.parameters import DriveParameter, ParameterError, check_parameter
+from pzh.parameters import DriveParameter, ParameterError, check_parameter, is_drive_parameter
 from pzh.rig import DEFAULT_RIG, Rig, RigError, load_rig, rig_identity, rig_reference
 from pzh.schema import FitFile, check, check_fit_option
 from pzh.steady import is_steady_value
@@ -356,6 +356,11 @@ def load_spec(path: str | Path) -> FitSpec:
         raise SpecError(f"{src}: [parameters] is empty; free at least one parameter")
     free = []
     for name, p in params.items():
+        if name not in allowed and is_drive_parameter(name):
+            raise SpecError(f"{src}: parameters.{name}: a drive parameter is added by the fit "
+                            "itself, not listed here: a test's gain and delay with its drive, "
+                            "the amplifier's lag from the tests' currents; to hold the lag, "
+                            "state it in each experiment's [drive] time_constant")
         if name not in allowed:
             raise SpecError(f"{src}: parameters.{name}: unknown parameter; parameters are "
                             f"{', '.join(sorted(allowed))}")
@@ -378,6 +383,11 @@ def load_spec(path: str | Path) -> FitSpec:
         free.append(FreeParameter(name, g, lo, hi, tr))
     fixed = {}
     for name, v in raw.get("fixed", {}).items():
+        if name not in allowed and is_drive_parameter(name):
+            raise SpecError(f"{src}: fixed.{name}: a drive parameter is the fit's own, not "
+                            "fixed here: to hold the amplifier's lag, state it in each "
+                            "experiment's [drive] time_constant; a test's gain is held by its "
+                            "drive_gain_sd = 0")
         if name not in allowed:
             raise SpecError(f"{src}: fixed.{name}: unknown parameter; parameters are "
                             f"{', '.join(sorted(allowed))}")
