@@ -337,6 +337,35 @@ max_nfev = 4
     assert "poorly determined" in r.summary() or "at a bound" in r.summary()
 
 
+def test_a_parameter_no_test_depends_on_is_not_determined(tmp_path):
+    """The transition time freed on a one-sided test (its valves never move): its Jacobian
+    column is zero, so it is named as not determined, with its bounds as its interval and
+    an infinite standard error, not the zero the pseudo-inverse gives."""
+    import math
+
+    from pzh.identify import fit
+
+    synthesize(tmp_path, "o30", pattern="one-sided-B", freq=30.0, cycles=3,
+               settings=SynthSettings(rate=6e3, seed=5))
+    (tmp_path / "spec.toml").write_text("""
+[[experiments]]
+file = "o30.toml"
+points_per_cycle = 30
+[parameters]
+"valves.transition_time" = { guess = "40 ms", min = "5 ms", max = "90 ms" }
+"fluid.viscosity" = { guess = 0.2, min = 0.01, max = 2.0 }
+[solver]
+max_nfev = 2
+""")
+    r = fit(load_spec(tmp_path / "spec.toml"), progress=False, jobs=1)
+    n = "valves.transition_time"
+    assert r.interval_method[n] == "not determined: no test depends on it"
+    assert r.interval95[n] == (0.005, 0.09) and math.isinf(r.std_error[n])
+    assert any(w.startswith(f"{n}: no fitted test depends on it") for w in r.warnings)
+    assert r.interval_method["fluid.viscosity"] == "gauss-newton"
+    assert np.all(np.isfinite(r.singular_values))
+
+
 def test_an_estimate_at_a_bound_is_named_so():
     """The thesis-tables fit stopped with the pump's air at its lower bound (1e-5, by
     3.6e-6 in log) and the output mass at its upper one (1 kg, by 1.6e-5): both are at a

@@ -207,7 +207,8 @@ class FitResult:
     interval_method: dict[str, str] = field(default_factory=dict)
     """How each interval was found and whether it can be trusted: ``"gauss-newton"``,
     ``"gauss-newton, cut at a bound"``, ``"gauss-newton, poorly determined"`` (a relative
-    standard error above 50 %) or ``"at a bound: not determined"``."""
+    standard error above 50 %), ``"at a bound: not determined"``, ``"not determined: no test
+    depends on it"`` or, for the amplifier's lag, ``"at zero: no lag found"``."""
 
     def summary_record(self) -> FitSummary:
         """The summary as a record (what :meth:`summary` prints)."""
@@ -843,8 +844,10 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
             warn.append(f"{nme} is poorly determined (relative standard error "
                         f"{se_phi[i] * 100:.0f} %)")
             how[nme] = "gauss-newton, poorly determined"
-        if nme == LAG_NAME and est[nme] < 1e-6 * max(spec.priors[nme][1], 1e-12):
-            continue  # an amplifier without lag sits at zero by nature
+        if nme == LAG_NAME and (est[nme] < 1e-6 * max(spec.priors[nme][1], 1e-12) or (
+                at_bound(fp, float(phi[i])) and est[nme] - fp.lower < fp.upper - est[nme])):
+            how[nme] = "at zero: no lag found"  # an amplifier without lag sits there by nature
+            continue
         if at_bound(fp, float(phi[i])):
             warn.append(f"{nme} is at a bound ({est[nme]:.4g}); its interval is not valid")
             how[nme] = "at a bound: not determined"
