@@ -294,10 +294,11 @@ def _covariance_result(path: str) -> None:
     bad = [n for n, e, s_ in zip(names, est, se, strict=True)
            if isinstance(e, bool) or isinstance(s_, bool)
            or not isinstance(e, int | float) or not isinstance(s_, int | float)
-           or not (np.isfinite(e) and np.isfinite(s_) and s_ >= 0)]
+           or not (np.isfinite(e) and (np.isfinite(s_) or s_ == np.inf) and s_ >= 0)]
     if bad:
-        raise RigError(f"--params {path}: parameters.{bad[0]}: its estimate and std_error must "
-                       f"be finite numbers, the error >= 0; {fix}")
+        raise RigError(f"--params {path}: parameters.{bad[0]}: its estimate must be a finite "
+                       "number and its std_error >= 0 (Infinity where the fit could not "
+                       f"determine it); {fix}")
     if C.shape != (len(names), len(names)) or not np.all(np.isfinite(C)) or \
             not np.allclose(C, C.T) or np.linalg.eigvalsh(C).min() < -1e-8 or \
             not np.allclose(np.diag(C), 1.0, atol=1e-6) or np.abs(C).max() > 1 + 1e-6:

@@ -92,7 +92,9 @@ def parameter_samples(path: str | Path, n: int, seed: int = 0) -> list[dict[str,
     The fit's covariance lives in its transformed space (log for positive parameters, see
     :mod:`pzh.identify`), so samples are drawn there, from a normal distribution with the
     reported correlation and standard errors, and mapped back: a log-transformed air
-    fraction stays positive. Fixed values of the fit are added to every set.
+    fraction stays positive. Fixed values of the fit are added to every set. A parameter
+    the fit could not determine (an infinite standard error: no test depended on it) is
+    held at its estimate, since the covariance says nothing of it.
     """
     doc = json.loads(Path(path).read_text())
     names = doc["correlation"]["names"]
@@ -104,7 +106,7 @@ def parameter_samples(path: str | Path, n: int, seed: int = 0) -> list[dict[str,
         logs.append(log)
         mean.append(math.log(v["estimate"]) if log else v["estimate"])
         sd.append(v["std_error"] / v["estimate"] if log else v["std_error"])
-    sd_a = np.array(sd)
+    sd_a = np.where(np.isfinite(sd), sd, 0.0)
     cov = C * np.outer(sd_a, sd_a)
     rng = np.random.default_rng(seed)
     draws = rng.multivariate_normal(np.array(mean), cov, size=n, method="eigh")

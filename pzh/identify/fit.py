@@ -800,6 +800,8 @@ def _summarise(spec: FitSpec, exps: list[PreparedExperiment], names: list[str],
     se_phi[blind] = np.inf
     d = np.where((se_phi > 0) & np.isfinite(se_phi), se_phi, 1)
     corr = cov_phi / np.outer(d, d)
+    corr[blind, :] = corr[:, blind] = 0.0  # correlated with nothing: the data hold no trace
+    corr[blind, blind] = 1.0
     est, se, ci = {}, {}, {}
     for i, fp in enumerate(spec.free):
         v = fp.from_phi(phi[i])
