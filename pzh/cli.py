@@ -165,13 +165,17 @@ def cmd_rig_show(args: argparse.Namespace) -> int:
 
 MAX_RANGE = 10_000
 """The most points a FROM:TO:COUNT range flag takes (each is a simulation or a response)."""
+def _set_item(overrides: Sequence[str], key: str) -> str | None:
+    """The ``--set KEY=VALUE`` item of ``key`` among ``overrides``, or None."""
+    return next((item for item in overrides if item.split("=", 1)[0].strip() == key), None)
+
+
 def _drive_from_args(args: argparse.Namespace, stack):
     """The triangular drive of ``--amplitude``: a charge p-p for a charge- or
     current-controlled stack (fig. 2.5), a voltage p-p for a voltage-controlled one."""
     from pzh.drives import check_request, triangular_charge
 
-    set_control = next((item for item in args.overrides
-                        if item.split("=", 1)[0].strip() == "stack.control"), None)
+    set_control = _set_item(args.overrides, "stack.control")
     control = (f"--set {set_control}" if set_control else
                f"the rig's stack.control = {stack.control!r}")
     voltage = stack.control == "voltage"
@@ -1080,8 +1084,7 @@ def _valves_follow(rig: Rig, params: dict | None, freqs, t_tr: float | None = No
         t_tr, source = params["valves.transition_time"], "--param/--params valves.transition_time"
     if t_tr is None:
         t_tr = rig.valves.transition_time
-        said = next((o for o in overrides if o.split("=", 1)[0].strip()
-                     == "valves.transition_time"), None)
+        said = _set_item(overrides, "valves.transition_time")
         source = (f"--set {said}, so valves.transition_time" if said else
                   f"rig {rig.name}'s valves.transition_time")
     lowest = float(min(freqs))

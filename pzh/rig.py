@@ -740,9 +740,10 @@ def _format_errors(source: str, exc: ValidationError, data: Mapping[str, Any],
                    overrides: Mapping[str, Any] | None = None, origin: str | None = None,
                    rig: str | Path | None = None) -> str:
     lines = [f"{source}: invalid rig ({exc.error_count()} problem(s))"]
+    own = set(_own_toml(rig)[0]) if rig is not None else set()  # this file's own keys
     for err in exc.errors():
         key = _dotted(err["loc"], data)
-        if rig is not None and "base" in _own_toml(rig)[0]:
+        if rig is not None and "base" in own:
             where = _written_in(rig, tuple(err["loc"]))
             if where != source:
                 key = f"{key} (in its base, {where})"
@@ -776,7 +777,7 @@ def _format_errors(source: str, exc: ValidationError, data: Mapping[str, Any],
             msg = (f"give a whole number without quotes, e.g. {err['loc'][-1]} = 4 "
                    f"(got {err['input']!r})")
         if (key.startswith(("paths", "(top level)")) and "path" in msg and rig is not None
-                and {"base", "paths"} <= set(_own_toml(rig)[0])):
+                and {"base", "paths"} <= own):
             msg += ("; this file's [[paths]] replace its base's paths whole: list every "
                     "path, not only the one that changes")
         lines.append(f"  {key}: {msg}{_set_by(err['loc'], overrides, origin)}")
